@@ -1,0 +1,114 @@
+"""The flat, offset-packed query batch every model component consumes (DESIGN §4).
+
+B objects, P fragments in total, N queries in total, S dense surface samples in total.
+Offsets follow Pointcept: ``offset[i]`` is the *end* index of segment i (a cumulative count),
+so segment i spans ``[offset[i-1], offset[i])`` with ``offset[-1] == total``.
+
+Shapes (float tensors are float32):
+
+===================  ==========  ================================================================
+field                shape       meaning
+===================  ==========  ================================================================
+coord_in             (N, 3)      query position in its fragment's input frame (normalised units)
+normal_in            (N, 3)      unit normal at the query, input frame
+coord_gt             (N, 3)      query position in the assembled frame (zeros when unknown)
+part                 (N,)        global fragment index 0..P-1 of each query
+offset_obj           (B,)        query offsets per object
+offset_part          (P,)        query offsets per fragment
+part_obj             (P,)        object index of each fragment
+part_local           (P,)        index of the fragment inside its object (0..K_b-1)
+anchor               (P,)        bool, the anchor fragment (largest query count) of each object
+known                (P,)        bool, known-fragment indicator s_i (anchor, pinned, verified)
+hard                 (P,)        bool, fragments hard-clamped at their supplied pose during sampling
+frac_label           (N,)        float 0/1 fracture-region label (zeros when unknown)
+contact              (B, K, K)   float 0/1 contact matrix, padded to K = max K_b
+num_parts            (B,)        K_b
+scale                (B,)        normalisation scale: dataset units = normalised units * scale
+dense_coord          (S, 3)      dense surface samples, input frame (encoder keys/values)
+dense_normal         (S, 3)      their normals
+offset_dense         (P,)        dense-sample offsets per fragment
+===================  ==========  ================================================================
+
+In the assembled frame the anchor sits where it was supplied: for the anchor (and any
+hard-clamped fragment) ``coord_gt == coord_in``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import torch
+from torch import Tensor
+
+
+@dataclass
+class QueryBatch:
+    coord_in: Tensor
+    normal_in: Tensor
+    coord_gt: Tensor
+    part: Tensor
+    offset_obj: Tensor
+    offset_part: Tensor
+    part_obj: Tensor
+    part_local: Tensor
+    anchor: Tensor
+    known: Tensor
+    hard: Tensor
+    frac_label: Tensor
+    contact: Tensor
+    num_parts: Tensor
+    scale: Tensor
+    dense_coord: Tensor
+    dense_normal: Tensor
+    offset_dense: Tensor
+
+    @property
+    def num_objects(self) -> int:
+        return int(self.offset_obj.numel())
+
+    @property
+    def num_fragments(self) -> int:
+        return int(self.offset_part.numel())
+
+    @property
+    def num_queries(self) -> int:
+        return int(self.coord_in.shape[0])
+
+    @property
+    def device(self) -> torch.device:
+        return self.coord_in.device
+
+    def to(self, device: torch.device | str) -> QueryBatch:
+        return replace(self, **{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+    def query_obj(self) -> Tensor:
+        """(N,) object index of each query."""
+        return self.part_obj[self.part]
+
+    def query_mask(self, part_mask: Tensor) -> Tensor:
+        """Broadcast a (P,) fragment mask to the (N,) queries."""
+        return part_mask[self.part]
+
+    def part_counts(self) -> Tensor:
+        return counts_from_offsets(self.offset_part)
+
+    def obj_counts(self) -> Tensor:
+        return counts_from_offsets(self.offset_obj)
+
+    def dense_part(self) -> Tensor:
+        """(S,) fragment index of each dense sample."""
+        return segment_ids(self.offset_dense)
+
+
+def counts_from_offsets(offset: Tensor) -> Tensor:
+    return torch.diff(offset, prepend=offset.new_zeros(1))
+
+
+def offsets_from_counts(counts: Tensor) -> Tensor:
+    return torch.cumsum(counts, 0)
+
+
+def segment_ids(offset: Tensor) -> Tensor:
+    """Segment index of every element: ``[0,0,1,1,1,...]`` from ``offset=[2,5,...]``."""
+    counts = counts_from_offsets(offset)
+    return torch.repeat_interleave(torch.arange(counts.numel(), device=offset.device), counts)

@@ -1,0 +1,1 @@
+"""Fragment sets, preprocessing into query batches, dataset generation and formats."""

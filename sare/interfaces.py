@@ -1,0 +1,190 @@
+"""Interfaces of the component kinds. Tensor layouts follow :mod:`sare.batch` (N queries, P
+fragments, B objects, K = max fragments per object); they are not repeated per component.
+
+Model kinds (encoder, backbone, head) are ``torch.nn.Module`` subclasses; the others are plain
+classes. :func:`check_interface` is what ``registry.build`` callers use to enforce them.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import torch
+from torch import Tensor, nn
+
+from sare.batch import QueryBatch
+
+if TYPE_CHECKING:
+    import trimesh
+
+    from sare.data.fragments import FragmentSet
+
+#: ``field(x_t, t) -> v``: x_t (N, 3), t (B,) per object; returns velocities (N, 3).
+VelocityField = Callable[[Tensor, Tensor], Tensor]
+
+
+class Encoder(nn.Module, abc.ABC):
+    """Dense surface samples + queries -> one latent per query: ``forward(batch) -> (N, latent_dim)``.
+
+    Works in the fragments' input frames (``batch.coord_in``, ``batch.dense_coord``); a query's
+    latent may depend only on its own fragment.
+    """
+
+    latent_dim: int
+    #: frozen encoders run under ``torch.no_grad`` and are excluded from the optimiser
+    frozen: bool = False
+
+    @abc.abstractmethod
+    def forward(self, batch: QueryBatch) -> Tensor: ...
+
+
+@dataclass
+class BackboneOutput:
+    velocity: Tensor  # (N, 3)
+    hidden: dict[int, Tensor] = field(default_factory=dict)  # layer (1-based) -> (N, width)
+
+
+class Backbone(nn.Module, abc.ABC):
+    """Velocity field ``v(x_t, t | cond)``; ``cond`` is the (N, width) conditioning token.
+
+    ``layers`` lists the 1-based layer indices whose output tokens are returned in ``hidden``.
+    """
+
+    width: int
+    num_layers: int
+
+    @abc.abstractmethod
+    def forward(
+        self, x_t: Tensor, t: Tensor, cond: Tensor, batch: QueryBatch, layers: Sequence[int] = ()
+    ) -> BackboneOutput: ...
+
+
+class Head(nn.Module, abc.ABC):
+    """A structural prediction on intermediate tokens ``h`` (N, width).
+
+    ``target`` names the label it predicts (``"fracture"``: logits (N,), ``"contact"``: logits
+    (B, K, K)). ``loss`` is its training loss, ``probabilities`` maps logits to [0, 1].
+    """
+
+    target: str
+
+    @abc.abstractmethod
+    def forward(self, h: Tensor, batch: QueryBatch) -> Tensor: ...
+
+    @abc.abstractmethod
+    def loss(self, logits: Tensor, batch: QueryBatch) -> Tensor: ...
+
+    def probabilities(self, logits: Tensor) -> Tensor:
+        return torch.sigmoid(logits)
+
+
+@dataclass
+class Guide:
+    """RePaint-style guidance: pull ``mask`` queries towards ``(1-t)·reference + t·noise``."""
+
+    mask: Tensor  # (N,) bool
+    reference: Tensor  # (N, 3)
+    alpha: float = 0.5
+
+
+class Sampler(abc.ABC):
+    """Integrates the flow from noise ``x1`` at t=1 to data at t=0.
+
+    Queries of hard-clamped fragments (``batch.hard``) are kept at ``batch.coord_in`` throughout.
+    """
+
+    @abc.abstractmethod
+    def sample(
+        self,
+        field: VelocityField,
+        x1: Tensor,
+        batch: QueryBatch,
+        guide: Guide | None = None,
+    ) -> Tensor: ...
+
+
+@dataclass
+class EdgeDecision:
+    i: int
+    j: int
+    score: float
+    kept: bool
+    reason: str
+    overlap: float = 0.0
+    fracture_match: float = 0.0
+
+
+@dataclass
+class ObjectVerification:
+    edges: list[EdgeDecision]
+    stable: list[int]  # local fragment indices in verified subassemblies
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "candidates": [[e.i, e.j, round(e.score, 4)] for e in self.edges],
+            "kept": [[e.i, e.j] for e in self.edges if e.kept],
+            "rejected": [{"edge": [e.i, e.j], "reason": e.reason} for e in self.edges if not e.kept],
+            "stable": self.stable,
+        }
+
+
+class Verifier(abc.ABC):
+    """Checks predicted contact edges geometrically and returns verified subassemblies per object.
+
+    ``coords``: first-pass assembled query positions (N, 3); ``frac_prob``: (N,) fracture-region
+    probabilities; ``contact_prob``: (B, K, K).
+    """
+
+    @abc.abstractmethod
+    def verify(
+        self, coords: Tensor, frac_prob: Tensor, contact_prob: Tensor, batch: QueryBatch
+    ) -> list[ObjectVerification]: ...
+
+
+class Allocator(abc.ABC):
+    """Splits a query budget over fragments: returns K non-negative ints summing to ``budget``."""
+
+    @abc.abstractmethod
+    def allocate(self, areas: Sequence[float], budget: int) -> list[int]: ...
+
+
+class Fracturer(abc.ABC):
+    """Breaks a watertight mesh into ``num_pieces`` watertight, mating fragments (same frame)."""
+
+    @abc.abstractmethod
+    def fracture(self, mesh: trimesh.Trimesh, num_pieces: int, seed: int) -> list[trimesh.Trimesh]: ...
+
+
+class Reader(abc.ABC):
+    """A dataset format: ``items()`` lists instance ids, ``read(item)`` loads one fragment set."""
+
+    @abc.abstractmethod
+    def items(self) -> list[str]: ...
+
+    @abc.abstractmethod
+    def read(self, item: str) -> FragmentSet: ...
+
+    def __len__(self) -> int:
+        return len(self.items())
+
+
+INTERFACES: dict[str, type] = {
+    "encoder": Encoder,
+    "backbone": Backbone,
+    "head": Head,
+    "sampler": Sampler,
+    "verifier": Verifier,
+    "allocator": Allocator,
+    "fracturer": Fracturer,
+    "reader": Reader,
+}
+
+
+def check_interface(kind: str, obj: object, name: str) -> None:
+    """Raise TypeError if a built component does not implement its kind's interface."""
+    base = INTERFACES.get(kind)
+    if base is not None and not isinstance(obj, base):
+        raise TypeError(f"{kind} '{name}' built {type(obj).__name__}, which is not a sare.interfaces.{base.__name__}")

@@ -1,0 +1,194 @@
+"""The component registry: (kind, name) -> lazily imported factory.
+
+Plugins fill it through the ``register_components(register)`` hook (see :mod:`sare.hookspecs`).
+Entries hold an import string (``"pkg.module:Class"``) so listing components imports nothing heavy;
+the class is imported on first :meth:`Registry.build`.
+
+A component's config schema is its constructor signature: every annotated keyword parameter
+that the caller does not supply at build time is a recipe key. :meth:`Registry.build` validates
+the recipe node against that schema in OmegaConf struct mode, so a typo reports the full key and
+a close match.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import inspect
+import typing
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from sare.errors import ConfigError, DuplicateComponentError, UnknownComponentError, close_match
+
+#: Kinds known to the core; plugins may register components of further kinds.
+KINDS: tuple[str, ...] = (
+    "encoder",
+    "backbone",
+    "head",
+    "sampler",
+    "verifier",
+    "allocator",
+    "fracturer",
+    "reader",
+    "launcher",
+)
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One registered component."""
+
+    kind: str
+    name: str
+    target: str | Callable[..., Any]
+    provider: str
+    version: str
+    description: str = ""
+
+    def load(self) -> Callable[..., Any]:
+        """Import and return the factory (usually a class)."""
+        if not isinstance(self.target, str):
+            return self.target
+        module, _, qualname = self.target.partition(":")
+        try:
+            obj: Any = importlib.import_module(module)
+            for part in qualname.split("."):
+                obj = getattr(obj, part)
+        except (ImportError, AttributeError) as exc:
+            raise ConfigError(
+                f"{self.kind} '{self.name}' from plugin '{self.provider}' cannot be imported "
+                f"({self.target}): {exc}"
+            ) from exc
+        return obj
+
+    @property
+    def implementation(self) -> str:
+        if isinstance(self.target, str):
+            return self.target
+        return f"{self.target.__module__}:{self.target.__qualname__}"
+
+
+@dataclass
+class Registry:
+    """Typed lookup over everything the plugins registered."""
+
+    entries: dict[tuple[str, str], Entry] = field(default_factory=dict)
+
+    def add(self, entry: Entry) -> None:
+        key = (entry.kind, entry.name)
+        if key in self.entries:
+            other = self.entries[key]
+            raise DuplicateComponentError(
+                f"{entry.kind} '{entry.name}' is registered twice: by plugin '{other.provider}' "
+                f"({other.implementation}) and by plugin '{entry.provider}' ({entry.implementation}); "
+                "rename one of them."
+            )
+        self.entries[key] = entry
+
+    def kinds(self) -> list[str]:
+        extra = sorted({k for k, _ in self.entries} - set(KINDS))
+        return list(KINDS) + extra
+
+    def names(self, kind: str) -> list[str]:
+        return sorted(name for k, name in self.entries if k == kind)
+
+    def __iter__(self) -> Iterator[Entry]:
+        return iter(sorted(self.entries.values(), key=lambda e: (e.kind, e.name)))
+
+    def get(self, kind: str, name: str, key: str | None = None) -> Entry:
+        try:
+            return self.entries[(kind, name)]
+        except KeyError:
+            raise UnknownComponentError(kind, name, self.names(kind), key=key) from None
+
+    def build(self, kind: str, node: Mapping[str, Any] | Any, key: str, **runtime: Any) -> Any:
+        """Build the component a recipe node names.
+
+        ``node`` is ``{name: ..., **params}`` (a dict or DictConfig); ``key`` is its dotted path in
+        the recipe, used in error messages; ``runtime`` are constructor arguments the caller
+        supplies (e.g. widths that follow from other components) and are not recipe keys.
+        """
+        params = _to_dict(node, key)
+        name = params.pop("name", None)
+        if not isinstance(name, str):
+            raise ConfigError(f"'{key}' needs a 'name' naming a registered {kind} (see `sare plugins`).")
+        factory = self.get(kind, name, key=f"{key}.name").load()
+        kwargs = validate_params(factory, params, key, exclude=runtime.keys())
+        try:
+            obj = factory(**kwargs, **runtime)
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(f"cannot build {kind} '{name}' at '{key}': {exc}") from exc
+        from sare.interfaces import check_interface
+
+        check_interface(kind, obj, name)
+        return obj
+
+
+def _to_dict(node: Any, key: str) -> dict[str, Any]:
+    from omegaconf import DictConfig, OmegaConf
+
+    if isinstance(node, str):
+        return {"name": node}
+    if isinstance(node, DictConfig):
+        return dict(OmegaConf.to_container(node, resolve=True))  # type: ignore[arg-type]
+    if isinstance(node, Mapping):
+        return dict(node)
+    raise ConfigError(f"'{key}' must be a mapping with a 'name' key, got {type(node).__name__}.")
+
+
+def config_schema(factory: Callable[..., Any], exclude: typing.Iterable[str] = ()) -> type:
+    """A dataclass mirroring the factory's keyword parameters (minus ``exclude``)."""
+    excluded = set(exclude)
+    target = factory.__init__ if inspect.isclass(factory) else factory  # type: ignore[misc]
+    hints = typing.get_type_hints(target)
+    fields: list[tuple[str, Any, Any]] = []
+    for pname, param in inspect.signature(target).parameters.items():
+        if pname in ("self",) or pname in excluded:
+            continue
+        if param.kind in (param.VAR_POSITIONAL, param.VAR_KEYWORD):
+            continue
+        annotation = hints.get(pname, Any)
+        if param.default is inspect.Parameter.empty:
+            fields.append((pname, annotation, dataclasses.field()))
+        elif isinstance(param.default, (list, dict)):
+            default = param.default
+            fields.append((pname, annotation, dataclasses.field(default_factory=lambda d=default: d)))
+        else:
+            fields.append((pname, annotation, dataclasses.field(default=param.default)))
+    fields.sort(key=lambda f: f[2].default is dataclasses.MISSING and f[2].default_factory is dataclasses.MISSING, reverse=True)
+    name = getattr(factory, "__name__", "Component") + "Config"
+    return dataclasses.make_dataclass(name, fields)
+
+
+def validate_params(
+    factory: Callable[..., Any], params: dict[str, Any], key: str, exclude: typing.Iterable[str] = ()
+) -> dict[str, Any]:
+    """Check ``params`` against the factory's schema; return typed keyword arguments."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    schema = config_schema(factory, exclude)
+    known = [f.name for f in dataclasses.fields(schema)]
+    for pname in params:
+        if pname not in known:
+            raise ConfigError(
+                f"unknown key '{key}.{pname}'.{close_match(pname, known)} "
+                f"Valid keys: {', '.join(['name', *known])}."
+            )
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(schema), params)
+        out = OmegaConf.to_container(merged, resolve=True, throw_on_missing=True)
+    except OmegaConfBaseException as exc:
+        bad = getattr(exc, "full_key", None) or getattr(exc, "key", None) or ""
+        msg = str(exc).splitlines()[0]
+        where = f"{key}.{bad}" if bad else key
+        raise ConfigError(f"invalid value at '{where}': {msg}") from None
+    assert isinstance(out, dict)
+    # tuples were listified by to_container; restore declared tuple types
+    for f in dataclasses.fields(schema):
+        origin = typing.get_origin(f.type)
+        if origin is tuple and isinstance(out.get(f.name), list):
+            out[f.name] = tuple(out[f.name])
+    return out  # type: ignore[return-value]
