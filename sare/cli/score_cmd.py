@@ -1,0 +1,175 @@
+"""``sare score``: evaluate any method's predicted poses against ground truth (DESIGN §6).
+
+One instance is a folder of pieces plus ``gt_poses.json`` (what ``sare data scramble`` writes); a
+folder of such folders scores every instance, with predictions in matching sub-folders of
+``--pred``. Each fragment is represented by a fixed-seed, area-proportional sample of its surface
+(point-cloud pieces by their vertices). A prediction may sit in a different global frame than the
+ground truth: it is aligned through the anchor (the fragment of largest surface area) before
+scoring, in the files' own units.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sare.errors import SareError
+from sare.eval.metrics import DISPLAY, METRICS, PROTOCOLS, aggregate, score_object
+from sare.eval.poses import check_names, read_poses
+
+GT_FILE = "gt_poses.json"
+PRED_FILE = "poses.json"
+MIN_POINTS_PER_PIECE = 100
+
+
+@dataclass
+class Piece:
+    name: str
+    points: np.ndarray  # (n, 3) own frame
+    area: float | None  # None for point clouds
+
+
+def _read(path: Path):
+    """A piece file as a ``trimesh.Trimesh`` with faces, or (n, 3) vertices for a point cloud."""
+    import trimesh
+
+    try:
+        loaded = trimesh.load(path)
+    except Exception as exc:  # trimesh raises many types for unreadable files
+        raise SareError(f"cannot read piece {path}: {exc}") from None
+    if isinstance(loaded, trimesh.PointCloud):
+        return np.asarray(loaded.vertices, dtype=np.float64)
+    if isinstance(loaded, trimesh.Scene):
+        loaded = loaded.to_mesh()
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0 or loaded.area <= 0:
+        raise SareError(f"piece {path} has no surface to sample (empty mesh)")
+    return loaded
+
+
+def load_pieces(folder: Path, names: list[str], total_points: int, seed: int) -> list[Piece]:
+    """Surface samples per piece, ``total_points`` split by area (at least 100 per piece, piece i
+    sampled with seed ``seed + i``); point-cloud pieces keep their vertices."""
+    import trimesh
+
+    missing = [n for n in names if not (folder / n).is_file()]
+    if missing:
+        raise SareError(f"{folder}: piece files listed in {GT_FILE} not found: {', '.join(missing)}")
+    loaded = [_read(folder / n) for n in names]
+    total_area = sum(m.area for m in loaded if isinstance(m, trimesh.Trimesh))
+    pieces = []
+    for i, (name, m) in enumerate(zip(names, loaded, strict=True)):
+        if not isinstance(m, trimesh.Trimesh):
+            pieces.append(Piece(name, m, None))
+            continue
+        count = max(MIN_POINTS_PER_PIECE, round(total_points * m.area / total_area))
+        points, _ = trimesh.sample.sample_surface(m, count, seed=seed + i)
+        pieces.append(Piece(name, np.asarray(points, dtype=np.float64), float(m.area)))
+    return pieces
+
+
+def anchor_index(pieces: list[Piece]) -> int:
+    """Largest surface area; by point count when any piece is a point cloud."""
+    if all(p.area is not None for p in pieces):
+        return int(np.argmax([p.area for p in pieces]))
+    return int(np.argmax([len(p.points) for p in pieces]))
+
+
+def score_instance(
+    folder: Path, pred_file: Path, gt_file: Path, protocol: str, total_points: int, seed: int
+) -> dict[str, Any]:
+    gt = read_poses(gt_file)
+    pred = read_poses(pred_file)
+    names = list(gt)
+    check_names(pred, names, str(pred_file))
+    pieces = load_pieces(folder, names, total_points, seed)
+    a = anchor_index(pieces)
+    gt_arr = np.stack([gt[n] for n in names])
+    pred_arr = np.stack([pred[n] for n in names])
+    align = gt_arr[a] @ np.linalg.inv(pred_arr[a])
+    result = score_object([p.points for p in pieces], align @ pred_arr, gt_arr, protocol=protocol, anchor=a)
+    return {"name": folder.name, **result, "anchor": names[a], "parts": names}
+
+
+def _instances(fragments: Path, pred: Path, gt: Path | None) -> list[tuple[Path, Path, Path]]:
+    """(piece folder, predicted poses, GT poses) for one instance or every sub-folder instance."""
+    if not fragments.is_dir():
+        raise SareError(f"--fragments {fragments} is not a folder")
+    if gt is not None and not gt.exists():
+        raise SareError(f"--gt: not found: {gt}")
+    if gt is None:
+        gt_file = fragments / GT_FILE
+    else:
+        gt_file = gt if gt.is_file() else gt / GT_FILE
+    if gt_file.is_file():
+        pred_file = pred / PRED_FILE if pred.is_dir() else pred
+        if not pred_file.is_file():
+            raise SareError(f"--pred: poses file not found: {pred_file}")
+        return [(fragments, pred_file, gt_file)]
+    gt_root = fragments if gt is None else gt
+    subs = sorted(d for d in fragments.iterdir() if d.is_dir() and (gt_root / d.name / GT_FILE).is_file())
+    if not subs:
+        raise SareError(
+            f"--fragments {fragments}: no {GT_FILE} in it or in its sub-folders (write one with `sare data scramble`)"
+        )
+    if not pred.is_dir():
+        raise SareError(f"--pred {pred} must be a folder with one sub-folder per instance when scoring a folder")
+    missing = [d.name for d in subs if not (pred / d.name / PRED_FILE).is_file()]
+    if missing:
+        raise SareError(f"--pred {pred}: no {PRED_FILE} for instances {', '.join(missing)}")
+    return [(d, pred / d.name / PRED_FILE, gt_root / d.name / GT_FILE) for d in subs]
+
+
+def _print_table(rows: list[dict[str, Any]], protocol: str) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    metrics = METRICS[protocol]
+    table = Table(title=f"sare score — protocol: {protocol}")
+    for col in ("instance", "K", "anchor"):
+        table.add_column(col, no_wrap=True)
+    for m in metrics:
+        table.add_column(DISPLAY[m][0], justify="right")
+    for r in rows:
+        table.add_row(r["name"], str(r["K"]), r["anchor"], *(f"{r[m] * DISPLAY[m][1]:.2f}" for m in metrics))
+    if len(rows) > 1:
+        table.add_section()
+        for label, g in aggregate(rows)["groups"].items():
+            table.add_row(f"mean {label}", f"n={g['n']}", "", *(f"{g[m] * DISPLAY[m][1]:.2f}" for m in metrics))
+    Console().print(table)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.points < 1:
+        raise SareError(f"--points must be positive, got {args.points}")
+    instances = _instances(Path(args.fragments), Path(args.pred), Path(args.gt) if args.gt else None)
+    rows = []
+    for folder, pred_file, gt_file in instances:
+        row = score_instance(folder, pred_file, gt_file, args.protocol, args.points, args.seed)
+        if args.json:
+            print(json.dumps(row), flush=True)
+        rows.append(row)
+    if not args.json:
+        _print_table(rows, args.protocol)
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "score",
+        help="score predicted fragment poses against ground truth",
+        description="Score predicted fragment poses (GARF or RPF protocol) after aligning them to the GT "
+        "through the anchor fragment (largest surface area).",
+    )
+    p.add_argument("--fragments", required=True, help="instance folder (pieces + gt_poses.json) or a folder of them")
+    p.add_argument("--pred", required=True, help="predicted poses.json, or a folder of <instance>/poses.json")
+    p.add_argument("--gt", default=None, help=f"GT poses (default: <fragments>/{GT_FILE}, per instance)")
+    p.add_argument("--protocol", choices=PROTOCOLS, default="garf", help="metric protocol (default: garf)")
+    p.add_argument("--points", type=int, default=5000, help="surface samples per object (default 5000)")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object per instance")
+    p.set_defaults(func=run)
