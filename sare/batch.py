@@ -95,6 +95,11 @@ class QueryBatch:
     def obj_counts(self) -> Tensor:
         return counts_from_offsets(self.offset_obj)
 
+    def object_mean(self, values: Tensor) -> Tensor:
+        """Mean over objects of the per-object mean of per-query ``values`` (N,)."""
+        sums = values.new_zeros(self.num_objects).index_add_(0, self.query_obj(), values)
+        return (sums / self.obj_counts().to(values.dtype)).mean()
+
     def dense_part(self) -> Tensor:
         """(S,) fragment index of each dense sample."""
         return segment_ids(self.offset_dense)

@@ -87,7 +87,7 @@ class Guide:
 
     mask: Tensor  # (N,) bool
     reference: Tensor  # (N, 3)
-    alpha: float = 0.5
+    alpha: float | None = None  # None: the sampler's own alpha
 
 
 class Sampler(abc.ABC):

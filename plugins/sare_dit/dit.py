@@ -1,0 +1,130 @@
+"""Point-cloud DiT: one token per query; per layer part-wise self-attention (within a fragment),
+global self-attention (over the object) and a GEGLU feed-forward; adaLN scale/shift on t;
+RMS-norm on q and k. Attention runs through ``scaled_dot_product_attention`` on padded
+segments with boolean masks (fused kernels on GPU, no flash-attn import anywhere).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sare.batch import QueryBatch
+from sare.interfaces import Backbone, BackboneOutput
+from sare.model.fourier import Fourier
+from sare.model.packing import Padding
+
+
+def timestep_embedding(t: Tensor, dim: int) -> Tensor:
+    """Sinusoidal embedding of t in [0, 1] (cos first), (B,) -> (B, dim)."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half, device=t.device, dtype=torch.float32) / half)
+    args = t.float()[:, None] * freqs[None] * 1000.0
+    return torch.cat([args.cos(), args.sin()], -1)
+
+
+class AdaLayerNorm(nn.Module):
+    """LayerNorm without affine, modulated by ``(1 + scale)`` and ``shift`` from the time embedding."""
+
+    def __init__(self, width: int, time_dim: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        self.modulation = nn.Linear(time_dim, 2 * width)
+        nn.init.zeros_(self.modulation.weight)
+        nn.init.zeros_(self.modulation.bias)
+
+    def forward(self, x: Tensor, temb: Tensor) -> Tensor:
+        scale, shift = self.modulation(temb).chunk(2, -1)
+        return self.norm(x) * (1 + scale) + shift
+
+
+class Attention(nn.Module):
+    def __init__(self, width: int, heads: int, qk_norm: bool):
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(width, 3 * width, bias=False)
+        self.out = nn.Linear(width, width)
+        head_dim = width // heads
+        self.q_norm = nn.RMSNorm(head_dim, eps=1e-6) if qk_norm else nn.Identity()
+        self.k_norm = nn.RMSNorm(head_dim, eps=1e-6) if qk_norm else nn.Identity()
+
+    def forward(self, x: Tensor, pad: Padding, mask: Tensor) -> Tensor:
+        seqs = pad.pad(x)  # (S, L, W)
+        s, length, w = seqs.shape
+        q, k, v = self.qkv(seqs).view(s, length, 3, self.heads, w // self.heads).unbind(2)
+        q, k = self.q_norm(q), self.k_norm(k)
+        out = F.scaled_dot_product_attention(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=mask)
+        return self.out(pad.unpad(out.transpose(1, 2).reshape(s, length, w)))
+
+
+class GEGLU(nn.Module):
+    def __init__(self, width: int, mult: int):
+        super().__init__()
+        self.proj = nn.Linear(width, 2 * width * mult)
+        self.out = nn.Linear(width * mult, width)
+
+    def forward(self, x: Tensor) -> Tensor:
+        h, gate = self.proj(x).chunk(2, -1)
+        return self.out(h * F.gelu(gate))
+
+
+class DiTLayer(nn.Module):
+    def __init__(self, width: int, heads: int, time_dim: int, ff_mult: int, qk_norm: bool):
+        super().__init__()
+        self.norm_part = AdaLayerNorm(width, time_dim)
+        self.attn_part = Attention(width, heads, qk_norm)
+        self.norm_global = AdaLayerNorm(width, time_dim)
+        self.attn_global = Attention(width, heads, qk_norm)
+        self.norm_ff = nn.LayerNorm(width)
+        self.ff = GEGLU(width, ff_mult)
+
+    def forward(self, x: Tensor, temb: Tensor, part: tuple[Padding, Tensor], obj: tuple[Padding, Tensor]) -> Tensor:
+        x = x + self.attn_part(self.norm_part(x, temb), *part)
+        x = x + self.attn_global(self.norm_global(x, temb), *obj)
+        return x + self.ff(self.norm_ff(x))
+
+
+class PointDiT(Backbone):
+    """Paper size (RPF): width 512, 6 layers, 8 heads, GEGLU x4."""
+
+    def __init__(
+        self,
+        width: int = 512,
+        num_layers: int = 6,
+        heads: int = 8,
+        ff_mult: int = 4,
+        time_dim: int = 256,
+        qk_norm: bool = True,
+        fourier_freqs: int = 10,
+    ):
+        super().__init__()
+        if width % heads:
+            raise ValueError(f"width {width} is not divisible by heads {heads}")
+        self.width, self.num_layers, self.time_dim = width, num_layers, time_dim
+        self.fourier = Fourier(fourier_freqs)
+        self.x_embed = nn.Linear(self.fourier.out_dim(3), width)
+        self.time_mlp = nn.Sequential(nn.Linear(time_dim, width), nn.SiLU(), nn.Linear(width, width), nn.SiLU())
+        self.layers = nn.ModuleList(DiTLayer(width, heads, width, ff_mult, qk_norm) for _ in range(num_layers))
+        self.final = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.SiLU(), nn.Linear(width, 3))
+
+    def forward(
+        self, x_t: Tensor, t: Tensor, cond: Tensor, batch: QueryBatch, layers: Sequence[int] = ()
+    ) -> BackboneOutput:
+        obj_of_query = batch.query_obj()
+        temb = self.time_mlp(timestep_embedding(t, self.time_dim))[obj_of_query]  # (N, width)
+        ppad = Padding.from_offsets(batch.offset_part)
+        opad = Padding.from_offsets(batch.offset_obj)
+        part, obj = (ppad, ppad.attention_mask()), (opad, opad.attention_mask())
+        h = cond + self.x_embed(self.fourier(x_t))
+        hidden: dict[int, Tensor] = {}
+        for index, layer in enumerate(self.layers, start=1):
+            h = layer(h, temb, part, obj)
+            if index in layers:
+                hidden[index] = h
+        with torch.autocast(device_type=h.device.type, enabled=False):
+            velocity = self.final(h.float())
+        return BackboneOutput(velocity, hidden)

@@ -1,0 +1,9 @@
+"""Structural heads on intermediate flow tokens: fracture-region and contact-graph."""
+
+from sare.hookspecs import hookimpl
+
+
+@hookimpl
+def register_components(register):
+    register("head", "fracture", "sare_heads.heads:FractureHead", "token MLP -> per-query fracture-region probability")
+    register("head", "contact", "sare_heads.heads:ContactHead", "fragment pooling + pair scorer -> symmetric KxK contacts")

@@ -1,0 +1,75 @@
+"""The ``sare`` command line. Each sub-command lives in its own ``sare.cli.*_cmd`` module that
+exposes ``add_parser(subparsers)``; plugins add more through the ``register_commands`` hook.
+
+Every :class:`sare.errors.SareError` becomes one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from sare import __version__
+from sare.errors import SareError
+
+COMMAND_MODULES: tuple[str, ...] = (
+    "sare.cli.plugins_cmd",
+    "sare.cli.run_cmd",
+    "sare.cli.data_cmd",
+    "sare.cli.score_cmd",
+    "sare.cli.assemble_cmd",
+    "sare.cli.report_cmd",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sare", description="Structure-aware 3D fragment reassembly.")
+    parser.add_argument("--version", action="version", version=f"sare {__version__}")
+    parser.add_argument(
+        "--plugins-dir", default=None, help="also load every *.py plugin file in this directory"
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # command not shipped in this build
+                continue
+            raise
+        module.add_parser(sub)
+    return parser
+
+
+def _plugin_commands(parser: argparse.ArgumentParser, argv: Sequence[str]) -> None:
+    from sare.plugins import default_plugins
+
+    plugins_dir = None
+    if "--plugins-dir" in argv:
+        idx = list(argv).index("--plugins-dir")
+        plugins_dir = argv[idx + 1] if idx + 1 < len(argv) else None
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    default_plugins(plugins_dir).manager.hook.register_commands(subparsers=sub)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        parser = build_parser()
+        _plugin_commands(parser, argv)
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 0
+        return int(args.func(args) or 0)
+    except SareError as exc:
+        print(f"sare: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("sare: interrupted; rerun the same command to resume.", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

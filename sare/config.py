@@ -1,0 +1,311 @@
+"""Recipes: YAML files composed with OmegaConf.
+
+- ``base: other.yaml`` inherits (path relative to the recipe, then the bundled ``recipes/``);
+  the recipe's own keys win, lists replace.
+- CLI overrides are OmegaConf dotlists (``train.lr=1e-3``).
+- ``sweep:`` maps dotted keys to lists of values; ``-m key=a,b`` on the CLI adds to it with the same
+  meaning. Points are the cartesian product, in key order.
+- Fixed sections are typed by :class:`Recipe`; component nodes (``{name: ..., **params}``) stay open
+  here and are validated by :meth:`sare.registry.Registry.build` against each component's signature.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from sare.errors import ConfigError, close_match
+
+RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
+
+#: recipe keys holding component nodes; their keys are validated at build time, not here
+COMPONENT_KEYS: tuple[str, ...] = (
+    "run.launcher",
+    "data.generate.fracturer",
+    "data.reader",
+    "data.allocator",
+    "model.encoder",
+    "model.backbone",
+    "model.heads",
+    "eval.sampler",
+    "eval.refine_sampler",
+    "eval.verifier",
+    "eval.allocator",
+    "sweep",
+)
+
+
+def _open_components(node: DictConfig) -> None:
+    OmegaConf.set_struct(node, True)
+    for key in COMPONENT_KEYS:
+        sub = OmegaConf.select(node, key)
+        if isinstance(sub, (DictConfig, ListConfig)):
+            OmegaConf.set_struct(sub, False)
+
+
+@dataclass
+class RunSection:
+    name: str = "run"
+    out: str = "runs"
+    seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda
+    stages: list[str] = field(default_factory=lambda: ["data", "train", "eval"])
+    jobs: int = 1
+    launcher: Any = field(default_factory=lambda: {"name": "local"})
+
+
+@dataclass
+class GenerateSection:
+    objects: int = 40
+    pieces: str = "2-5"
+    fractures: int = 2
+    seed: int = 0
+    subset: str = "everyday"
+    fracturer: Any = field(default_factory=lambda: {"name": "voronoi"})
+
+
+@dataclass
+class DataSection:
+    root: str = "data/quickstart"
+    generate: GenerateSection | None = field(default_factory=GenerateSection)
+    reader: Any = field(default_factory=lambda: {"name": "breaking_bad", "subset": "everyday"})
+    queries: int = 5120
+    dense_per_query: int = 4
+    min_dense: int = 64
+    allocator: Any = field(default_factory=lambda: {"name": "area"})
+    max_parts: int = 20
+    frac_tau: float | None = None  # None: RPF's sqrt(2 A / N + 1e-4)
+    contact_min_queries: int = 3
+    random_rotation: bool = True
+    max_train_objects: int | None = None
+    max_eval_objects: int | None = None
+
+
+@dataclass
+class ModelSection:
+    encoder: Any = field(default_factory=lambda: {"name": "shapevae"})
+    backbone: Any = field(default_factory=lambda: {"name": "dit"})
+    heads: list[Any] = field(default_factory=lambda: ["fracture", "contact"])
+    head_layer: int = 4
+    fourier_freqs: int = 10
+    max_parts: int = 64
+
+
+@dataclass
+class TrainSection:
+    epochs: int = 200
+    max_steps: int | None = None
+    max_minutes: float | None = None
+    batch_size: int = 32
+    lr: float = 1e-4
+    min_lr: float = 1e-5
+    constant_fraction: float = 0.5
+    weight_decay: float = 1e-6
+    grad_clip: float = 1.0
+    timestep: str = "uniform"  # uniform | u_shaped
+    log_every: int = 10
+    checkpoint_every: int = 200
+    workers: int = 0
+
+
+@dataclass
+class EvalSection:
+    split: str = "val"
+    sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
+    samples: int = 1
+    refine: bool = False
+    refine_sampler: Any = field(default_factory=lambda: {"name": "refine", "alpha": 0.5})
+    verifier: Any = field(default_factory=lambda: {"name": "voxel"})
+    protocol: str = "garf"
+    buckets: list[list[int]] = field(default_factory=lambda: [[2, 20], [21, 50]])
+    queries: int | None = None  # test-time budget; None = data.queries
+    allocator: Any = None  # test-time allocator; None = data.allocator
+    batch_size: int = 8
+
+
+@dataclass
+class Recipe:
+    run: RunSection = field(default_factory=RunSection)
+    data: DataSection = field(default_factory=DataSection)
+    model: ModelSection = field(default_factory=ModelSection)
+    train: TrainSection = field(default_factory=TrainSection)
+    eval: EvalSection = field(default_factory=EvalSection)
+    sweep: dict[str, Any] = field(default_factory=dict)
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"recipe not found: {path} (bundled recipes: {', '.join(sorted(p.name for p in RECIPES_DIR.glob('*.yaml')))})")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f":{mark.line + 1}" if mark else ""
+        raise ConfigError(f"{path}{where}: invalid YAML ({getattr(exc, 'problem', exc)})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a recipe must be a mapping at the top level")
+    return data
+
+
+def _resolve_base(base: str, near: Path) -> Path:
+    for candidate in (near.parent / base, RECIPES_DIR / base):
+        if candidate.is_file():
+            return candidate
+    raise ConfigError(f"{near}: base recipe '{base}' not found next to it or in {RECIPES_DIR}")
+
+
+def _load_chain(path: Path, seen: tuple[Path, ...] = ()) -> DictConfig:
+    path = path.resolve()
+    if path in seen:
+        raise ConfigError(f"{path}: circular 'base' chain ({' -> '.join(p.name for p in seen)})")
+    data = _read_yaml(path)
+    base = data.pop("base", None)
+    node = OmegaConf.create(data)
+    if base is None:
+        return node
+    merged = OmegaConf.merge(_load_chain(_resolve_base(str(base), path), (*seen, path)), node)
+    assert isinstance(merged, DictConfig)
+    return merged
+
+
+def _validate(node: DictConfig, origin: str) -> DictConfig:
+    schema = OmegaConf.structured(Recipe)
+    try:
+        merged = OmegaConf.merge(schema, node)
+    except OmegaConfBaseException as exc:
+        raise ConfigError(_describe(exc, origin)) from None
+    assert isinstance(merged, DictConfig)
+    return merged
+
+
+def _describe(exc: OmegaConfBaseException, origin: str) -> str:
+    key = getattr(exc, "full_key", "") or ""
+    msg = str(exc).splitlines()[0]
+    leaf = key.split(".")[-1] if key else ""
+    if "not in" in msg and key:
+        parent = key.rsplit(".", 1)[0] if "." in key else ""
+        section = _section_keys(parent)
+        return f"{origin}: unknown key '{key}'.{close_match(leaf, section)} Valid keys under '{parent or '<top>'}': {', '.join(section)}."
+    return f"{origin}: invalid value at '{key}': {msg}"
+
+
+def _section_keys(dotted: str) -> list[str]:
+    node: Any = OmegaConf.structured(Recipe)
+    for part in [p for p in dotted.split(".") if p]:
+        node = node.get(part) if isinstance(node, DictConfig) else None
+    return list(node.keys()) if isinstance(node, DictConfig) else []
+
+
+def parse_value(text: str) -> Any:
+    """A CLI value, parsed as YAML (``3`` -> int, ``[a,b]`` -> list, ``null`` -> None)."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def split_top_level(text: str) -> list[str]:
+    """Split ``a,[b,c],d`` on commas outside brackets."""
+    parts, depth, cur = [], 0, ""
+    for ch in text:
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        if ch == "," and depth == 0:
+            parts.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    parts.append(cur)
+    return parts
+
+
+def _parse_override(item: str, origin: str) -> tuple[str, str]:
+    key, eq, value = item.partition("=")
+    if not eq or not key:
+        raise ConfigError(f"{origin}: override '{item}' must look like key=value")
+    return key.strip(), value
+
+
+def apply_overrides(node: DictConfig, overrides: list[str], origin: str = "command line") -> DictConfig:
+    for item in overrides:
+        key, value = _parse_override(item, origin)
+        try:
+            OmegaConf.update(node, key, parse_value(value), merge=False, force_add=False)
+        except OmegaConfBaseException as exc:
+            raise ConfigError(_describe(exc, origin)) from None
+    return node
+
+
+def load_recipe(path: str | Path, overrides: list[str] | None = None) -> DictConfig:
+    """Load, inherit, validate and override a recipe (not yet swept)."""
+    path = Path(path)
+    node = _validate(_load_chain(path), str(path))
+    _open_components(node)
+    apply_overrides(node, overrides or [])
+    return node
+
+
+def sweep_axes(recipe: DictConfig, multi: list[str] | None = None) -> dict[str, list[Any]]:
+    axes: dict[str, list[Any]] = {}
+    for key, values in (recipe.get("sweep") or {}).items():
+        plain = OmegaConf.to_container(values) if isinstance(values, (ListConfig, DictConfig)) else values
+        axes[str(key)] = list(plain) if isinstance(plain, list) else [plain]
+    for item in multi or []:
+        key, value = _parse_override(item, "-m")
+        axes[key] = [parse_value(v) for v in split_top_level(value)]
+    return axes
+
+
+@dataclass
+class SweepPoint:
+    overrides: dict[str, Any]
+    recipe: DictConfig
+
+    @property
+    def label(self) -> str:
+        return point_label(self.overrides)
+
+
+def format_value(value: Any) -> str:
+    if isinstance(value, list):
+        return "+".join(format_value(v) for v in value) or "none"
+    if isinstance(value, dict):
+        return str(value.get("name", "-"))
+    return str(value)
+
+
+def point_label(overrides: dict[str, Any]) -> str:
+    if not overrides:
+        return "default"
+    return ",".join(f"{k.split('.')[-1]}={format_value(v)}" for k, v in overrides.items()).replace("/", "_")
+
+
+def expand(recipe: DictConfig, multi: list[str] | None = None) -> list[SweepPoint]:
+    """The sweep points of a recipe; a recipe without a sweep is one point."""
+    axes = sweep_axes(recipe, multi)
+    points = []
+    for combo in itertools.product(*axes.values()):
+        overrides = dict(zip(axes.keys(), combo))
+        node = OmegaConf.create(OmegaConf.to_container(recipe, resolve=False))
+        node = _validate(node, "sweep")
+        _open_components(node)
+        for key, value in overrides.items():
+            try:
+                OmegaConf.update(node, key, value, merge=False, force_add=False)
+            except OmegaConfBaseException as exc:
+                raise ConfigError(_describe(exc, "sweep")) from None
+        node.sweep = {}
+        points.append(SweepPoint(overrides, node))
+    return points
+
+
+def to_yaml(node: DictConfig) -> str:
+    return OmegaConf.to_yaml(node, resolve=True)

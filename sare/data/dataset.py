@@ -1,0 +1,90 @@
+"""Datasets of preprocessed objects. Randomness is derived from ``(seed, epoch, index)``, so an
+object looks the same however the run is split across processes or resumed."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from sare.data.fragments import FragmentSet
+from sare.data.preprocess import ObjectSamples, Sample, pose_object, sample_object
+from sare.errors import SareError
+from sare.interfaces import Allocator, Reader
+
+
+@dataclass(frozen=True)
+class PrepConfig:
+    """Per-object preprocessing settings (the ``data`` section of a recipe)."""
+
+    queries: int = 5120
+    dense_per_query: int = 4
+    min_dense: int = 64
+    frac_tau: float | None = None
+    contact_min_queries: int = 3
+    max_parts: int = 20
+
+
+def object_rng(seed: int, *keys: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, *keys]))
+
+
+class FragmentDataset:
+    """Wraps a reader; caches each object's sampled geometry, poses it freshly per epoch.
+
+    ``train=True``: random global rotation (if ``global_rotation``), random fragment poses and
+    order per epoch. ``train=False``: canonical frame, fragment poses fixed per object (seeded).
+    """
+
+    def __init__(
+        self,
+        reader: Reader,
+        allocator: Allocator,
+        prep: PrepConfig,
+        seed: int = 0,
+        train: bool = True,
+        global_rotation: bool = True,
+        limit: int | None = None,
+    ):
+        self.reader, self.allocator, self.prep = reader, allocator, prep
+        self.seed, self.train, self.global_rotation = seed, train, global_rotation
+        items = reader.items()
+        self.items = items[:limit] if limit else items
+        if not self.items:
+            raise SareError("the dataset split is empty: check data.root and data.reader (split files list no objects)")
+        self._cache: dict[int, ObjectSamples] = {}
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def geometry(self, index: int) -> ObjectSamples:
+        if index not in self._cache:
+            fs: FragmentSet = self.reader.read(self.items[index])
+            rng = object_rng(self.seed, 0, index)
+            p = self.prep
+            self._cache[index] = sample_object(
+                fs, self.allocator, p.queries, rng, p.dense_per_query, p.min_dense, p.frac_tau, p.contact_min_queries, p.max_parts
+            )
+        return self._cache[index]
+
+    def get(self, index: int, epoch: int = 0) -> Sample:
+        obj = self.geometry(index)
+        if self.train:
+            rng = object_rng(self.seed, 1, epoch, index)
+            return pose_object(obj, rng, global_rotation=self.global_rotation, rotate_parts=True, shuffle=True)
+        return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, rotate_parts=True)
+
+    def warm(self, progress: bool = False) -> int:
+        """Preprocess every object once; returns how many were skipped as unreadable."""
+        skipped = 0
+        for i in range(len(self)):
+            try:
+                self.geometry(i)
+            except SareError as exc:
+                warnings.warn(f"skipping {self.items[i]}: {exc}", stacklevel=2)
+                skipped += 1
+        if skipped:
+            self.items = [it for i, it in enumerate(self.items) if i in self._cache]
+            self._cache = {new: self._cache[old] for new, old in enumerate(sorted(self._cache))}
+        return skipped

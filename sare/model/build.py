@@ -1,0 +1,36 @@
+"""Recipe -> model: the one place where the ``model`` section becomes objects."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from sare.errors import ConfigError
+from sare.model.sare_gen import SAReGen
+from sare.registry import Registry
+
+
+def head_nodes(heads: list[Any] | None) -> list[dict[str, Any]]:
+    """``[fracture, {name: contact, weight: 0.1}]`` -> component nodes."""
+    out = []
+    for item in heads or []:
+        out.append({"name": item} if isinstance(item, str) else dict(item))
+    return out
+
+
+def build_model(model: DictConfig | dict[str, Any], registry: Registry, timestep: str = "uniform") -> SAReGen:
+    """Build SARe-Gen from a recipe's ``model`` section."""
+    cfg = OmegaConf.create(model) if isinstance(model, dict) else model
+    encoder = registry.build("encoder", cfg.encoder, key="model.encoder")
+    backbone = registry.build("backbone", cfg.backbone, key="model.backbone")
+    heads = {}
+    for i, node in enumerate(head_nodes(OmegaConf.to_container(cfg.heads, resolve=True))):
+        head = registry.build("head", node, key=f"model.heads.{i}", width=backbone.width)
+        if head.target in heads:
+            raise ConfigError(f"model.heads lists two heads for '{head.target}'")
+        heads[head.target] = head
+    try:
+        return SAReGen(encoder, backbone, heads, int(cfg.head_layer), int(cfg.max_parts), int(cfg.fourier_freqs), timestep)
+    except ValueError as exc:
+        raise ConfigError(f"model: {exc}") from None

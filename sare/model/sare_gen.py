@@ -1,0 +1,115 @@
+"""SARe-Gen (paper §4.1-4.2): conditioning tokens, the rectified-flow loss with structural heads,
+sampling and pose recovery. Components come in already built (see :mod:`sare.model.build`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from sare.batch import QueryBatch
+from sare.geometry.kabsch import kabsch_segments
+from sare.interfaces import Backbone, Encoder, Guide, Head, Sampler
+from sare.model.fourier import Fourier
+
+
+@dataclass
+class Prediction:
+    coords: Tensor  # (N, 3) assembled query positions
+    rotations: Tensor  # (P, 3, 3) input frame -> assembled frame (normalised units)
+    translations: Tensor  # (P, 3)
+    structure: dict[str, Tensor]  # head target -> probabilities, from the final state at t=0
+    noise: Tensor  # (N, 3) the noise endpoint the pass started from
+
+
+class SAReGen(nn.Module):
+    """c = φ([z; γ(q_in); γ(n_in)]) + e_part(i) + e_known(s_i)  (paper eq. 7), then the backbone."""
+
+    def __init__(
+        self,
+        encoder: Encoder,
+        backbone: Backbone,
+        heads: dict[str, Head],
+        head_layer: int,
+        max_parts: int,
+        fourier_freqs: int = 10,
+        timestep: str = "uniform",
+    ):
+        super().__init__()
+        if heads and not 1 <= head_layer <= backbone.num_layers:
+            raise ValueError(f"head_layer {head_layer} must be in 1..{backbone.num_layers} (the backbone's layers)")
+        if timestep not in ("uniform", "u_shaped"):
+            raise ValueError(f"timestep must be 'uniform' or 'u_shaped', got '{timestep}'")
+        self.encoder, self.backbone = encoder, backbone
+        self.heads = nn.ModuleDict(heads)
+        self.head_layer, self.max_parts, self.timestep = head_layer, max_parts, timestep
+        self.fourier = Fourier(fourier_freqs)
+        width = backbone.width
+        self.phi = nn.Linear(encoder.latent_dim + 2 * self.fourier.out_dim(3), width)
+        self.part_embed = nn.Embedding(max_parts, width)
+        self.known_embed = nn.Embedding(2, width)
+
+    # -- conditioning -------------------------------------------------------------------------
+    def condition(self, batch: QueryBatch) -> Tensor:
+        if int(batch.num_parts.max()) > self.max_parts:
+            raise ValueError(f"an object has {int(batch.num_parts.max())} fragments; this model supports at most {self.max_parts}")
+        z = self.encoder(batch)
+        c = self.phi(torch.cat([z, self.fourier(batch.coord_in), self.fourier(batch.normal_in)], -1))
+        return c + self.part_embed(batch.part_local[batch.part]) + self.known_embed(batch.known[batch.part].long())
+
+    def _layers(self) -> tuple[int, ...]:
+        return (self.head_layer,) if len(self.heads) else ()
+
+    # -- training -----------------------------------------------------------------------------
+    def sample_t(self, num: int, generator: torch.Generator, device: torch.device) -> Tensor:
+        r = torch.rand(num, generator=generator, device=device)
+        if self.timestep == "u_shaped":  # RPF: more weight near both ends
+            u = torch.asinh((2 * r - 1) * torch.sinh(torch.tensor(4.0))) / 4
+            r = ((u + 1) / 2).clamp(0.01, 1.0)
+        return r
+
+    def loss(self, batch: QueryBatch, noise: Tensor, t: Tensor) -> dict[str, Tensor]:
+        """Loss terms for one batch; ``noise`` (N, 3) and ``t`` (B,) come from the caller's RNG.
+
+        Every term is a mean over objects of per-object means, so splitting a batch across
+        processes (DDP) averages to the same value.
+        """
+        x0 = batch.coord_gt
+        hard = batch.query_mask(batch.hard)[:, None]
+        tq = t[batch.query_obj()][:, None]
+        x_t = torch.where(hard, x0, (1 - tq) * x0 + tq * noise)
+        target = torch.where(hard, torch.zeros_like(x0), noise - x0)
+        out = self.backbone(x_t, t, self.condition(batch), batch, self._layers())
+        per_query = ((out.velocity - target) ** 2).mean(-1)
+        terms = {"flow": batch.object_mean(per_query)}
+        total = terms["flow"]
+        for name, head in self.heads.items():
+            logits = head(out.hidden[self.head_layer], batch)
+            terms[name] = head.loss(logits, batch)
+            total = total + head.weight * terms[name]
+        terms["loss"] = total
+        return terms
+
+    def forward(self, batch: QueryBatch, noise: Tensor, t: Tensor) -> dict[str, Tensor]:
+        """Training forward (what DistributedDataParallel wraps): the loss terms."""
+        return self.loss(batch, noise, t)
+
+    # -- inference ----------------------------------------------------------------------------
+    @torch.no_grad()
+    def predict(
+        self, batch: QueryBatch, sampler: Sampler, noise: Tensor, guide: Guide | None = None
+    ) -> Prediction:
+        cond = self.condition(batch)
+
+        def field(x: Tensor, t: Tensor) -> Tensor:
+            return self.backbone(x, t, cond, batch).velocity
+
+        coords = sampler.sample(field, noise, batch, guide)
+        final = self.backbone(coords, torch.zeros(batch.num_objects, device=coords.device), cond, batch, self._layers())
+        structure = {
+            head.target: head.probabilities(head(final.hidden[self.head_layer], batch)) for head in self.heads.values()
+        }
+        rot, trans = kabsch_segments(batch.coord_in, coords, batch.offset_part)
+        return Prediction(coords, rot, trans, structure, noise)
