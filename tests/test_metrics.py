@@ -16,9 +16,9 @@ from sare.geometry.chamfer import chamfer, chamfer_torch
 from sare.geometry.rotations import axis_angle_matrix, euler_xyz_deg, geodesic_deg, random_rotation
 
 
-def pose(R=np.eye(3), t=(0.0, 0.0, 0.0)) -> np.ndarray:
+def pose(R=None, t=(0.0, 0.0, 0.0)) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = R
+    T[:3, :3] = np.eye(3) if R is None else R
     T[:3, 3] = t
     return T
 
@@ -163,11 +163,24 @@ def row(K, pa, subset=None):
 
 
 def test_aggregate_buckets_and_subsets(tmp_path):
-    rows = [row(3, 1.0, "everyday"), row(10, 0.5, "everyday"), row(30, 0.2, "artifact"), row(60, 0.0, "artifact")]
+    rows = [
+        row(3, 1.0, "everyday"),
+        row(10, 0.5, "everyday"),
+        row(30, 0.2, "artifact"),
+        row(60, 0.0, "artifact"),
+    ]
     agg = aggregate(rows)
     g = agg["groups"]
     assert agg["protocol"] == "garf"
-    assert list(g) == ["artifact K 21-50", "artifact all", "everyday K 2-20", "everyday all", "K 2-20", "K 21-50", "all"]
+    assert list(g) == [
+        "artifact K 21-50",
+        "artifact all",
+        "everyday K 2-20",
+        "everyday all",
+        "K 2-20",
+        "K 21-50",
+        "all",
+    ]
     assert g["K 2-20"]["n"] == 2 and g["K 2-20"]["PA"] == pytest.approx(0.75)
     assert g["K 21-50"]["PA"] == pytest.approx(0.2)  # K=60 is outside both buckets
     assert g["all"]["n"] == 4 and g["all"]["PA"] == pytest.approx(0.425)

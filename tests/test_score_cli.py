@@ -70,8 +70,16 @@ def test_anchor_alignment_removes_global_motion_and_keeps_real_errors(tmp_path, 
     shift = rigid(np.eye(3), [0.0, 0.2, 0.0])
     pred["piece_2.obj"] = G @ shift @ gt["piece_2.obj"]
     write_poses(tmp_path / "moved.json", pred)
-    rc, rows, _ = score(capsys, "--fragments", tmp_path / "obj", "--pred", tmp_path / "moved.json", "--json",
-                        "--protocol", "rpf")
+    rc, rows, _ = score(
+        capsys,
+        "--fragments",
+        tmp_path / "obj",
+        "--pred",
+        tmp_path / "moved.json",
+        "--json",
+        "--protocol",
+        "rpf",
+    )
     r = rows[0]
     assert r["protocol"] == "rpf" and r["part_correct"] == [True, True, False]
     assert r["PA"] == pytest.approx(2 / 3) and r["RE"] == pytest.approx(0, abs=1e-5)

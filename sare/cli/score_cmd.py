@@ -117,7 +117,9 @@ def _instances(fragments: Path, pred: Path, gt: Path | None) -> list[tuple[Path,
             f"--fragments {fragments}: no {GT_FILE} in it or in its sub-folders (write one with `sare data scramble`)"
         )
     if not pred.is_dir():
-        raise SareError(f"--pred {pred} must be a folder with one sub-folder per instance when scoring a folder")
+        raise SareError(
+            f"--pred {pred} must be a folder with one sub-folder per instance when scoring a folder"
+        )
     missing = [d.name for d in subs if not (pred / d.name / PRED_FILE).is_file()]
     if missing:
         raise SareError(f"--pred {pred}: no {PRED_FILE} for instances {', '.join(missing)}")
@@ -139,7 +141,9 @@ def _print_table(rows: list[dict[str, Any]], protocol: str) -> None:
     if len(rows) > 1:
         table.add_section()
         for label, g in aggregate(rows)["groups"].items():
-            table.add_row(f"mean {label}", f"n={g['n']}", "", *(f"{g[m] * DISPLAY[m][1]:.2f}" for m in metrics))
+            table.add_row(
+                f"mean {label}", f"n={g['n']}", "", *(f"{g[m] * DISPLAY[m][1]:.2f}" for m in metrics)
+            )
     Console().print(table)
 
 
@@ -165,7 +169,9 @@ def add_parser(subparsers: Any) -> None:
         description="Score predicted fragment poses (GARF or RPF protocol) after aligning them to the GT "
         "through the anchor fragment (largest surface area).",
     )
-    p.add_argument("--fragments", required=True, help="instance folder (pieces + gt_poses.json) or a folder of them")
+    p.add_argument(
+        "--fragments", required=True, help="instance folder (pieces + gt_poses.json) or a folder of them"
+    )
     p.add_argument("--pred", required=True, help="predicted poses.json, or a folder of <instance>/poses.json")
     p.add_argument("--gt", default=None, help=f"GT poses (default: <fragments>/{GT_FILE}, per instance)")
     p.add_argument("--protocol", choices=PROTOCOLS, default="garf", help="metric protocol (default: garf)")

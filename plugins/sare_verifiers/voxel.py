@@ -1,0 +1,183 @@
+"""SARe-Refine's geometric verification of predicted contact edges on voxel sets.
+
+For every object, candidate edges come from the predicted contact matrix (symmetrised as
+``(A + A^T) / 2``): a pair is a candidate when its score reaches ``threshold`` *or* it is among the
+``top_k`` partners of either fragment. Each fragment is placed by the rigid pose fitted (Kabsch)
+from its input-frame queries to the first-pass assembled queries ``coords``; normals follow the
+pose. Then, for a candidate (i, j):
+
+1. **Interpenetration** ``r_ij = |S_i ∩ S_j| / min(|S_i|, |S_j|)``; the pair is discarded when
+   ``r_ij > tau_overlap``. ``S_i`` is a *volume*, not the raw surface: the voxels whose centres lie
+   inside the fragment (signed distance to the oriented query samples, see
+   :func:`sare.geometry.voxels.interior`) united with the voxels of its queries that are *not*
+   predicted fracture region. Raw surface voxels of two correctly mating pieces coincide along the
+   whole fracture surface, so they would score a true contact as overlapping. With the fracture
+   band removed, mating pieces only share voxels along the rim where fracture surface meets outer
+   surface (r ≈ 0), while a pair pushed into each other shares interior volume (solids) or outer
+   surface (thin shells, whose walls hold no voxel centre), and r grows with the penetration.
+2. **Fracture match**: ``F_i`` are the voxels of fragment i's queries with
+   ``frac_prob > frac_threshold``. With ``c_ij = |F_i ∩ dilate(F_j, tolerance_voxels)|``, the
+   mutual match is ``min(c_ij, c_ji) / min(|F_i|, |F_j|)``; the pair is kept when it is at least
+   ``min_match``. The smaller region is the denominator because a fragment's fracture region is
+   shared among all its neighbours.
+
+Connected components of kept edges with at least ``min_component`` fragments are the stable
+subassemblies. Coordinates are the batch's normalised units, so ``voxel_size`` is in those units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from sare.batch import QueryBatch
+from sare.geometry import voxels
+from sare.geometry.kabsch import apply_segments, kabsch_segments
+from sare.interfaces import EdgeDecision, ObjectVerification, Verifier
+
+
+def candidate_edges(scores: np.ndarray, threshold: float, top_k: int) -> list[tuple[int, int]]:
+    """Pairs i < j of a symmetric (K, K) score matrix, best score first."""
+    k = len(scores)
+    chosen = scores >= threshold
+    if top_k > 0 and k > 1:
+        off = np.where(np.eye(k, dtype=bool), -np.inf, scores)
+        best = np.argsort(-off, axis=1, kind="stable")[:, : min(top_k, k - 1)]
+        rows = np.repeat(np.arange(k), best.shape[1])
+        chosen[rows, best.ravel()] = True
+    chosen = chosen | chosen.T
+    pairs = [(i, j) for i in range(k) for j in range(i + 1, k) if chosen[i, j]]
+    return sorted(pairs, key=lambda e: (-scores[e], e))
+
+
+def components(k: int, edges: list[tuple[int, int]]) -> list[list[int]]:
+    """Connected components (sorted index lists) of an undirected graph on k nodes."""
+    parent = list(range(k))
+
+    def root(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for i, j in edges:
+        parent[root(i)] = root(j)
+    groups: dict[int, list[int]] = {}
+    for x in range(k):
+        groups.setdefault(root(x), []).append(x)
+    return list(groups.values())
+
+
+class _Fragment:
+    """Voxel sets of one placed fragment, computed on first use."""
+
+    def __init__(
+        self, points: np.ndarray, normals: np.ndarray, fracture: np.ndarray, verifier: VoxelVerifier
+    ):
+        self.points, self.normals, self.fracture, self.v = points, normals, fracture, verifier
+        self._solid: np.ndarray | None = None
+        self._frac: np.ndarray | None = None
+
+    @property
+    def solid(self) -> np.ndarray:
+        if self._solid is None:
+            size = self.v.voxel_size
+            shell = voxels.occupied(self.points[~self.fracture], size)
+            self._solid = np.union1d(shell, voxels.interior(self.points, self.normals, size))
+        return self._solid
+
+    @property
+    def frac(self) -> np.ndarray:
+        if self._frac is None:
+            self._frac = voxels.occupied(self.points[self.fracture], self.v.voxel_size)
+        return self._frac
+
+
+class VoxelVerifier(Verifier):
+    """Interpenetration + fracture-region verification of predicted contacts (module docstring)."""
+
+    def __init__(
+        self,
+        threshold: float = 0.5,
+        top_k: int = 2,
+        voxel_size: float = 0.05,
+        tau_overlap: float = 0.3,
+        frac_threshold: float = 0.5,
+        tolerance_voxels: int = 1,
+        min_match: float = 0.2,
+        min_component: int = 2,
+    ):
+        if voxel_size <= 0:
+            raise ValueError(f"voxel_size must be positive, got {voxel_size}")
+        if top_k < 0 or tolerance_voxels < 0 or min_component < 1:
+            raise ValueError("top_k and tolerance_voxels must be >= 0 and min_component >= 1")
+        self.threshold, self.top_k, self.voxel_size = threshold, top_k, voxel_size
+        self.tau_overlap, self.frac_threshold = tau_overlap, frac_threshold
+        self.tolerance_voxels, self.min_match, self.min_component = tolerance_voxels, min_match, min_component
+
+    def check_pair(self, a: _Fragment, b: _Fragment, score: float, i: int, j: int) -> EdgeDecision:
+        smaller = min(len(a.solid), len(b.solid))
+        overlap = voxels.count_common(a.solid, b.solid) / smaller if smaller else 0.0
+        if overlap > self.tau_overlap:
+            return EdgeDecision(
+                i,
+                j,
+                score,
+                False,
+                f"interpenetration {overlap:.2f} > {self.tau_overlap:.2f}",
+                overlap=overlap,
+            )
+        smaller = min(len(a.frac), len(b.frac))
+        match = 0.0
+        if smaller:
+            tol = self.tolerance_voxels
+            c_ab = voxels.count_common(a.frac, voxels.dilate(b.frac, tol))
+            c_ba = voxels.count_common(b.frac, voxels.dilate(a.frac, tol))
+            match = min(c_ab, c_ba) / smaller
+        if match < self.min_match:
+            reason = f"fracture regions do not meet ({match:.2f} < {self.min_match:.2f})"
+            return EdgeDecision(i, j, score, False, reason, overlap=overlap, fracture_match=match)
+        return EdgeDecision(i, j, score, True, "kept", overlap=overlap, fracture_match=match)
+
+    @torch.no_grad()
+    def verify(
+        self, coords: Tensor, frac_prob: Tensor, contact_prob: Tensor, batch: QueryBatch
+    ) -> list[ObjectVerification]:
+        rot, t = kabsch_segments(batch.coord_in, coords, batch.offset_part)
+        placed = apply_segments(rot, t, batch.coord_in, batch.offset_part).double().cpu().numpy()
+        normals = (rot[batch.part] @ batch.normal_in[..., None])[..., 0].double().cpu().numpy()
+        fracture = (frac_prob > self.frac_threshold).cpu().numpy()
+        ends = batch.offset_part.cpu().numpy()
+        starts = ends - batch.part_counts().cpu().numpy()
+        part_obj, part_local = batch.part_obj.cpu().numpy(), batch.part_local.cpu().numpy()
+        results = []
+        for b in range(batch.num_objects):
+            k = int(batch.num_parts[b])
+            glob = np.empty(k, dtype=np.int64)
+            members = np.flatnonzero(part_obj == b)
+            glob[part_local[members]] = members
+            frags = [
+                _Fragment(placed[s:e], normals[s:e], fracture[s:e], self)
+                for s, e in zip(starts[glob], ends[glob], strict=True)
+            ]
+            a = contact_prob[b, :k, :k].double().cpu().numpy()
+            scores = (a + a.T) / 2
+            edges = [
+                self.check_pair(frags[i], frags[j], float(scores[i, j]), i, j)
+                for i, j in candidate_edges(scores, self.threshold, self.top_k)
+            ]
+            kept = [(e.i, e.j) for e in edges if e.kept]
+            stable = sorted(x for c in components(k, kept) if len(c) >= self.min_component for x in c)
+            results.append(ObjectVerification(edges=edges, stable=stable))
+        return results
+
+
+def stable_mask(results: list[ObjectVerification], batch: QueryBatch) -> Tensor:
+    """(P,) bool: fragments that belong to a verified subassembly of their object."""
+    mask = torch.zeros(batch.num_fragments, dtype=torch.bool, device=batch.device)
+    for b, res in enumerate(results):
+        if res.stable:
+            local = torch.as_tensor(res.stable, device=batch.device)
+            mask |= (batch.part_obj == b) & torch.isin(batch.part_local, local)
+    return mask
