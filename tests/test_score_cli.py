@@ -126,6 +126,10 @@ def test_errors_are_one_line_exit_2(tmp_path, capsys):
     (tmp_path / "bad.json").write_text(json.dumps(bad))
     rc, _, err = score(capsys, "--fragments", tmp_path / "obj", "--pred", tmp_path / "bad.json")
     assert rc == 2 and "not rigid" in err and "piece_0.obj" in err
+    (tmp_path / "obj" / "piece_0.obj").write_text("not a mesh\n")
+    write_poses(tmp_path / "pred.json", gt)
+    rc, _, err = score(capsys, "--fragments", tmp_path / "obj", "--pred", tmp_path / "pred.json")
+    assert rc == 2 and "piece_0.obj" in err and err.count("\n") == 1
     (tmp_path / "obj" / "piece_1.obj").unlink()
     write_poses(tmp_path / "pred.json", gt)
     rc, _, err = score(capsys, "--fragments", tmp_path / "obj", "--pred", tmp_path / "pred.json")

@@ -34,41 +34,27 @@ class Piece:
     area: float | None  # None for point clouds
 
 
-def _read(path: Path):
-    """A piece file as a ``trimesh.Trimesh`` with faces, or (n, 3) vertices for a point cloud."""
-    import trimesh
-
-    try:
-        loaded = trimesh.load(path)
-    except Exception as exc:  # trimesh raises many types for unreadable files
-        raise SareError(f"cannot read piece {path}: {exc}") from None
-    if isinstance(loaded, trimesh.PointCloud):
-        return np.asarray(loaded.vertices, dtype=np.float64)
-    if isinstance(loaded, trimesh.Scene):
-        loaded = loaded.to_mesh()
-    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0 or loaded.area <= 0:
-        raise SareError(f"piece {path} has no surface to sample (empty mesh)")
-    return loaded
-
-
 def load_pieces(folder: Path, names: list[str], total_points: int, seed: int) -> list[Piece]:
     """Surface samples per piece, ``total_points`` split by area (at least 100 per piece, piece i
     sampled with seed ``seed + i``); point-cloud pieces keep their vertices."""
     import trimesh
 
+    from sare.data.mesh_io import load_fragment
+
     missing = [n for n in names if not (folder / n).is_file()]
     if missing:
         raise SareError(f"{folder}: piece files listed in {GT_FILE} not found: {', '.join(missing)}")
-    loaded = [_read(folder / n) for n in names]
-    total_area = sum(m.area for m in loaded if isinstance(m, trimesh.Trimesh))
+    frags = [load_fragment(folder / n, name=n) for n in names]
+    meshes = [trimesh.Trimesh(f.vertices, f.faces, process=False) if f.is_mesh else None for f in frags]
+    total_area = sum(m.area for m in meshes if m is not None)
     pieces = []
-    for i, (name, m) in enumerate(zip(names, loaded, strict=True)):
-        if not isinstance(m, trimesh.Trimesh):
-            pieces.append(Piece(name, m, None))
+    for i, (frag, mesh) in enumerate(zip(frags, meshes, strict=True)):
+        if mesh is None:
+            pieces.append(Piece(frag.name, frag.vertices, None))
             continue
-        count = max(MIN_POINTS_PER_PIECE, round(total_points * m.area / total_area))
-        points, _ = trimesh.sample.sample_surface(m, count, seed=seed + i)
-        pieces.append(Piece(name, np.asarray(points, dtype=np.float64), float(m.area)))
+        count = max(MIN_POINTS_PER_PIECE, round(total_points * mesh.area / total_area))
+        points, _ = trimesh.sample.sample_surface(mesh, count, seed=seed + i)
+        pieces.append(Piece(frag.name, np.asarray(points, dtype=np.float64), float(mesh.area)))
     return pieces
 
 
