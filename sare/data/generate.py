@@ -1,0 +1,192 @@
+"""Generate a fractured-object dataset in the Breaking Bad folder layout.
+
+    out/<subset>/<Category>/<object>/fractured_<k>/piece_<i>.obj
+    out/data_split/<subset>.train.txt, <subset>.val.txt   (object paths relative to out)
+    out/meta.json                                          (generator settings)
+
+Object ``i`` is family ``FAMILIES[i % len(FAMILIES)]`` drawn from ``rng([seed, i])``; its
+fracture ``k`` draws K in ``pieces`` and a fracture seed from ``[seed, i, k]``, so any object
+is reproducible on its own. Each fracture folder is written to a temporary folder and renamed,
+so an interrupted run never leaves a complete-looking partial folder; a rerun skips the
+fractures that exist and writes the rest. The split is at object level.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sare.data.mesh_io import save_mesh
+from sare.data.shapes import FAMILIES, category, make_shape
+from sare.errors import SareError
+
+#: redraws of K for one fracture when the fracturer cannot meet its constraints
+K_REDRAWS = 5
+_IGNORED_FOR_RESUME = ("objects", "fractures")
+
+
+@dataclass
+class GenerateSummary:
+    objects: int
+    fractures_written: int
+    fractures_skipped: int
+    train: int
+    val: int
+
+
+def object_path(subset: str, index: int) -> str:
+    """Path of object ``index`` relative to the dataset root, e.g. ``everyday/Vase/vase_003``."""
+    family = FAMILIES[index % len(FAMILIES)]
+    return f"{subset}/{category(family)}/{family}_{index:03d}"
+
+
+def _fracture_seed(seed: int, index: int, k: int, redraw: int) -> tuple[int, int]:
+    rng = np.random.default_rng([seed, index, k, redraw])
+    return int(rng.integers(0, 2**31 - 1)), int(rng.integers(0, 2**31 - 1))
+
+
+def _split(names: list[str], seed: int, val_fraction: float) -> tuple[list[str], list[str]]:
+    """Object-level split: the round(val_fraction * n) objects with the lowest stable score are val."""
+    if not names:
+        return [], []
+    score = [np.random.default_rng([seed, i, 7919]).random() for i in range(len(names))]
+    n_val = int(round(val_fraction * len(names)))
+    if val_fraction > 0 and len(names) >= 2:
+        n_val = min(max(n_val, 1), len(names) - 1)
+    val = {names[i] for i in np.argsort(score, kind="stable")[:n_val]}
+    return sorted(n for n in names if n not in val), sorted(val)
+
+
+def _write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _check_meta(out: Path, meta: dict[str, Any]) -> None:
+    path = out / "meta.json"
+    if not path.exists():
+        return
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SareError(f"{path} is unreadable ({exc}); delete it or use a new --out") from None
+    diff = [k for k in meta if k not in _IGNORED_FOR_RESUME and old.get(k) != meta[k]]
+    if diff:
+        raise SareError(
+            f"{out} was generated with other settings ({', '.join(f'{k}={old.get(k)!r}' for k in diff)}); "
+            "rerun with the same settings to resume, or use a new --out"
+        )
+
+
+def _write_fracture(folder: Path, pieces: list[Any]) -> None:
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    for stale in folder.parent.glob(f".{folder.name}.tmp*"):  # left by an interrupted run
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = folder.with_name(f".{folder.name}.tmp{os.getpid()}")
+    tmp.mkdir()
+    for i, piece in enumerate(pieces):
+        save_mesh(piece, tmp / f"piece_{i}.obj")
+    os.replace(tmp, folder)
+
+
+def generate_dataset(
+    out: Path,
+    objects: int,
+    pieces: tuple[int, int],
+    fractures: int,
+    seed: int,
+    subset: str = "everyday",
+    fracturer: Mapping[str, Any] | None = None,
+    val_fraction: float = 0.2,
+    progress: bool = True,
+) -> GenerateSummary:
+    """Write (or complete) a Breaking-Bad-layout dataset under ``out``; see the module docstring."""
+    lo, hi = int(pieces[0]), int(pieces[1])
+    if objects < 1 or fractures < 1:
+        raise SareError(f"need objects >= 1 and fractures >= 1, got {objects} and {fractures}")
+    if not 2 <= lo <= hi:
+        raise SareError(f"pieces range must satisfy 2 <= A <= B, got {lo}-{hi}")
+    if not 0 <= val_fraction < 1:
+        raise SareError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    if not subset or "/" in subset:
+        raise SareError(f"subset must be a plain folder name, got {subset!r}")
+    from sare.plugins import registry
+
+    node = dict(fracturer or {"name": "voronoi"})
+    breaker = registry().build("fracturer", node, key="data.fracturer")
+    out = Path(out)
+    meta = {
+        "generator": "sare.data.generate",
+        "objects": objects,
+        "pieces": [lo, hi],
+        "fractures": fractures,
+        "seed": seed,
+        "subset": subset,
+        "fracturer": node,
+        "val_fraction": val_fraction,
+        "families": list(FAMILIES),
+    }
+    _check_meta(out, meta)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
+
+    written = skipped = 0
+    names = [object_path(subset, i) for i in range(objects)]
+    todo = [(i, k) for i in range(objects) for k in range(fractures)]
+    with _progress(progress) as bar:
+        task = bar.add_task("fracturing", total=len(todo)) if bar else None
+        mesh_cache: dict[int, Any] = {}
+        for i, k in todo:
+            folder = out / names[i] / f"fractured_{k}"
+            if folder.is_dir():
+                skipped += 1
+            else:
+                if i not in mesh_cache:
+                    mesh_cache.clear()
+                    mesh_cache[i] = make_shape(FAMILIES[i % len(FAMILIES)], np.random.default_rng([seed, i]))
+                _write_fracture(folder, _fracture(breaker, mesh_cache[i], names[i], seed, i, k, lo, hi))
+                written += 1
+            if bar:
+                bar.update(task, advance=1, description=f"fracturing {names[i]}")
+    split_dir = out / "data_split"
+    split_dir.mkdir(exist_ok=True)
+    train, val = _split(names, seed, val_fraction)
+    _write_text(split_dir / f"{subset}.train.txt", "".join(f"{n}\n" for n in train))
+    _write_text(split_dir / f"{subset}.val.txt", "".join(f"{n}\n" for n in val))
+    return GenerateSummary(objects, written, skipped, len(train), len(val))
+
+
+def _fracture(breaker: Any, mesh: Any, name: str, seed: int, i: int, k: int, lo: int, hi: int) -> list[Any]:
+    last: Exception | None = None
+    for redraw in range(K_REDRAWS):
+        num_seed, frac_seed = _fracture_seed(seed, i, k, redraw)
+        num = lo + num_seed % (hi - lo + 1)
+        try:
+            return breaker.fracture(mesh, num, seed=frac_seed)
+        except SareError as exc:  # the fracturer could not meet its constraints for this K
+            last = exc
+    raise SareError(f"cannot fracture {name} (fracture {k}) after {K_REDRAWS} draws of K: {last}")
+
+
+class _NoBar:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _progress(enabled: bool) -> Any:
+    if not enabled:
+        return _NoBar()
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
