@@ -1,0 +1,57 @@
+"""A plain folder of fragment files (PLY/OBJ/STL meshes or point clouds) as one instance."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from sare.data.formats import DatasetLayoutError, natural_key
+from sare.data.fragments import FragmentSet
+from sare.data.mesh_io import SUFFIXES, load_fragment
+from sare.interfaces import Reader
+
+GT_FILE = "gt_poses.json"
+
+
+def read_gt_poses(path: Path, names: list[str]) -> np.ndarray:
+    """Poses (K, 4, 4) from a ``gt_poses.json`` (``{"fragments": [{"name", "transform"}]}``)."""
+    try:
+        entries = {e["name"]: np.asarray(e["transform"], dtype=np.float64) for e in json.loads(path.read_text())["fragments"]}
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise DatasetLayoutError(f"{path} is not a gt_poses.json ({type(exc).__name__}: {exc})") from None
+    missing = [n for n in names if n not in entries]
+    if missing or any(entries[n].shape != (4, 4) for n in names):
+        raise DatasetLayoutError(f"{path} lacks a 4x4 transform for {missing or 'some fragment'}")
+    return np.stack([entries[n] for n in names])
+
+
+class FolderReader(Reader):
+    """Fragments are the folder's ``*.obj|ply|stl`` files (natural order), named by file stem.
+
+    Poses come from ``gt_poses.json`` in the folder when present (as ``sare data scramble``
+    writes), else they are unknown (None).
+    """
+
+    def __init__(self, path: str):
+        self.path = Path(path)
+        if not self.path.is_dir():
+            raise DatasetLayoutError(f"fragment folder not found: {self.path}")
+        self.files = sorted(
+            (p for p in self.path.iterdir() if p.is_file() and p.suffix.lower() in SUFFIXES),
+            key=lambda p: natural_key(p.name),
+        )
+        if len(self.files) < 1:
+            raise DatasetLayoutError(f"{self.path} holds no fragment files ({', '.join(SUFFIXES)})")
+
+    def items(self) -> list[str]:
+        return [self.path.name]
+
+    def read(self, item: str) -> FragmentSet:
+        if item != self.path.name:
+            raise DatasetLayoutError(f"folder reader of {self.path} has one item '{self.path.name}', not '{item}'")
+        fragments = [load_fragment(p) for p in self.files]
+        gt = self.path / GT_FILE
+        poses = read_gt_poses(gt, [p.name for p in self.files]) if gt.is_file() else None
+        return FragmentSet(name=item, fragments=fragments, poses=poses, meta={"source": str(self.path)})
