@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -10,21 +9,10 @@ import numpy as np
 from sare.data.formats import DatasetLayoutError, natural_key
 from sare.data.fragments import FragmentSet
 from sare.data.mesh_io import SUFFIXES, load_fragment
+from sare.eval.poses import check_names, read_poses
 from sare.interfaces import Reader
 
 GT_FILE = "gt_poses.json"
-
-
-def read_gt_poses(path: Path, names: list[str]) -> np.ndarray:
-    """Poses (K, 4, 4) from a ``gt_poses.json`` (``{"fragments": [{"name", "transform"}]}``)."""
-    try:
-        entries = {e["name"]: np.asarray(e["transform"], dtype=np.float64) for e in json.loads(path.read_text())["fragments"]}
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise DatasetLayoutError(f"{path} is not a gt_poses.json ({type(exc).__name__}: {exc})") from None
-    missing = [n for n in names if n not in entries]
-    if missing or any(entries[n].shape != (4, 4) for n in names):
-        raise DatasetLayoutError(f"{path} lacks a 4x4 transform for {missing or 'some fragment'}")
-    return np.stack([entries[n] for n in names])
 
 
 class FolderReader(Reader):
@@ -53,5 +41,9 @@ class FolderReader(Reader):
             raise DatasetLayoutError(f"folder reader of {self.path} has one item '{self.path.name}', not '{item}'")
         fragments = [load_fragment(p) for p in self.files]
         gt = self.path / GT_FILE
-        poses = read_gt_poses(gt, [p.name for p in self.files]) if gt.is_file() else None
+        poses = None
+        if gt.is_file():
+            found = read_poses(gt)
+            check_names(found, [p.name for p in self.files], str(gt))
+            poses = np.stack([found[p.name] for p in self.files])
         return FragmentSet(name=item, fragments=fragments, poses=poses, meta={"source": str(self.path)})

@@ -107,8 +107,12 @@ def generate_dataset(
     fracturer: Mapping[str, Any] | None = None,
     val_fraction: float = 0.2,
     progress: bool = True,
+    plugins_dir: str | None = None,
 ) -> GenerateSummary:
-    """Write (or complete) a Breaking-Bad-layout dataset under ``out``; see the module docstring."""
+    """Write (or complete) a Breaking-Bad-layout dataset under ``out``; see the module docstring.
+
+    ``fracturer`` is a recipe node (default ``{"name": "voronoi"}``) built through the registry.
+    """
     lo, hi = int(pieces[0]), int(pieces[1])
     if objects < 1 or fractures < 1:
         raise SareError(f"need objects >= 1 and fractures >= 1, got {objects} and {fractures}")
@@ -121,7 +125,7 @@ def generate_dataset(
     from sare.plugins import registry
 
     node = dict(fracturer or {"name": "voronoi"})
-    breaker = registry().build("fracturer", node, key="data.fracturer")
+    breaker = registry(plugins_dir).build("fracturer", node, key="data.fracturer")
     out = Path(out)
     meta = {
         "generator": "sare.data.generate",

@@ -1,0 +1,102 @@
+"""``sare data``: generate fractured datasets, scramble a fracture, convert folders to HDF5.
+
+    sare data generate --out DIR --objects N --pieces A-B --fractures F --seed S [--format bb|hdf5]
+    sare data scramble FRACTURE_DIR --out DIR --seed S
+    sare data convert BB_ROOT --out FILE.hdf5 [--layout rpf|garf] [--subset everyday]
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from pathlib import Path
+from typing import Any
+
+from sare.errors import SareError
+
+
+def _pieces(text: str) -> tuple[int, int]:
+    match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+))?\s*", text)
+    if not match:
+        raise argparse.ArgumentTypeError(f"expected A-B (e.g. 2-20) or a single count, got '{text}'")
+    lo = int(match.group(1))
+    return lo, int(match.group(2) or lo)
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from sare.data.formats import write_rpf_hdf5
+    from sare.data.generate import generate_dataset
+
+    fracturer = {"name": args.fracturer, **({"roughness": args.roughness} if args.roughness is not None else {})}
+    summary = generate_dataset(
+        Path(args.out),
+        objects=args.objects,
+        pieces=args.pieces,
+        fractures=args.fractures,
+        seed=args.seed,
+        subset=args.subset,
+        fracturer=fracturer,
+        val_fraction=args.val_fraction,
+        progress=not args.quiet,
+        plugins_dir=getattr(args, "plugins_dir", None),
+    )
+    print(
+        f"{args.out}: {summary.objects} objects ({summary.train} train / {summary.val} val), "
+        f"{summary.fractures_written} fractures written, {summary.fractures_skipped} already present"
+    )
+    if args.format == "hdf5":
+        out_file = Path(args.out) / f"{args.subset}.hdf5"
+        count = write_rpf_hdf5(args.out, out_file, subset=args.subset)
+        print(f"{out_file}: {count} fractures (RPF layout)")
+    return 0
+
+
+def _scramble(args: argparse.Namespace) -> int:
+    from sare.data.scramble import GT_FILE, scramble_fracture
+
+    poses = scramble_fracture(args.fracture_dir, args.out, seed=args.seed)
+    print(f"{args.out}: {len(poses)} scrambled pieces + {GT_FILE}")
+    return 0
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from sare.data.formats import write_garf_hdf5, write_rpf_hdf5
+
+    if not Path(args.bb_root).is_dir():
+        raise SareError(f"Breaking Bad root not found: {args.bb_root}")
+    writer = write_rpf_hdf5 if args.layout == "rpf" else write_garf_hdf5
+    count = writer(args.bb_root, args.out, subset=args.subset)
+    print(f"{args.out}: {count} fractures ({args.layout} layout)")
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser("data", help="generate, scramble and convert fracture datasets")
+    sub = p.add_subparsers(dest="data_command", metavar="ACTION", required=True)
+
+    g = sub.add_parser("generate", help="procedural objects fractured into Breaking Bad folders")
+    g.add_argument("--out", required=True, help="dataset root to write (resumes if it exists)")
+    g.add_argument("--objects", type=int, required=True, help="number of objects")
+    g.add_argument("--pieces", type=_pieces, default=(2, 20), help="pieces per fracture, A-B (default 2-20)")
+    g.add_argument("--fractures", type=int, default=1, help="fractures per object (default 1)")
+    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    g.add_argument("--subset", default="everyday", help="subset folder name (default everyday)")
+    g.add_argument("--format", choices=("bb", "hdf5"), default="bb", help="hdf5 also writes DIR/<subset>.hdf5 (RPF layout)")
+    g.add_argument("--fracturer", default="voronoi", help="registered fracturer (default voronoi; see `sare plugins`)")
+    g.add_argument("--roughness", type=float, default=None, help="fracture surface roughness (voronoi; 0 = planar)")
+    g.add_argument("--val-fraction", type=float, default=0.2, help="fraction of objects in val (default 0.2)")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=_generate)
+
+    s = sub.add_parser("scramble", help="write a fracture's pieces under random poses + gt_poses.json")
+    s.add_argument("fracture_dir", help="a fracture folder, e.g. DIR/everyday/Vase/vase_000/fractured_0")
+    s.add_argument("--out", required=True, help="output folder")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.set_defaults(func=_scramble)
+
+    c = sub.add_parser("convert", help="convert a Breaking Bad folder into an HDF5 file")
+    c.add_argument("bb_root", help="Breaking Bad root (with data_split/)")
+    c.add_argument("--out", required=True, help="output .hdf5 file")
+    c.add_argument("--layout", choices=("rpf", "garf"), default="rpf", help="HDF5 layout (default rpf)")
+    c.add_argument("--subset", default="everyday", help="subset (default everyday)")
+    c.set_defaults(func=_convert)
