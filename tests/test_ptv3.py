@@ -5,7 +5,7 @@ from sare_ptv3.attention import SerializedAttention, patch_map
 from sare_ptv3.encoder import PTv3Encoder
 from sare_ptv3.model import SerializedPooling, SerializedUnpooling, serialize
 from sare_ptv3.serialization import ORDERS, decode, encode
-from sare_ptv3.sparse_conv import SubMConv3d, neighbour_map, submanifold_conv
+from sare_ptv3.sparse_conv import SubMConv3d, kernel_map, neighbour_map, submanifold_conv
 
 from sare.batch import QueryBatch
 from sare.errors import ConfigError
@@ -102,19 +102,23 @@ def test_neighbour_map_is_cached_per_indice_key():
     conv_a = SubMConv3d(2, 2, 3, indice_key="stage0")
     conv_b = SubMConv3d(2, 2, 3, indice_key="stage0")
     conv_a(torch.randn(len(grid), 2), grid, b, cache)
-    nbr = cache["stage0/k3"]
+    kmap = cache["stage0/k3"]
     conv_b(torch.randn(len(grid), 2), grid * 0, b, cache)  # would give another map if rebuilt
-    assert cache["stage0/k3"] is nbr and len(cache) == 1
+    assert cache["stage0/k3"] is kmap and len(cache) == 1
+    nbr = neighbour_map(grid, b, 3)
     assert (nbr[:, 13] == torch.arange(len(grid))).all()  # centre offset is the point itself
+    assert kmap.centre == 13 and sum(len(rows) for _, rows, _ in kmap.pairs) == int((nbr >= 0).sum()) - len(
+        grid
+    )
 
 
 def test_submanifold_conv_is_zero_between_isolated_voxels():
     grid = torch.tensor([[0, 0, 0], [5, 5, 5]])
-    nbr = neighbour_map(grid, torch.zeros(2, dtype=torch.long), 3)
-    assert ((nbr >= 0).sum(1) == 1).all()
-    weight = torch.zeros(1, 3, 3, 3, 1)
+    kmap = kernel_map(grid, torch.zeros(2, dtype=torch.long), 3)
+    assert kmap.pairs == []
+    weight = torch.ones(1, 3, 3, 3, 1)
     weight[0, 1, 1, 1, 0] = 2.0
-    out = submanifold_conv(torch.tensor([[1.0], [3.0]]), nbr, weight)
+    out = submanifold_conv(torch.tensor([[1.0], [3.0]]), kmap, weight)
     assert out.flatten().tolist() == [2.0, 6.0]
 
 

@@ -2,10 +2,12 @@
 
 Active sites are integer voxels ``(batch, x, y, z)``. Each is hashed into one int64 key; the
 neighbour at every kernel offset is found with ``searchsorted`` on the sorted keys, giving an
-``(N, k^3)`` neighbour map (``-1`` where the neighbour is not active). The convolution gathers
-the neighbours' features, zero for missing ones, and does one matmul with the kernel:
-``out[p] = sum_o W[o] x[p + o - centre]``, i.e. cross-correlation like ``F.conv3d``. Autograd
-gives the backward (an ``index_add`` of the gathered gradient).
+``(N, k^3)`` neighbour map (``-1`` where the neighbour is not active) and from it, per offset,
+the (input, output) row pairs that are active. The convolution is
+``out[p] = sum_o W[o] x[p + o - centre]`` (cross-correlation, like ``F.conv3d``): one matmul for
+the centre offset, then gather-matmul-``index_add_`` per other offset. Autograd gives the
+backward. (Gathering all k^3 neighbours into one big matmul was 1.5-2x slower forward+backward on
+surface-like voxel sets, where only 30-50 % of the neighbours are active.)
 
 The weight is stored as spconv 2.x does, ``(C_out, k, k, k, C_in)``; it equals the ``F.conv3d``
 kernel ``weight.permute(0, 4, 1, 2, 3)`` on a dense grid indexed ``[b, c, x, y, z]``.
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
@@ -44,13 +47,34 @@ def neighbour_map(grid_coord: Tensor, batch: Tensor, kernel_size: int) -> Tensor
     return torch.where(found, perm[pos], torch.full_like(pos, -1))
 
 
-def submanifold_conv(feat: Tensor, nbr: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
-    """Apply a ``(C_out, k, k, k, C_in)`` kernel over a neighbour map from :func:`neighbour_map`."""
+@dataclass
+class KernelMap:
+    """Active (input row, output row) pairs per kernel offset; the centre pairs every row with itself."""
+
+    centre: int
+    pairs: list[tuple[int, Tensor, Tensor]]  # (offset index, input rows, output rows)
+
+
+def kernel_map(grid_coord: Tensor, batch: Tensor, kernel_size: int) -> KernelMap:
+    nbr = neighbour_map(grid_coord, batch, kernel_size)
+    centre = nbr.shape[1] // 2
+    pairs = []
+    for o in range(nbr.shape[1]):
+        if o == centre:
+            continue
+        out_rows = (nbr[:, o] >= 0).nonzero().flatten()
+        if out_rows.numel():
+            pairs.append((o, nbr[out_rows, o], out_rows))
+    return KernelMap(centre, pairs)
+
+
+def submanifold_conv(feat: Tensor, kmap: KernelMap, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    """Apply a ``(C_out, k, k, k, C_in)`` kernel over a :class:`KernelMap`."""
     c_out, c_in = weight.shape[0], weight.shape[-1]
-    padded = torch.cat([feat, feat.new_zeros(1, c_in)])
-    gathered = padded[nbr.where(nbr >= 0, feat.shape[0])]  # (N, k^3, C_in)
-    kernel = weight.permute(1, 2, 3, 4, 0).reshape(-1, c_out)  # (k^3 * C_in, C_out)
-    out = gathered.reshape(feat.shape[0], -1) @ kernel
+    kernel = weight.permute(1, 2, 3, 4, 0).reshape(-1, c_in, c_out)  # (k^3, C_in, C_out)
+    out = feat @ kernel[kmap.centre]
+    for o, rows_in, rows_out in kmap.pairs:
+        out = out.index_add(0, rows_out, feat[rows_in] @ kernel[o])
     return out if bias is None else out + bias
 
 
@@ -93,7 +117,7 @@ class SubMConv3d(nn.Module):
             return self._forward_spconv(feat, grid_coord, batch, cache)
         key = f"{self.indice_key}/k{self.kernel_size}"
         if key not in cache:
-            cache[key] = neighbour_map(grid_coord, batch, self.kernel_size)
+            cache[key] = kernel_map(grid_coord, batch, self.kernel_size)
         return submanifold_conv(feat, cache[key], self.weight, self.bias)
 
     def _forward_spconv(self, feat: Tensor, grid_coord: Tensor, batch: Tensor, cache: dict) -> Tensor:
