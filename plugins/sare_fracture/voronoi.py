@@ -79,16 +79,16 @@ class VoronoiFracturer(Fracturer):
 
     ``roughness``: warp amplitude of the coarsest octave (object units, bounding box ~1);
     ``frequency``: its wavenumber in radians per unit length; ``octaves``: finer octaves add
-    detail (amplitude x0.4, frequency x2 each); ``facet_edge``: edge length of the refined cut
+    detail (amplitude x0.35, frequency x2 each); the defaults keep the warp's Lipschitz bound at 0.87; ``facet_edge``: edge length of the refined cut
     surfaces; ``min_volume_ratio``: every piece >= ratio * V / K; ``max_tries``: redraws before
     giving up; ``max_pieces``: largest K accepted.
     """
 
     def __init__(
         self,
-        roughness: float = 0.08,
-        frequency: float = 3.0,
-        octaves: int = 3,
+        roughness: float = 0.06,
+        frequency: float = 6.0,
+        octaves: int = 2,
         facet_edge: float = 0.04,
         min_volume_ratio: float = 1 / 50,
         max_tries: int = 20,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-PERSISTENCE = 0.4
+PERSISTENCE = 0.35
 LACUNARITY = 2.0
 WAVES_PER_OCTAVE = 2
 
