@@ -113,7 +113,8 @@ class GARFHDF5Reader(Reader):
         check_range(min_parts, max_parts)
         self.path = Path(path)
         with _open(self.path) as h5:
-            groups = sorted(_group(h5, self.path, "data_split").keys()) if category == "all" else [category]
+            available = sorted(_group(h5, self.path, "data_split").keys())
+            groups = available if category == "all" else [category]
             keys = [k for g in groups for k in _split_keys(h5, self.path, g, split)]
             counts = [(k, len(_group(h5, self.path, f"{k}/pieces").keys())) for k in keys]
         self._items, self.skipped = filter_parts(counts, min_parts, max_parts, f"{self.path} ({category}/{split})")
