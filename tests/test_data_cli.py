@@ -60,7 +60,7 @@ def test_scramble_poses_map_pieces_back(generated, tmp_path):
     gt = json.loads((tmp_path / "gt_poses.json").read_text())["fragments"]
     originals = sorted(src.glob("piece_*.obj"), key=lambda p: int(p.stem.split("_")[1]))
     assert [g["name"] for g in gt] == [f"piece_{i}.obj" for i in range(len(originals))]
-    for entry, orig in zip(gt, originals):
+    for entry, orig in zip(gt, originals, strict=False):
         T = np.asarray(entry["transform"])
         moved = load_fragment(tmp_path / entry["name"]).vertices
         np.testing.assert_allclose(moved.mean(axis=0), 0.0, atol=1e-9)  # re-centred

@@ -87,7 +87,7 @@ def test_planar_fracturer_gives_flat_cuts(mug):
 def test_deterministic_under_a_seed(mug):
     fracturer = build()
     a, b = fracturer.fracture(mug, 3, seed=11), fracturer.fracture(mug, 3, seed=11)
-    for p, q in zip(a, b):
+    for p, q in zip(a, b, strict=False):
         np.testing.assert_array_equal(p.vertices, q.vertices)
         np.testing.assert_array_equal(p.faces, q.faces)
     c = fracturer.fracture(mug, 3, seed=12)

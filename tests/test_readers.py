@@ -50,7 +50,7 @@ def test_fracturer_to_folder_to_reader_is_bit_exact(tmp_path):
     (tmp_path / "data_split").mkdir()
     (tmp_path / "data_split/everyday.train.txt").write_text("everyday/Bowl/b0\n")
     fs = reader("breaking_bad", root=str(tmp_path)).read("everyday/Bowl/b0/fractured_0")
-    for p, f in zip(pieces, fs.fragments):
+    for p, f in zip(pieces, fs.fragments, strict=False):
         np.testing.assert_array_equal(f.vertices, p.vertices)
         np.testing.assert_array_equal(f.faces, p.faces)
 

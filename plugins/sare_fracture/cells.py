@@ -104,7 +104,7 @@ def _triangulate_facet(store: _Points, loop: list[int], normal: np.ndarray, edge
     """Triangles (global ids, counter-clockwise about ``normal``) of a convex facet: the boundary
     (edges split to ``edge``) and shrunken copies of it, zipped ring to ring, fanned to the centre."""
     boundary: list[int] = []
-    for a, b in zip(loop, loop[1:] + loop[:1]):
+    for a, b in zip(loop, loop[1:] + loop[:1], strict=False):
         boundary += store.split(a, b)
     bpts = np.asarray([store.rows[i] for i in boundary])
     centre = bpts.mean(axis=0)
@@ -122,12 +122,12 @@ def _triangulate_facet(store: _Points, loop: list[int], normal: np.ndarray, edge
         ids2.append(store.add(centre + ring @ np.vstack([e1, e2])))
     centre_id = store.add(centre[None])[0]
     tris: list[tuple[int, int, int]] = []
-    for (oid, opt), (iid, ipt) in zip(zip(ids2, pts2), zip(ids2[1:], pts2[1:])):
+    for (oid, opt), (iid, ipt) in zip(zip(ids2, pts2, strict=False), zip(ids2[1:], pts2[1:], strict=False), strict=False):
         tris += _zip(oid, iid, np.arctan2(opt[:, 1], opt[:, 0]), np.arctan2(ipt[:, 1], ipt[:, 0]))
     last = ids2[-1]
-    tris += [(a, b, centre_id) for a, b in zip(last, np.roll(last, -1))]
+    tris += [(a, b, centre_id) for a, b in zip(last, np.roll(last, -1), strict=False)]
     tri = np.asarray(tris, dtype=np.int64)
-    flat = dict(zip(np.concatenate(ids2 + [[centre_id]]).tolist(), np.vstack(pts2 + [np.zeros((1, 2))])))
+    flat = dict(zip(np.concatenate(ids2 + [[centre_id]]).tolist(), np.vstack(pts2 + [np.zeros((1, 2))]), strict=False))
     p = np.asarray([[flat[v] for v in t] for t in tri.tolist()])
     area = 0.5 * ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 1, 1] - p[:, 0, 1]) * (p[:, 2, 0] - p[:, 0, 0]))
     poly = 0.5 * float(np.sum(b2[:, 0] * np.roll(b2[:, 1], -1) - np.roll(b2[:, 0], -1) * b2[:, 1]))
@@ -151,7 +151,7 @@ def build_cells(seeds: np.ndarray, lo: np.ndarray, hi: np.ndarray, edge: float) 
     store = _Points(vor.vertices, edge)
     tris: list[list[np.ndarray]] = [[] for _ in range(k)]
     nbrs: list[list[np.ndarray]] = [[] for _ in range(k)]
-    for (p, q), ridge in zip(vor.ridge_points, vor.ridge_vertices):
+    for (p, q), ridge in zip(vor.ridge_points, vor.ridge_vertices, strict=False):
         if p >= k and q >= k:
             continue
         if p >= k:

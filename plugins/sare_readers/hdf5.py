@@ -5,9 +5,10 @@ The file is opened per call (h5py handles must not cross process forks in data l
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 

@@ -145,7 +145,7 @@ def write_garf_hdf5(
             labels = shared_faces([(v, f) for _, v, f in pieces])
             group = h5.create_group(key)
             group.create_dataset("pieces_names", data=np.array([n.encode() for n, _, _ in pieces], dtype="S"))
-            for k, ((_, vertices, faces), label) in enumerate(zip(pieces, labels)):
+            for k, ((_, vertices, faces), label) in enumerate(zip(pieces, labels, strict=False)):
                 g = group.create_group(f"pieces/{k}")
                 g.create_dataset("vertices", data=vertices, compression="gzip")
                 g.create_dataset("faces", data=faces, compression="gzip")

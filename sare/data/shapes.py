@@ -53,9 +53,9 @@ def _revolve(profile: list[tuple[float, float]]) -> Manifold:
 
 def _shell_profile(zs: np.ndarray, r_out: np.ndarray, thickness: float, bottom: float) -> list[tuple[float, float]]:
     """Closed profile of a hollow vessel open at the top: outer wall up, inner wall down."""
-    inner = [(r - thickness, z) for r, z in zip(r_out[::-1], zs[::-1]) if z >= bottom]
+    inner = [(r - thickness, z) for r, z in zip(r_out[::-1], zs[::-1], strict=False) if z >= bottom]
     r_floor = float(np.interp(bottom, zs, r_out)) - thickness
-    return [(0.0, 0.0), *zip(r_out.tolist(), zs.tolist()), *inner, (r_floor, bottom), (0.0, bottom)]
+    return [(0.0, 0.0), *zip(r_out.tolist(), zs.tolist(), strict=False), *inner, (r_floor, bottom), (0.0, bottom)]
 
 
 def _smooth_curve(rng: np.random.Generator, n: int, lo: float, hi: float, knots: int = 5) -> np.ndarray:
@@ -138,13 +138,13 @@ def _wineglass(rng: np.random.Generator) -> Manifold:
     zs = z_stem + s * (h - z_stem)
     r_out = stem + (radius - stem) * np.sin(np.pi / 2 * s) ** 0.6
     z_floor = z_stem + 0.12 * (h - z_stem)
-    inner = [(r - t, z) for r, z in zip(r_out[::-1], zs[::-1]) if z > z_floor]
+    inner = [(r - t, z) for r, z in zip(r_out[::-1], zs[::-1], strict=False) if z > z_floor]
     profile = [
         (0.0, 0.0),
         (foot, 0.0),
         (foot, 0.04),
         (stem, 0.12),
-        *zip(r_out.tolist(), zs.tolist()),
+        *zip(r_out.tolist(), zs.tolist(), strict=False),
         *inner,
         (0.0, z_floor),
     ]
