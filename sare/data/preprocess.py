@@ -278,8 +278,30 @@ def pose_object(
         input_rot=rots[order],
         input_center=centers[order],
         gt_rel=gt_rel[order] if obj.poses is not None else None,
-        meta={"order": order.tolist(), "tau": obj.tau},
+        meta={"order": order.tolist(), "tau": obj.tau, "anchor_center": anchor_center.tolist(), "global_rotation": r_global.tolist()},
     )
+
+
+def own_frame_poses(sample: Sample, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    """(K, 4, 4) maps from each fragment's own (file) frame to the assembled frame in dataset units,
+    given normalised input->assembled poses ``rot`` (K, 3, 3), ``trans`` (K, 3)."""
+    s, center = sample.scale, np.asarray(sample.meta["anchor_center"])
+    r_global = np.asarray(sample.meta["global_rotation"])
+    out = np.tile(np.eye(4), (len(rot), 1, 1))
+    for i in range(len(rot)):
+        r = r_global.T @ rot[i] @ sample.input_rot[i]
+        out[i, :3, :3] = r
+        out[i, :3, 3] = -r @ sample.input_center[i] + s * (r_global.T @ trans[i]) + center
+    return out
+
+
+def own_frame_points(sample: Sample) -> list[np.ndarray]:
+    """Dense samples of each fragment back in its own (file) frame, dataset units."""
+    ends = np.cumsum(sample.dense_counts)
+    out = []
+    for i, (a, e) in enumerate(zip(ends - sample.dense_counts, ends)):
+        out.append(sample.dense_coord[a:e].astype(np.float64) @ sample.input_rot[i] * sample.scale + sample.input_center[i])
+    return out
 
 
 def collate(samples: list[Sample]) -> QueryBatch:

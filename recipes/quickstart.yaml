@@ -1,0 +1,29 @@
+# CPU quickstart: generate a small fractured dataset (if missing), train a small SARe-Gen,
+# evaluate on held-out objects and print the metrics table. About 15 minutes on 2 cores.
+base: sare_gen.yaml
+run:
+  name: quickstart
+data:
+  root: data/quickstart
+  generate: {objects: 60, pieces: "2-5", fractures: 3, seed: 0, subset: everyday, fracturer: {name: voronoi}}
+  reader: {name: breaking_bad, subset: everyday, min_parts: 2, max_parts: 5}
+  queries: 128
+  dense_per_query: 4
+  allocator: {name: area, min_per_part: 16}
+  max_parts: 5
+  max_eval_objects: 40
+model:
+  encoder: {name: shapevae, width: 64, heads: 4, num_layers: 1, embed_dim: 32, num_freqs: 6, frozen: false, checkpoint: null}
+  backbone: {name: dit, width: 96, num_layers: 4, heads: 4, ff_mult: 2, time_dim: 64, fourier_freqs: 6}
+  head_layer: 2
+  max_parts: 8
+  fourier_freqs: 6
+train:
+  max_steps: 2000
+  batch_size: 8
+  lr: 1.0e-3
+  min_lr: 1.0e-5
+  checkpoint_every: 250
+eval:
+  sampler: {name: euler, steps: 20, rigid_projection: true}
+  batch_size: 8

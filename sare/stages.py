@@ -1,0 +1,184 @@
+"""The stages of a run — data, train, eval — each a function of a resolved recipe and a directory.
+
+Each stage is idempotent: it returns at once when its completion marker exists, so a rerun of
+an interrupted run (or sweep) redoes only what is unfinished.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from sare import __version__
+from sare.data.dataset import FragmentDataset, PrepConfig
+from sare.errors import SareError
+from sare.model.build import build_model, head_nodes
+from sare.plugins import Plugins, default_plugins
+from sare.registry import Registry
+from sare.train.checkpoint import atomic_write_text, read_weights
+from sare.train.trainer import Trainer, TrainSettings, seed_everything
+
+TRAIN_KEYS = ("data", "model", "train")
+
+
+def pick_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise SareError(f"run.device={name} but CUDA is not available; use run.device=cpu or auto")
+    return torch.device(name)
+
+
+def container(node: Any) -> Any:
+    return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
+
+
+def train_key(recipe: DictConfig) -> str:
+    """Hash of everything that determines a checkpoint (eval settings excluded)."""
+    parts = {k: container(recipe[k]) for k in TRAIN_KEYS}
+    parts["data"].pop("max_eval_objects", None)
+    parts["seed"] = int(recipe.run.seed)
+    return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def component_nodes(recipe: DictConfig) -> dict[str, tuple[str, Any]]:
+    """Every component a recipe names: recipe key -> (kind, node)."""
+    nodes: dict[str, tuple[str, Any]] = {
+        "data.reader": ("reader", recipe.data.reader),
+        "data.allocator": ("allocator", recipe.data.allocator),
+        "model.encoder": ("encoder", recipe.model.encoder),
+        "model.backbone": ("backbone", recipe.model.backbone),
+        "eval.sampler": ("sampler", recipe.eval.sampler),
+    }
+    if recipe.data.generate is not None:
+        nodes["data.generate.fracturer"] = ("fracturer", recipe.data.generate.fracturer)
+    for i, node in enumerate(head_nodes(container(recipe.model.heads))):
+        nodes[f"model.heads.{i}"] = ("head", node)
+    if recipe.eval.refine:
+        nodes["eval.refine_sampler"] = ("sampler", recipe.eval.refine_sampler)
+        nodes["eval.verifier"] = ("verifier", recipe.eval.verifier)
+    if recipe.eval.allocator is not None:
+        nodes["eval.allocator"] = ("allocator", recipe.eval.allocator)
+    return nodes
+
+
+def resolution(recipe: DictConfig, registry: Registry) -> dict[str, dict[str, str]]:
+    """Recipe key -> the implementation and distribution each component name resolved to."""
+    out = {}
+    for key, (kind, node) in component_nodes(recipe).items():
+        plain = container(node)
+        name = plain if isinstance(plain, str) else plain.get("name")
+        entry = registry.get(kind, str(name), key=f"{key}.name")
+        out[key] = {"kind": kind, "name": entry.name, "implementation": entry.implementation, "provider": entry.provider, "version": entry.version}
+    return out
+
+
+def write_resolved(recipe: DictConfig, directory: Path, registry: Registry) -> None:
+    doc = {"sare_version": __version__, "recipe": container(recipe), "components": resolution(recipe, registry)}
+    atomic_write_text(directory / "resolved.yaml", OmegaConf.to_yaml(OmegaConf.create(doc)))
+
+
+# -- data ------------------------------------------------------------------------------------
+def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
+    """Generate the dataset if ``data.root`` is missing and ``data.generate`` is set."""
+    root = Path(recipe.data.root)
+    if (root / "data_split").is_dir():
+        return root
+    if recipe.data.generate is None:
+        raise SareError(f"data.root {root} has no data_split/ folder; point data.root at a Breaking Bad layout or set data.generate")
+    from sare.data.generate import generate_dataset
+
+    gen = recipe.data.generate
+    lo, _, hi = str(gen.pieces).partition("-")
+    generate_dataset(
+        root, objects=int(gen.objects), pieces=(int(lo), int(hi or lo)), fractures=int(gen.fractures), seed=int(gen.seed),
+        subset=str(gen.subset), fracturer=container(gen.fracturer),
+    )
+    return root
+
+
+def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool, queries: int | None = None, allocator: Any = None) -> FragmentDataset:
+    d = recipe.data
+    reader_node = {**container(d.reader), "root": str(d.root), "split": split}
+    reader = registry.build("reader", reader_node, key="data.reader")
+    alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
+    prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts))
+    limit = d.max_train_objects if train else d.max_eval_objects
+    return FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit)
+
+
+# -- train -----------------------------------------------------------------------------------
+def model_meta(recipe: DictConfig) -> dict[str, Any]:
+    """What a checkpoint needs to rebuild its model and preprocess inputs like its training data."""
+    d = recipe.data
+    return {
+        "model": container(recipe.model),
+        "timestep": str(recipe.train.timestep),
+        "data": {"queries": int(d.queries), "dense_per_query": int(d.dense_per_query), "min_dense": int(d.min_dense),
+                 "allocator": container(d.allocator), "max_parts": int(d.max_parts), "frac_tau": d.frac_tau,
+                 "contact_min_queries": int(d.contact_min_queries)},
+        "sampler": container(recipe.eval.sampler),
+        "sare_version": __version__,
+    }
+
+
+def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = None, progress: bool = True) -> Path:
+    """Train (or resume) the checkpoint of this recipe in ``train_dir``; returns the weights path."""
+    final = train_dir / "model.safetensors"
+    if (train_dir / "train_done.json").is_file() and final.is_file():
+        return final
+    registry = (plugins or default_plugins()).registry
+    train_dir.mkdir(parents=True, exist_ok=True)
+    write_resolved(recipe, train_dir, registry)
+    seed_everything(int(recipe.run.seed))
+    model = build_model(recipe.model, registry, timestep=str(recipe.train.timestep))
+    dataset = make_dataset(recipe, registry, "train", train=True)
+    t = recipe.train
+    settings = TrainSettings(int(t.epochs), t.max_steps, int(t.batch_size), float(t.lr), float(t.min_lr), float(t.constant_fraction),
+                             float(t.weight_decay), float(t.grad_clip), int(t.log_every), int(t.checkpoint_every), int(recipe.run.seed), t.max_minutes)
+    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), pick_device(str(recipe.run.device)), progress=progress)
+    return trainer.run(resume=True)
+
+
+def load_checkpoint(path: Path, registry: Registry, device: torch.device | str = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
+    """Rebuild a model from ``model.safetensors`` (architecture from its metadata)."""
+    state, meta = read_weights(Path(path))
+    model = build_model(meta["model"], registry, timestep=meta.get("timestep", "uniform"))
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
+        raise SareError(f"{path}: weights do not match the architecture in its metadata ({first})") from None
+    return model.to(device).eval(), meta
+
+
+# -- eval ------------------------------------------------------------------------------------
+def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plugins | None = None, progress: bool = True) -> dict[str, Any]:
+    """Evaluate ``checkpoint`` on ``eval.split``; idempotent (``eval_done.json`` marks completion)."""
+    from sare.eval.evaluator import Refiner, evaluate
+
+    done = out_dir / "eval_done.json"
+    if done.is_file() and (out_dir / "summary.json").is_file():
+        return json.loads((out_dir / "summary.json").read_text())
+    registry = (plugins or default_plugins()).registry
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_resolved(recipe, out_dir, registry)
+    device = pick_device(str(recipe.run.device))
+    model, _ = load_checkpoint(checkpoint, registry, device)
+    e = recipe.eval
+    dataset = make_dataset(recipe, registry, str(e.split), train=False, queries=e.queries, allocator=e.allocator)
+    sampler = registry.build("sampler", e.sampler, key="eval.sampler")
+    refiner = None
+    if e.refine:
+        refiner = Refiner(registry.build("verifier", e.verifier, key="eval.verifier"), registry.build("sampler", e.refine_sampler, key="eval.refine_sampler"))
+    subset = container(recipe.data.reader).get("subset")
+    summary = evaluate(model, dataset, sampler, out_dir, protocol=str(e.protocol), buckets=[tuple(b) for b in container(e.buckets)],
+                       samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
+                       device=device, subset=subset, progress=progress)
+    atomic_write_text(done, json.dumps({"checkpoint": str(checkpoint)}) + "\n")
+    return summary
