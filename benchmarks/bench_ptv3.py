@@ -19,7 +19,7 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import torch
@@ -166,16 +166,16 @@ def time_encoder(enc: PTv3Encoder, batch: QueryBatch, reps: int) -> tuple[float,
     return fwd, fwd_bwd
 
 
-def bench_encoder(reps: int, dense_per_query: int, fragments: int) -> list[tuple[str, int, int, str, str]]:
-    rows = []
+def bench_encoder(
+    reps: int, dense_per_query: int, fragments: int
+) -> Iterator[tuple[str, int, int, str, str]]:
     for name, config in (("tiny", {}), ("base", BASE)):
         torch.manual_seed(0)
         enc = PTv3Encoder(**config)
         params = sum(p.numel() for p in enc.parameters())
         for m in (1024, 5120):
             fwd, fwd_bwd = time_encoder(enc, object_batch(m, dense_per_query, fragments), reps)
-            rows.append((name, params, m, f"{fwd:.2f}", f"{fwd_bwd:.2f}"))
-    return rows
+            yield name, params, m, f"{fwd:.2f}", f"{fwd_bwd:.2f}"
 
 
 def main() -> None:
@@ -201,7 +201,7 @@ def main() -> None:
     )
     print(f"{'config':<8}{'params':>12}{'M':>7}{'forward':>10}{'fwd+bwd':>10}")
     for row in bench_encoder(args.reps, args.dense_per_query, args.fragments):
-        print(f"{row[0]:<8}{row[1]:>12,}{row[2]:>7}{row[3]:>10}{row[4]:>10}")
+        print(f"{row[0]:<8}{row[1]:>12,}{row[2]:>7}{row[3]:>10}{row[4]:>10}", flush=True)
 
 
 if __name__ == "__main__":

@@ -150,7 +150,7 @@ def test_trans_orders_swap_x_and_y():
 
 
 def test_patch_map_keeps_patch_size_for_small_fragments():
-    pmap = patch_map(torch.tensor([3, 13]), 4)  # fragments of 3 and 10 points, K = 4
+    pmap = patch_map(torch.tensor([3, 3, 13]), 4)  # fragments of 3, 0 and 10 points, K = 4
     assert pmap.gather.shape == (4, 4)
     assert pmap.valid.sum(1).tolist() == [3, 4, 4, 4]
     assert pmap.gather[3].tolist() == [9, 10, 11, 12]  # last patch = last K points
@@ -248,7 +248,7 @@ def test_pointcept_state_dict_loads_strictly_and_names_a_bad_key(tmp_path):
 
 def test_forward_backward_on_fragments_of_very_different_sizes():
     torch.manual_seed(0)
-    batch = make_batch([3000, 150, 12], [600, 40, 5])
+    batch = make_batch([3000, 150, 0], [600, 40, 5])  # the last one has queries only
     enc = registry().build("encoder", {"name": "ptv3", "enc_patch_size": [32, 32, 32]}, key="model.encoder")
     assert isinstance(enc, PTv3Encoder) and enc.backbone.enc["enc0"]["block0"].attn.patch_size == 32
     z = enc(batch)

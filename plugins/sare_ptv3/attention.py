@@ -32,7 +32,7 @@ def patch_map(offset: Tensor, patch_size: int) -> PatchMap:
     k = patch_size
     counts = torch.diff(offset, prepend=offset.new_zeros(1)).long()
     starts = offset.long() - counts
-    num_patches = torch.clamp((counts + k - 1) // k, min=1)
+    num_patches = (counts + k - 1) // k  # an empty segment has none
     seg = torch.repeat_interleave(torch.arange(counts.numel(), device=offset.device), num_patches)
     first_patch = torch.cumsum(num_patches, 0) - num_patches
     local = torch.arange(seg.numel(), device=offset.device) - first_patch[seg]
