@@ -116,7 +116,7 @@ def test_mating_kept_pushed_in_and_separated_rejected(slabs):
     assert pushed.reason == f"interpenetration {pushed.overlap:.2f} > 0.30"
     apart = out[2].edges[0]
     assert not apart.kept and apart.overlap == 0.0 and apart.fracture_match == 0.0
-    assert apart.reason == "fracture regions do not meet (0.00 < 0.20)"
+    assert apart.reason == "fracture regions do not meet (0.00 < 0.10)"
     assert out[1].stable == [] and out[2].stable == []
     mask = stable_mask(out, batch)
     assert mask.tolist() == [True, True, True, False, False, False, False]
@@ -189,3 +189,35 @@ def test_voxel_helpers():
 def test_registered_and_built_from_a_recipe_node():
     v = registry().build("verifier", {"name": "voxel", "tau_overlap": 0.4, "top_k": 3}, "eval.verifier")
     assert isinstance(v, VoxelVerifier) and v.tau_overlap == 0.4 and v.top_k == 3
+
+
+def test_warped_voronoi_object_at_gt_and_with_a_fragment_moved_inside_another():
+    from sare.data.fragments import Fragment, FragmentSet
+    from sare.data.preprocess import collate, pose_object, sample_object
+    from sare.data.shapes import make_shape
+
+    reg = registry()
+    rng = np.random.default_rng(1)
+    pieces = reg.build("fracturer", {"name": "voronoi"}, "f").fracture(make_shape("blob", rng), 5, 1)
+    frags = [Fragment(f"p{i}", np.asarray(p.vertices), np.asarray(p.faces)) for i, p in enumerate(pieces)]
+    fs = FragmentSet("blob", frags, poses=np.tile(np.eye(4), (5, 1, 1)))
+    batch = collate(
+        [pose_object(sample_object(fs, reg.build("allocator", {"name": "area"}, "a"), 2048, rng), rng)]
+    )
+    everything = torch.ones_like(batch.contact)
+    gt = batch.contact[0]
+    out = VoxelVerifier(threshold=0.0).verify(batch.coord_gt, batch.frac_label, everything, batch)[0]
+    true_kept = [e.kept for e in out.edges if gt[e.i, e.j] > 0]
+    assert sum(true_kept) >= 0.8 * len(true_kept) and len(true_kept) >= 4
+    assert not any(e.kept for e in out.edges if gt[e.i, e.j] == 0)
+    assert out.stable == [0, 1, 2, 3, 4]
+    # move a contact partner's centroid onto fragment i's: the pair must be rejected as interpenetrating
+    e = next(e for e in out.edges if e.kept)
+    ends = batch.offset_part
+    starts = ends - batch.part_counts()
+    coords = batch.coord_gt.clone()
+    si, sj = slice(int(starts[e.i]), int(ends[e.i])), slice(int(starts[e.j]), int(ends[e.j]))
+    coords[sj] += coords[si].mean(0) - coords[sj].mean(0)
+    moved_out = VoxelVerifier(threshold=0.0).verify(coords, batch.frac_label, everything, batch)[0]
+    pair = next(d for d in moved_out.edges if (d.i, d.j) == (e.i, e.j))
+    assert not pair.kept and pair.reason.startswith("interpenetration") and pair.overlap > 0.5

@@ -3,18 +3,21 @@
 For every object, candidate edges come from the predicted contact matrix (symmetrised as
 ``(A + A^T) / 2``): a pair is a candidate when its score reaches ``threshold`` *or* it is among the
 ``top_k`` partners of either fragment. Each fragment is placed by the rigid pose fitted (Kabsch)
-from its input-frame queries to the first-pass assembled queries ``coords``; normals follow the
+from its input-frame queries to the first-pass assembled queries ``coords``; normals and the
+fragment's dense surface samples (``batch.dense_coord``, denser than the queries) follow the
 pose. Then, for a candidate (i, j):
 
 1. **Interpenetration** ``r_ij = |S_i ∩ S_j| / min(|S_i|, |S_j|)``; the pair is discarded when
    ``r_ij > tau_overlap``. ``S_i`` is a *volume*, not the raw surface: the voxels whose centres lie
-   inside the fragment (signed distance to the oriented query samples, see
+   inside the fragment (sign of the distance to the nearest oriented dense samples, see
    :func:`sare.geometry.voxels.interior`) united with the voxels of its queries that are *not*
    predicted fracture region. Raw surface voxels of two correctly mating pieces coincide along the
    whole fracture surface, so they would score a true contact as overlapping. With the fracture
    band removed, mating pieces only share voxels along the rim where fracture surface meets outer
    surface (r ≈ 0), while a pair pushed into each other shares interior volume (solids) or outer
    surface (thin shells, whose walls hold no voxel centre), and r grows with the penetration.
+   The inside test uses the dense samples because at query density (about one query per voxel
+   face) its sign errors near the fracture surface made small mating pieces look interpenetrating.
 2. **Fracture match**: ``F_i`` are the voxels of fragment i's queries with
    ``frac_prob > frac_threshold``. With ``c_ij = |F_i ∩ dilate(F_j, tolerance_voxels)|``, the
    mutual match is ``min(c_ij, c_ji) / min(|F_i|, |F_j|)``; the pair is kept when it is at least
@@ -22,7 +25,16 @@ pose. Then, for a candidate (i, j):
    shared among all its neighbours.
 
 Connected components of kept edges with at least ``min_component`` fragments are the stable
-subassemblies. Coordinates are the batch's normalised units, so ``voxel_size`` is in those units.
+subassemblies. Coordinates are the batch's normalised units, so ``voxel_size`` is in those units;
+it should not be finer than the query spacing, and fragments thinner than a voxel in every
+direction cannot be judged.
+
+Defaults, measured on six warped-Voronoi objects (vase, bowl, box, blob, mug, bottle; K = 6-16,
+5120 queries) at their GT poses with GT fracture labels, every pair a candidate: true contacts
+have r median 0.008 / max 0.18 (``tau_overlap = 0.3`` rejects none); the fracture match of true
+contacts has median 0.32 and 10th percentile 0.11 while non-contacts stay <= 0.095, so
+``min_match = 0.1`` keeps 94 % of the 139 true contacts and none of the 163 non-contacts
+(0.2 would keep 76 %).
 """
 
 from __future__ import annotations
@@ -31,10 +43,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from sare.batch import QueryBatch
+from sare.batch import QueryBatch, counts_from_offsets
 from sare.geometry import voxels
 from sare.geometry.kabsch import apply_segments, kabsch_segments
 from sare.interfaces import EdgeDecision, ObjectVerification, Verifier
+
+#: dense samples whose plane distances decide whether a voxel centre is inside a fragment
+INSIDE_NEIGHBOURS = 3
 
 
 def candidate_edges(scores: np.ndarray, threshold: float, top_k: int) -> list[tuple[int, int]]:
@@ -70,12 +85,19 @@ def components(k: int, edges: list[tuple[int, int]]) -> list[list[int]]:
 
 
 class _Fragment:
-    """Voxel sets of one placed fragment, computed on first use."""
+    """Voxel sets of one placed fragment, computed on first use: ``points``/``fracture`` are its
+    queries, ``surface``/``normals`` the dense samples (the queries when it has none)."""
 
     def __init__(
-        self, points: np.ndarray, normals: np.ndarray, fracture: np.ndarray, verifier: VoxelVerifier
+        self,
+        points: np.ndarray,
+        fracture: np.ndarray,
+        surface: np.ndarray,
+        normals: np.ndarray,
+        verifier: VoxelVerifier,
     ):
-        self.points, self.normals, self.fracture, self.v = points, normals, fracture, verifier
+        self.points, self.fracture, self.surface, self.normals = points, fracture, surface, normals
+        self.v = verifier
         self._solid: np.ndarray | None = None
         self._frac: np.ndarray | None = None
 
@@ -84,7 +106,8 @@ class _Fragment:
         if self._solid is None:
             size = self.v.voxel_size
             shell = voxels.occupied(self.points[~self.fracture], size)
-            self._solid = np.union1d(shell, voxels.interior(self.points, self.normals, size))
+            inside = voxels.interior(self.surface, self.normals, size, k=INSIDE_NEIGHBOURS)
+            self._solid = np.union1d(shell, inside)
         return self._solid
 
     @property
@@ -105,7 +128,7 @@ class VoxelVerifier(Verifier):
         tau_overlap: float = 0.3,
         frac_threshold: float = 0.5,
         tolerance_voxels: int = 1,
-        min_match: float = 0.2,
+        min_match: float = 0.1,
         min_component: int = 2,
     ):
         if voxel_size <= 0:
@@ -146,10 +169,14 @@ class VoxelVerifier(Verifier):
     ) -> list[ObjectVerification]:
         rot, t = kabsch_segments(batch.coord_in, coords, batch.offset_part)
         placed = apply_segments(rot, t, batch.coord_in, batch.offset_part).double().cpu().numpy()
-        normals = (rot[batch.part] @ batch.normal_in[..., None])[..., 0].double().cpu().numpy()
+        query_n = (rot[batch.part] @ batch.normal_in[..., None])[..., 0].double().cpu().numpy()
         fracture = (frac_prob > self.frac_threshold).cpu().numpy()
         ends = batch.offset_part.cpu().numpy()
         starts = ends - batch.part_counts().cpu().numpy()
+        dense = apply_segments(rot, t, batch.dense_coord, batch.offset_dense).double().cpu().numpy()
+        dense_n = (rot[batch.dense_part()] @ batch.dense_normal[..., None])[..., 0].double().cpu().numpy()
+        d_ends = batch.offset_dense.cpu().numpy()
+        d_starts = d_ends - counts_from_offsets(batch.offset_dense).cpu().numpy()
         part_obj, part_local = batch.part_obj.cpu().numpy(), batch.part_local.cpu().numpy()
         results = []
         for b in range(batch.num_objects):
@@ -157,10 +184,11 @@ class VoxelVerifier(Verifier):
             glob = np.empty(k, dtype=np.int64)
             members = np.flatnonzero(part_obj == b)
             glob[part_local[members]] = members
-            frags = [
-                _Fragment(placed[s:e], normals[s:e], fracture[s:e], self)
-                for s, e in zip(starts[glob], ends[glob], strict=True)
-            ]
+            frags = []
+            for g in glob:
+                s, e, ds, de = starts[g], ends[g], d_starts[g], d_ends[g]
+                surface, normals = (dense[ds:de], dense_n[ds:de]) if de > ds else (placed[s:e], query_n[s:e])
+                frags.append(_Fragment(placed[s:e], fracture[s:e], surface, normals, self))
             a = contact_prob[b, :k, :k].double().cpu().numpy()
             scores = (a + a.T) / 2
             edges = [

@@ -20,7 +20,9 @@ Two protocols (DESIGN §6); every result dict carries ``"protocol"`` so numbers 
 - ``RE`` (degrees, geodesic) and ``TE`` (``||dt||``): predicted poses re-indexed by the matching,
   summed over non-anchor parts and divided by *all* parts. RPF additionally refines each part with
   ICP before measuring RE/TE (to absorb part symmetry); that step is skipped here, so RE/TE are
-  upper bounds of RPF's values for symmetric parts.
+  upper bounds of RPF's values for symmetric parts. RE equals the angle of RPF's residual
+  ``T_gt T_pred^-1``; TE here is the displacement of the fragment's own-frame origin, whereas
+  RPF's residual translation is taken about the assembled-frame origin (equal when RE = 0).
 
 Units are those of the input points and translations (Breaking Bad: object ≈ unit box). Tables
 report CD ×10⁻³ and RMSE(T)/TE ×10⁻², as the papers do.
