@@ -1,0 +1,286 @@
+"""The sweep runner behind ``sare run``: expand a recipe into points, validate every component,
+generate data once, train each distinct checkpoint once, evaluate every point, write the table.
+
+Layout under ``<run.out>/<run.name>/``::
+
+    sweep.json                 axes and points (label, overrides, train key)
+    _train/<train_key>/        one training dir per distinct checkpoint (shared by eval-only points)
+    <point label>/             resolved.yaml, results.jsonl, summary.json, eval_done.json
+    results.md, results.csv, *.png
+
+Points whose ``eval_done.json`` exists are skipped, so rerunning an interrupted sweep redoes only
+unfinished points. Trainings run first (through the launcher), evaluations after them.
+"""
+
+from __future__ import annotations
+
+import json
+import traceback
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from sare import stages
+from sare.config import SweepPoint, expand, load_recipe, sweep_axes, to_yaml
+from sare.errors import ConfigError, SareError
+from sare.plugins import Plugins, default_plugins
+from sare.registry import Registry, validate_params
+
+STAGES = ("data", "train", "eval")
+#: components cheap enough to build during validation (readers only when their root exists)
+CHEAP_KINDS = ("allocator", "sampler")
+#: constructor arguments supplied at build time rather than by the recipe node
+RUNTIME_ARGS = {"head": ("width",)}
+
+#: the caller's plugins, used by jobs that run in this process (worker processes load their own)
+_ACTIVE: Plugins | None = None
+
+
+@dataclass
+class JobResult:
+    label: str
+    stage: str
+    ok: bool
+    directory: str
+    error: str | None = None
+    summary: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class PointJob:
+    """One stage of one point (or one shared training), as a picklable callable for launchers."""
+
+    recipe: str  # the point's resolved recipe, YAML
+    label: str
+    stage: str  # "train" | "eval"
+    directory: str  # training dir or point dir
+    checkpoint: str | None = None
+    plugins_dir: str | None = None
+    progress: bool = False
+
+    def __call__(self) -> JobResult:
+        return execute(self)
+
+
+def execute(job: PointJob) -> JobResult:
+    """Run one job; failures come back in the result (traceback in ``<dir>/<stage>_error.txt``)."""
+    recipe = OmegaConf.create(job.recipe)
+    plugins = _ACTIVE or default_plugins(job.plugins_dir)
+    directory = Path(job.directory)
+    error_file = directory / f"{job.stage}_error.txt"
+    try:
+        if job.stage == "train":
+            stages.train_stage(recipe, directory, plugins, progress=job.progress)
+            if not (directory / "train_done.json").is_file():
+                raise SareError(f"training in {directory} stopped before its last step (train.max_minutes?); rerun to resume")
+            summary = None
+        else:
+            summary = stages.eval_stage(recipe, directory, Path(str(job.checkpoint)), plugins, progress=job.progress)
+    except Exception as exc:  # one point failing must not stop the others
+        directory.mkdir(parents=True, exist_ok=True)
+        error_file.write_text(traceback.format_exc())
+        message = str(exc).splitlines()[0] if str(exc) else ""
+        return JobResult(job.label, job.stage, False, job.directory, f"{type(exc).__name__}: {message}")
+    error_file.unlink(missing_ok=True)
+    return JobResult(job.label, job.stage, True, job.directory, summary=summary)
+
+
+# -- validation ------------------------------------------------------------------------------
+def check_component(registry: Registry, kind: str, node: Any, key: str, recipe: DictConfig) -> None:
+    """Resolve a node's name and check its keys and types against the constructor signature;
+    build it when that is cheap."""
+    plain = stages.container(node)
+    params = {"name": plain} if isinstance(plain, str) else dict(plain or {})
+    name = params.pop("name", None)
+    if not isinstance(name, str):
+        raise ConfigError(f"'{key}' needs a 'name' naming a registered {kind} (see `sare plugins`).")
+    if kind == "reader":
+        params.update(root=str(recipe.data.root), split=str(recipe.eval.split))
+    factory = registry.get(kind, name, key=f"{key}.name").load()
+    validate_params(factory, params, key, exclude=RUNTIME_ARGS.get(kind, ()))
+    readable = kind == "reader" and (Path(recipe.data.root) / "data_split").is_dir()
+    if kind in CHEAP_KINDS or readable:
+        registry.build(kind, {"name": name, **params}, key=key)
+
+
+def validate(points: Sequence[SweepPoint], registry: Registry) -> None:
+    """Every component node of every point (each distinct node once), before any work starts."""
+    seen: set[str] = set()
+    for point in points:
+        bad = [s for s in point.recipe.run.stages if s not in STAGES]
+        if bad:
+            raise ConfigError(f"run.stages: unknown stage '{bad[0]}'; use a subset of {', '.join(STAGES)}")
+        for key, (kind, node) in stages.component_nodes(point.recipe).items():
+            ident = json.dumps([key, stages.container(node), str(point.recipe.data.root)], sort_keys=True, default=str)
+            if ident not in seen:
+                seen.add(ident)
+                check_component(registry, kind, node, key, point.recipe)
+
+
+# -- planning --------------------------------------------------------------------------------
+@dataclass
+class Plan:
+    sweep_dir: Path
+    points: list[SweepPoint]
+    labels: list[str]
+    keys: list[str]
+    stages: tuple[str, ...]
+    groups: dict[str, list[int]] = field(default_factory=dict)  # train key -> point indices
+
+    def point_dir(self, i: int) -> Path:
+        return self.sweep_dir / self.labels[i]
+
+    def train_dir(self, key: str) -> Path:
+        return self.sweep_dir / "_train" / key
+
+    def done(self, i: int) -> bool:
+        return (self.point_dir(i) / "eval_done.json").is_file()
+
+    def trained(self, key: str) -> bool:
+        return (self.train_dir(key) / "train_done.json").is_file()
+
+
+def unique_labels(points: Sequence[SweepPoint]) -> list[str]:
+    """Point labels as directory names; points that format alike get ``_2``, ``_3`` suffixes."""
+    labels, counts = [], {}
+    for p in points:
+        counts[p.label] = counts.get(p.label, 0) + 1
+        labels.append(p.label if counts[p.label] == 1 else f"{p.label}_{counts[p.label]}")
+    return labels
+
+
+def plan(recipe: DictConfig, points: list[SweepPoint]) -> Plan:
+    sweep_dir = Path(str(recipe.run.out)) / str(recipe.run.name)
+    keys = [stages.train_key(p.recipe) for p in points]
+    result = Plan(sweep_dir, points, unique_labels(points), keys, tuple(str(s) for s in recipe.run.stages))
+    for i, key in enumerate(keys):
+        result.groups.setdefault(key, []).append(i)
+    return result
+
+
+def print_plan(p: Plan) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"{p.sweep_dir}: {len(p.points)} points, {len(p.groups)} trainings, stages {'/'.join(p.stages)}")
+    for col in ("point", "overrides", "train key", "status"):
+        table.add_column(col)
+    for i, point in enumerate(p.points):
+        status = "done" if p.done(i) else "trained" if p.trained(p.keys[i]) else "pending"
+        overrides = " ".join(f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in point.overrides.items()) or "-"
+        table.add_row(p.labels[i], overrides, p.keys[i], status)
+    Console().print(table)
+
+
+def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
+    from sare.train.checkpoint import atomic_write_text
+
+    doc = {"axes": axes, "points": [{"label": lab, "overrides": pt.overrides, "train_key": key} for lab, pt, key in zip(p.labels, p.points, p.keys)]}
+    p.sweep_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(p.sweep_dir / "sweep.json", json.dumps(doc, indent=1, default=str) + "\n")
+
+
+# -- running ---------------------------------------------------------------------------------
+def _launcher(recipe: DictConfig, registry: Registry, jobs: int) -> Any:
+    from sare_launchers.base import Launcher
+
+    launcher = registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=jobs)
+    if not isinstance(launcher, Launcher):
+        raise ConfigError(f"run.launcher '{recipe.run.launcher.name}' built {type(launcher).__name__}, which is not a Launcher")
+    return launcher
+
+
+def run_data(p: Plan, plugins: Plugins) -> None:
+    """``data_stage`` once per distinct (root, generate) of the points."""
+    seen = set()
+    for point in p.points:
+        ident = json.dumps([str(point.recipe.data.root), stages.container(point.recipe.data.generate)], sort_keys=True)
+        if ident not in seen:
+            seen.add(ident)
+            stages.data_stage(point.recipe, plugins)
+
+
+def train_jobs(p: Plan, plugins_dir: str | None, progress: bool) -> list[PointJob]:
+    jobs = []
+    for key, members in p.groups.items():
+        if p.trained(key) or ("eval" in p.stages and all(p.done(i) for i in members)):
+            continue
+        jobs.append(PointJob(to_yaml(p.points[members[0]].recipe), f"_train/{key}", "train", str(p.train_dir(key)), None, plugins_dir, progress))
+    return jobs
+
+
+def eval_jobs(p: Plan, plugins_dir: str | None, progress: bool) -> tuple[list[PointJob], list[JobResult]]:
+    jobs, missing = [], []
+    for i, point in enumerate(p.points):
+        if p.done(i):
+            continue
+        checkpoint = p.train_dir(p.keys[i]) / "model.safetensors"
+        if not p.trained(p.keys[i]):
+            hint = "its training failed" if "train" in p.stages else "add 'train' to run.stages"
+            missing.append(JobResult(p.labels[i], "eval", False, str(p.point_dir(i)), f"no trained checkpoint at {checkpoint} ({hint})"))
+            continue
+        jobs.append(PointJob(to_yaml(point.recipe), p.labels[i], "eval", str(p.point_dir(i)), str(checkpoint), plugins_dir, progress))
+    return jobs, missing
+
+
+def run(
+    recipe_path: str | Path,
+    overrides: Sequence[str] = (),
+    multi: Sequence[str] = (),
+    dry_run: bool = False,
+    jobs: int | None = None,
+    plugins: Plugins | None = None,
+    plugins_dir: str | None = None,
+) -> Path:
+    """Run (or with ``dry_run`` only list and validate) every point of a recipe; returns the sweep dir.
+
+    Raises :class:`SareError` after writing the table when some points failed.
+    """
+    global _ACTIVE
+    recipe = load_recipe(recipe_path, list(overrides))
+    points = expand(recipe, list(multi))
+    plugins = plugins or default_plugins(plugins_dir)
+    validate(points, plugins.registry)
+    workers = int(jobs if jobs is not None else recipe.run.jobs)
+    launcher = _launcher(recipe, plugins.registry, workers)
+    p = plan(recipe, points)
+    print_plan(p)
+    if dry_run:
+        return p.sweep_dir
+    write_sweep_json(p, sweep_axes(recipe, list(multi)))
+    for i, point in enumerate(points):
+        p.point_dir(i).mkdir(parents=True, exist_ok=True)
+        stages.write_resolved(point.recipe, p.point_dir(i), plugins.registry)
+    progress = workers == 1
+    failures: list[JobResult] = []
+    _ACTIVE = plugins
+    try:
+        if "data" in p.stages:
+            run_data(p, plugins)
+        if "train" in p.stages:
+            failures += [r for r in launcher.launch(train_jobs(p, plugins_dir, progress)) if not r.ok]
+        if "eval" in p.stages:
+            todo, missing = eval_jobs(p, plugins_dir, progress)
+            failures += missing + [r for r in launcher.launch(todo) if not r.ok]
+    finally:
+        _ACTIVE = None
+    finish(p, failures)
+    return p.sweep_dir
+
+
+def finish(p: Plan, failures: list[JobResult]) -> None:
+    """Write and print the sweep table; raise one line naming the failed points, if any."""
+    from sare.report import build_report, print_table
+
+    if any((p.point_dir(i) / "summary.json").is_file() for i in range(len(p.points))):
+        build_report(p.sweep_dir)
+        print_table(p.sweep_dir)
+    if failures:
+        first = failures[0]
+        raise SareError(
+            f"{len(failures)} job(s) failed ({', '.join(f.label for f in failures)}); first, {first.label} ({first.stage}): "
+            f"{first.error} (details in {first.directory}); rerun the same command to retry"
+        )

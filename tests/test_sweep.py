@@ -1,0 +1,182 @@
+"""Sweep runner and report, with the stage functions replaced by fast fakes (no training)."""
+
+from __future__ import annotations
+
+import csv
+import functools
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from sare import stages
+from sare.errors import SareError, UnknownComponentError
+from sare.report import build_report, load_points
+from sare.sweep import run
+from sare_launchers.local import LocalLauncher
+
+
+class FakeStages:
+    """Record every stage call; eval writes a summary whose PA is 0.1 * head_layer."""
+
+    def __init__(self, monkeypatch, fail_label: str | None = None):
+        self.data: list[str] = []
+        self.train: list[Path] = []
+        self.eval: list[tuple[Path, Path]] = []
+        self.fail_label = fail_label
+        monkeypatch.setattr(stages, "data_stage", self.data_stage)
+        monkeypatch.setattr(stages, "train_stage", self.train_stage)
+        monkeypatch.setattr(stages, "eval_stage", self.eval_stage)
+
+    def data_stage(self, recipe, plugins=None):
+        self.data.append(str(recipe.data.root))
+        return Path(recipe.data.root)
+
+    def train_stage(self, recipe, train_dir, plugins=None, progress=True):
+        self.train.append(Path(train_dir))
+        train_dir.mkdir(parents=True, exist_ok=True)
+        (train_dir / "model.safetensors").write_bytes(b"weights")
+        (train_dir / "train_done.json").write_text("{}")
+        return train_dir / "model.safetensors"
+
+    def eval_stage(self, recipe, out_dir, checkpoint, plugins=None, progress=True):
+        self.eval.append((Path(out_dir), Path(checkpoint)))
+        if self.fail_label and Path(out_dir).name == self.fail_label:
+            raise SareError("the evaluator broke")
+        pa = 0.1 * int(recipe.model.head_layer)
+        group = {"n": 4, "PA": pa, "CD": 0.002, "RMSE_R": 10.0, "RMSE_T": 0.05}
+        summary = {"protocol": "garf", "overall": group, "buckets": {"K 2-20": group}, "time_per_object": 0.5, "parameters": 1234}
+        (out_dir / "summary.json").write_text(json.dumps(summary))
+        (out_dir / "eval_done.json").write_text("{}")
+        return summary
+
+
+@pytest.fixture
+def recipe(tmp_path):
+    path = tmp_path / "sweep.yaml"
+    path.write_text(f"base: quickstart.yaml\nrun: {{name: s, out: {tmp_path / 'runs'}}}\ndata: {{root: {tmp_path / 'data'}}}\n")
+    return path
+
+
+def test_points_sharing_a_train_key_train_once(recipe, monkeypatch, tmp_path):
+    fake = FakeStages(monkeypatch)
+    sweep_dir = run(recipe, multi=["eval.queries=64,128,256"])
+    assert sweep_dir == tmp_path / "runs" / "s"
+    assert fake.data == [str(tmp_path / "data")]
+    assert len(fake.train) == 1 and fake.train[0].parent == sweep_dir / "_train"
+    assert [d.name for d, _ in fake.eval] == ["queries=64", "queries=128", "queries=256"]
+    assert {c for _, c in fake.eval} == {fake.train[0] / "model.safetensors"}
+    for d, _ in fake.eval:
+        assert (d / "resolved.yaml").is_file()
+    assert len(load_points(sweep_dir)[1]) == 3 and (sweep_dir / "results.md").is_file()
+
+
+def test_distinct_train_keys_each_train_then_eval(recipe, monkeypatch):
+    fake = FakeStages(monkeypatch)
+    run(recipe, multi=["model.head_layer=1,2", "eval.queries=64,128"])
+    assert len(fake.data) == 1
+    assert len({d.name for d in fake.train}) == 2 and len(fake.eval) == 4
+
+
+def test_rerun_after_a_kill_redoes_only_the_unfinished_point(recipe, monkeypatch):
+    fake = FakeStages(monkeypatch)
+    sweep_dir = run(recipe, multi=["model.head_layer=1,2"])
+    (sweep_dir / "head_layer=2" / "eval_done.json").unlink()  # killed after summary.json, before the marker
+    fake.train.clear()
+    fake.eval.clear()
+    run(recipe, multi=["model.head_layer=1,2"])
+    assert fake.train == []
+    assert [d.name for d, _ in fake.eval] == ["head_layer=2"]
+
+
+def test_a_failed_point_is_reported_and_the_others_finish(recipe, monkeypatch):
+    fake = FakeStages(monkeypatch, fail_label="head_layer=1")
+    with pytest.raises(SareError, match=r"1 job\(s\) failed \(head_layer=1\).*the evaluator broke"):
+        run(recipe, multi=["model.head_layer=1,2"])
+    sweep_dir = Path(str(fake.eval[0][0].parent))
+    assert "SareError: the evaluator broke" in (sweep_dir / "head_layer=1" / "eval_error.txt").read_text()
+    assert [p.label for p in load_points(sweep_dir)[1]] == ["head_layer=2"]
+
+
+def test_run_stages_are_honoured(recipe, monkeypatch):
+    fake = FakeStages(monkeypatch)
+    run(recipe, ["run.stages=[train]"], ["model.head_layer=1,2"])
+    assert fake.data == [] and len(fake.train) == 2 and fake.eval == []
+
+
+def test_eval_without_a_checkpoint_fails_with_a_hint(recipe, monkeypatch):
+    FakeStages(monkeypatch)
+    with pytest.raises(SareError, match=r"no trained checkpoint.*add 'train' to run.stages"):
+        run(recipe, ["run.stages=[eval]"])
+
+
+def test_dry_run_validates_and_runs_nothing(recipe, monkeypatch, capsys):
+    fake = FakeStages(monkeypatch)
+    sweep_dir = run(recipe, multi=["model.head_layer=1,2"], dry_run=True)
+    out = capsys.readouterr().out
+    assert "head_layer=1" in out and "head_layer=2" in out and "pending" in out
+    assert fake.data == fake.train == fake.eval == [] and not sweep_dir.exists()
+
+
+def test_unknown_component_fails_before_any_stage(recipe, monkeypatch):
+    fake = FakeStages(monkeypatch)
+    with pytest.raises(UnknownComponentError, match="shapevae"):
+        run(recipe, ["model.encoder.name=shapevea"])
+    with pytest.raises(SareError, match=r"model\.heads\.0\.weigth.*'weight'"):
+        run(recipe, ["model.heads=[{name: fracture, weigth: 1}]"])
+    with pytest.raises(SareError, match=r"eval\.sampler.*steps must be >= 1"):
+        run(recipe, ["eval.sampler.steps=0"])
+    assert fake.data == fake.train == []
+
+
+def test_local_launcher_runs_jobs_in_spawned_workers_in_order():
+    one, pid, three = LocalLauncher(jobs=2).launch([functools.partial(int, "1"), os.getpid, functools.partial(int, "3")])
+    assert (one, three) == (1, 3) and pid != os.getpid()
+    assert LocalLauncher(jobs=1).launch([os.getpid]) == [os.getpid()]  # inline
+
+
+# -- report ------------------------------------------------------------------------------------
+def fake_point(sweep_dir: Path, label: str, queries: int, pa: float, buckets: dict[str, float]) -> None:
+    d = sweep_dir / label
+    d.mkdir(parents=True)
+    (d / "resolved.yaml").write_text(f"recipe:\n  eval: {{queries: {queries}}}\n  run: {{name: t}}\n")
+    group = lambda p: {"n": 3, "PA": p, "CD": 0.0042, "RMSE_R": 12.5, "RMSE_T": 0.031}  # noqa: E731
+    summary = {"protocol": "garf", "overall": group(pa), "buckets": {k: group(v) for k, v in buckets.items()},
+               "time_per_object": 0.25, "parameters": 999}
+    (d / "summary.json").write_text(json.dumps(summary))
+
+
+def test_report_rows_from_summaries_in_display_units(tmp_path):
+    sweep_dir = tmp_path / "t"
+    fake_point(sweep_dir, "queries=64", 64, 0.5, {"K 2-20": 0.6, "everyday K 2-20": 0.6})
+    fake_point(sweep_dir, "queries=128", 128, 0.75, {"K 2-20": 0.8, "K 21-50": 0.25})
+    (sweep_dir / "queries=256").mkdir()  # unfinished point: no summary, no row
+    (sweep_dir / "sweep.json").write_text(json.dumps({"axes": {"eval.queries": [64, 128, 256]},
+                                                      "points": [{"label": f"queries={q}"} for q in (64, 128, 256)]}))
+    md, csv_path, plots = build_report(sweep_dir)
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [r["point"] for r in rows] == ["queries=64", "queries=128"]
+    assert rows[0]["eval.queries"] == "64"
+    assert float(rows[1]["PA_pct"]) == pytest.approx(75.0)
+    assert float(rows[0]["CD_x1e-3"]) == pytest.approx(4.2)
+    assert float(rows[0]["RMSE_T_x1e-2"]) == pytest.approx(3.1)
+    assert float(rows[0]["RMSE_R_deg"]) == pytest.approx(12.5)
+    assert float(rows[1]["PA_pct@K21-50"]) == pytest.approx(25.0) and rows[0]["PA_pct@K21-50"] == ""
+    assert "everyday" not in ",".join(rows[0])  # subset groups are not K buckets
+    text = md.read_text()
+    assert "CD (×10⁻³)" in text and "| queries=128 | 128 | 3 | 75.00 | 4.20 |" in text
+    assert [p.name for p in plots] == ["pa_vs_eval_queries.png", "pa_by_bucket.png"]
+    assert all(p.read_bytes()[:4] == b"\x89PNG" for p in plots)
+
+
+def test_report_without_sweep_json_uses_the_keys_that_differ(tmp_path):
+    fake_point(tmp_path / "r", "a", 64, 0.5, {})
+    fake_point(tmp_path / "r", "b", 128, 0.6, {})
+    keys, points = load_points(tmp_path / "r")
+    assert keys == ["eval.queries"] and [p.values for p in points] == [{"eval.queries": 64}, {"eval.queries": 128}]
+
+
+def test_report_of_an_empty_dir_is_a_sare_error(tmp_path):
+    with pytest.raises(SareError, match="no finished points"):
+        build_report(tmp_path)
