@@ -55,6 +55,7 @@ class RunSection:
     out: str = "runs"
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
+    threads: int | None = None  # torch intra-op threads; None = torch's default
     stages: list[str] = field(default_factory=lambda: ["data", "train", "eval"])
     jobs: int = 1
     launcher: Any = field(default_factory=lambda: {"name": "local"})
@@ -83,6 +84,7 @@ class DataSection:
     frac_tau: float | None = None  # None: RPF's sqrt(2 A / N + 1e-4)
     contact_min_queries: int = 3
     random_rotation: bool = True
+    canonical: str = "none"  # none | pca: express fragments in their principal-axes frames
     max_train_objects: int | None = None
     max_eval_objects: int | None = None
 
@@ -234,11 +236,17 @@ def _parse_override(item: str, origin: str) -> tuple[str, str]:
     return key.strip(), value
 
 
+def _assign(node: DictConfig, key: str, value: Any) -> None:
+    """Set ``key``: a mapping replaces a component node but merges into a typed section."""
+    merge = isinstance(value, dict) and key not in COMPONENT_KEYS
+    OmegaConf.update(node, key, value, merge=merge, force_add=False)
+
+
 def apply_overrides(node: DictConfig, overrides: list[str], origin: str = "command line") -> DictConfig:
     for item in overrides:
         key, value = _parse_override(item, origin)
         try:
-            OmegaConf.update(node, key, parse_value(value), merge=False, force_add=False)
+            _assign(node, key, parse_value(value))
         except OmegaConfBaseException as exc:
             raise ConfigError(_describe(exc, origin)) from None
     return node
@@ -299,7 +307,7 @@ def expand(recipe: DictConfig, multi: list[str] | None = None) -> list[SweepPoin
         _open_components(node)
         for key, value in overrides.items():
             try:
-                OmegaConf.update(node, key, value, merge=False, force_add=False)
+                _assign(node, key, value)
             except OmegaConfBaseException as exc:
                 raise ConfigError(_describe(exc, "sweep")) from None
         node.sweep = {}

@@ -26,6 +26,11 @@ from sare.train.trainer import Trainer, TrainSettings, seed_everything
 TRAIN_KEYS = ("data", "model", "train")
 
 
+def set_threads(threads: int | None) -> None:
+    if threads:
+        torch.set_num_threads(int(threads))
+
+
 def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -109,7 +114,7 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
     prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts))
     limit = d.max_train_objects if train else d.max_eval_objects
-    return FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit)
+    return FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical))
 
 
 # -- train -----------------------------------------------------------------------------------
@@ -121,7 +126,7 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
         "timestep": str(recipe.train.timestep),
         "data": {"queries": int(d.queries), "dense_per_query": int(d.dense_per_query), "min_dense": int(d.min_dense),
                  "allocator": container(d.allocator), "max_parts": int(d.max_parts), "frac_tau": d.frac_tau,
-                 "contact_min_queries": int(d.contact_min_queries)},
+                 "contact_min_queries": int(d.contact_min_queries), "canonical": str(d.canonical)},
         "sampler": container(recipe.eval.sampler),
         "sare_version": __version__,
     }
@@ -136,6 +141,7 @@ def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = N
     train_dir.mkdir(parents=True, exist_ok=True)
     write_resolved(recipe, train_dir, registry)
     seed_everything(int(recipe.run.seed))
+    set_threads(recipe.run.threads)
     model = build_model(recipe.model, registry, timestep=str(recipe.train.timestep))
     dataset = make_dataset(recipe, registry, "train", train=True)
     t = recipe.train
@@ -168,6 +174,7 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     registry = (plugins or default_plugins()).registry
     out_dir.mkdir(parents=True, exist_ok=True)
     write_resolved(recipe, out_dir, registry)
+    set_threads(recipe.run.threads)
     device = pick_device(str(recipe.run.device))
     model, _ = load_checkpoint(checkpoint, registry, device)
     e = recipe.eval

@@ -91,6 +91,8 @@ class DiTLayer(nn.Module):
 class PointDiT(Backbone):
     """Paper size (RPF): width 512, 6 layers, 8 heads, GEGLU x4."""
 
+    TEST_CONFIG = {"width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4}
+
     def __init__(
         self,
         width: int = 512,

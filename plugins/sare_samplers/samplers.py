@@ -18,6 +18,8 @@ from sare.interfaces import Guide, Sampler, VelocityField
 
 
 class EulerSampler(Sampler):
+    TEST_CONFIG = {"steps": 4}
+
     def __init__(self, steps: int = 50, rigid_projection: bool = False):
         if steps < 1:
             raise ValueError("steps must be >= 1")

@@ -42,6 +42,8 @@ class _Body(nn.Module):
 
 
 class ShapeVAEEncoder(Encoder):
+    TEST_CONFIG = {"width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "frozen": False}
+
     def __init__(
         self,
         width: int = 1024,

@@ -46,9 +46,10 @@ class FragmentDataset:
         train: bool = True,
         global_rotation: bool = True,
         limit: int | None = None,
+        canonical: str = "none",
     ):
         self.reader, self.allocator, self.prep = reader, allocator, prep
-        self.seed, self.train, self.global_rotation = seed, train, global_rotation
+        self.seed, self.train, self.global_rotation, self.canonical = seed, train, global_rotation, canonical
         items = reader.items()
         self.items = items[:limit] if limit else items
         if not self.items:
@@ -72,8 +73,8 @@ class FragmentDataset:
         obj = self.geometry(index)
         if self.train:
             rng = object_rng(self.seed, 1, epoch, index)
-            return pose_object(obj, rng, global_rotation=self.global_rotation, rotate_parts=True, shuffle=True)
-        return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, rotate_parts=True)
+            return pose_object(obj, rng, global_rotation=self.global_rotation, shuffle=True, canonical=self.canonical)
+        return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, canonical=self.canonical)
 
     def warm(self, progress: bool = False) -> int:
         """Preprocess every object once; returns how many were skipped as unreadable."""

@@ -210,6 +210,21 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
     )
 
 
+def pca_frame(points: np.ndarray) -> np.ndarray:
+    """Rotation whose rows are the principal axes of ``points`` (largest variance first), signs
+    fixed by the third moment along each axis, det = +1: a frame determined by the shape alone,
+    so ``pca_frame(points @ R.T) @ R == pca_frame(points)`` for any rotation R (up to degeneracy)."""
+    centred = points - points.mean(0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    axes = vecs[:, ::-1].T.copy()
+    for k in range(2):
+        skew = np.mean((centred @ axes[k]) ** 3)
+        if skew < 0:
+            axes[k] = -axes[k]
+    axes[2] = np.cross(axes[0], axes[1])
+    return axes
+
+
 def object_scale(obj: ObjectSamples) -> float:
     """Pose-invariant scale: radius of the sphere whose area is the fragments' total area."""
     if obj.mesh_area > 0:
@@ -224,14 +239,26 @@ def pose_object(
     rotate_parts: bool = True,
     shuffle: bool = False,
     fixed: tuple[int, ...] = (),
+    canonical: str = "none",
 ) -> Sample:
-    """Normalise and pose one object. ``fixed`` fragments (and the anchor) keep their supplied pose."""
+    """Normalise and pose one object. ``fixed`` fragments (and the anchor) keep their supplied pose.
+
+    ``canonical="pca"`` expresses every fragment in its own principal-axes frame (and the assembled
+    frame in the anchor's), which makes the inputs invariant to how fragments arrive rotated;
+    random rotations then only matter through degenerate (near-symmetric) fragments.
+    """
+    if canonical not in ("none", "pca"):
+        raise ValueError(f"canonical must be 'none' or 'pca', got '{canonical}'")
     k = len(obj.dense)
     order = rng.permutation(k) if shuffle else np.arange(k)
     scale = object_scale(obj)
-    r_global = random_rotation(rng) if global_rotation else np.eye(3)
     poses = obj.poses if obj.poses is not None else np.tile(np.eye(4), (k, 1, 1))
-    anchor_center = _transform(poses[obj.anchor], obj.dense[obj.anchor]).mean(0)
+    anchor_points = _transform(poses[obj.anchor], obj.dense[obj.anchor])
+    anchor_center = anchor_points.mean(0)
+    if canonical == "pca":
+        r_global = pca_frame(anchor_points)
+    else:
+        r_global = random_rotation(rng) if global_rotation else np.eye(3)
     pinned = {obj.anchor, *fixed}
     rots, centers, gt_rel = np.zeros((k, 3, 3)), np.zeros((k, 3)), np.zeros((k, 4, 4))
     for i in range(k):
@@ -240,7 +267,10 @@ def pose_object(
             rots[i] = r_global @ r_i
             centers[i] = r_i.T @ (anchor_center - t_i)
         else:
-            rots[i] = random_rotation(rng) if rotate_parts else np.eye(3)
+            if canonical == "pca":
+                rots[i] = pca_frame(obj.dense[i])
+            else:
+                rots[i] = random_rotation(rng) if rotate_parts else np.eye(3)
             centers[i] = obj.dense[i].mean(0)
         rel = np.eye(4)
         rel[:3, :3] = r_global @ r_i @ rots[i].T

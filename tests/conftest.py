@@ -1,0 +1,57 @@
+"""Shared fixtures: the plugin registry and small fractured objects made by the project's own
+generator (no downloads)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from sare.data.fragments import Fragment, FragmentSet
+from sare.data.preprocess import collate, pose_object, sample_object
+from sare.plugins import load_plugins
+from sare.registry import Registry
+
+
+@pytest.fixture(scope="session")
+def registry() -> Registry:
+    return load_plugins().registry
+
+
+def fractured(registry: Registry, family: str = "box", pieces: int = 3, seed: int = 0, fracturer: str = "planar") -> FragmentSet:
+    """A procedural shape broken into ``pieces`` fragments, in the assembled frame."""
+    from sare.data.shapes import make_shape
+
+    mesh = make_shape(family, np.random.default_rng(seed))
+    parts = registry.build("fracturer", {"name": fracturer}, key="test").fracture(mesh, pieces, seed)
+    frags = [Fragment(f"piece_{i}", np.asarray(p.vertices, float), np.asarray(p.faces, np.int64)) for i, p in enumerate(parts)]
+    return FragmentSet(f"{family}_{seed}", frags, np.tile(np.eye(4), (len(frags), 1, 1)))
+
+
+@pytest.fixture(scope="session")
+def objects(registry: Registry) -> list[FragmentSet]:
+    return [fractured(registry, fam, k, seed) for seed, (fam, k) in enumerate([("box", 3), ("vase", 2), ("blob", 4)])]
+
+
+def make_batch(registry: Registry, objects: list[FragmentSet], queries: int = 96, seed: int = 0, canonical: str = "none"):
+    alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="test")
+    samples = []
+    for i, fs in enumerate(objects):
+        obj = sample_object(fs, alloc, queries, np.random.default_rng([seed, i]), dense_per_query=3)
+        samples.append(pose_object(obj, np.random.default_rng([seed, i, 1]), canonical=canonical))
+    return samples, collate(samples)
+
+
+@pytest.fixture(scope="session")
+def batch_and_samples(registry, objects):
+    return make_batch(registry, objects)
+
+
+@pytest.fixture
+def batch(batch_and_samples):
+    return batch_and_samples[1]
+
+
+@pytest.fixture(autouse=True)
+def _seed():
+    torch.manual_seed(0)

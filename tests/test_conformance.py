@@ -1,0 +1,159 @@
+"""Registry-driven conformance tests: every registered component of every kind (plugins
+included) is checked against its interface. A new component is tested without new test code;
+it may declare a small ``TEST_CONFIG`` dict of constructor arguments for these tests."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from sare.batch import QueryBatch
+from sare.interfaces import INTERFACES, Guide
+from sare.plugins import load_plugins
+
+REGISTRY = load_plugins().registry
+
+
+def names(kind: str) -> list[str]:
+    return REGISTRY.names(kind)
+
+
+def build(kind: str, name: str, **runtime):
+    factory = REGISTRY.get(kind, name).load()
+    node = {"name": name, **getattr(factory, "TEST_CONFIG", {})}
+    return REGISTRY.build(kind, node, key=f"test.{kind}", **runtime)
+
+
+def test_every_kind_has_a_builtin():
+    for kind in INTERFACES:
+        assert names(kind), f"no {kind} registered"
+
+
+def _other_objects_changed(batch: QueryBatch) -> QueryBatch:
+    """Same batch with every object but the first moved and rotated (inputs only)."""
+    moved = batch.query_obj() > 0
+    dense_moved = batch.part_obj[batch.dense_part()] > 0
+    rot = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    return replace(
+        batch,
+        coord_in=torch.where(moved[:, None], batch.coord_in @ rot.T + 0.3, batch.coord_in),
+        normal_in=torch.where(moved[:, None], batch.normal_in @ rot.T, batch.normal_in),
+        dense_coord=torch.where(dense_moved[:, None], batch.dense_coord @ rot.T + 0.3, batch.dense_coord),
+        dense_normal=torch.where(dense_moved[:, None], batch.dense_normal @ rot.T, batch.dense_normal),
+    )
+
+
+@pytest.mark.parametrize("name", names("encoder"))
+def test_encoder_contract(name, batch):
+    enc = build("encoder", name).eval()
+    z = enc(batch)
+    assert z.shape == (batch.num_queries, enc.latent_dim) and z.dtype == torch.float32
+    assert torch.isfinite(z).all()
+    assert torch.equal(z, enc(batch)), "eval-mode encoding must be deterministic"
+    first = batch.query_obj() == 0
+    z2 = enc(_other_objects_changed(batch))
+    assert torch.allclose(z[first], z2[first], atol=1e-5), "a latent may depend only on its own fragment"
+    if not enc.frozen:
+        enc.train()
+        enc(batch).square().mean().backward()
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
+
+
+@pytest.mark.parametrize("name", names("backbone"))
+def test_backbone_contract(name, batch):
+    net = build("backbone", name).eval()
+    cond = torch.randn(batch.num_queries, net.width)
+    x = torch.randn(batch.num_queries, 3)
+    t = torch.full((batch.num_objects,), 0.5)
+    out = net(x, t, cond, batch, layers=(1, net.num_layers))
+    assert out.velocity.shape == (batch.num_queries, 3)
+    assert set(out.hidden) == {1, net.num_layers} and out.hidden[1].shape == (batch.num_queries, net.width)
+    assert torch.equal(out.velocity, net(x, t, cond, batch).velocity)
+    # objects do not see each other
+    first = batch.query_obj() == 0
+    x2 = torch.where(first[:, None], x, x + 1.0)
+    assert torch.allclose(out.velocity[first], net(x2, t, cond, batch).velocity[first], atol=1e-5)
+
+
+@pytest.mark.parametrize("name", names("head"))
+def test_head_contract(name, batch):
+    head = build("head", name, width=16)
+    h = torch.randn(batch.num_queries, 16, requires_grad=True)
+    logits = head(h, batch)
+    expected = {"fracture": (batch.num_queries,), "contact": tuple(batch.contact.shape)}[head.target]
+    assert logits.shape == expected
+    if head.target == "contact":
+        assert torch.allclose(logits, logits.transpose(1, 2)), "contact logits must be symmetric"
+    loss = head.loss(logits, batch)
+    assert loss.ndim == 0 and torch.isfinite(loss)
+    loss.backward()
+    assert h.grad is not None and h.grad.abs().sum() > 0
+    probs = head.probabilities(logits)
+    assert ((probs >= 0) & (probs <= 1)).all()
+
+
+@pytest.mark.parametrize("name", names("sampler"))
+def test_sampler_contract(name, batch):
+    sampler = build("sampler", name)
+    x1 = torch.randn(batch.num_queries, 3, generator=torch.Generator().manual_seed(1))
+    velocity = torch.tensor([0.1, -0.2, 0.3])
+    seen_t = []
+
+    def field(x, t):
+        seen_t.append(float(t[0]))
+        return velocity.expand_as(x)
+
+    x0 = sampler.sample(field, x1, batch)
+    hard = batch.query_mask(batch.hard)
+    assert torch.equal(x0[hard], batch.coord_in[hard]), "hard-clamped fragments must stay exactly in place"
+    assert seen_t[0] == 1.0 and all(a > b for a, b in zip(seen_t, seen_t[1:]))
+    if not getattr(sampler, "rigid_projection", False):  # a constant field transports x1 to x1 - v exactly
+        assert torch.allclose(x0[~hard], x1[~hard] - velocity, atol=1e-5)
+    assert torch.equal(x0, sampler.sample(field, x1, batch)), "sampling must be deterministic"
+    # guidance with alpha = 1 and a perfect reference returns the reference (samplers that use it)
+    ref = batch.coord_gt
+    guided = sampler.sample(field, x1, batch, Guide(mask=~hard, reference=ref, alpha=1.0))
+    if name == "refine":
+        assert torch.allclose(guided, torch.where(hard[:, None], batch.coord_in, ref), atol=1e-6)
+
+
+@pytest.mark.parametrize("name", names("verifier"))
+def test_verifier_contract(name, batch):
+    ver = build("verifier", name)
+    reports = ver.verify(batch.coord_gt, batch.frac_label, batch.contact, batch)
+    assert len(reports) == batch.num_objects
+    for rep, k in zip(reports, batch.num_parts.tolist()):
+        assert all(0 <= i < k for i in rep.stable)
+        assert all(0 <= e.i < k and 0 <= e.j < k and e.reason for e in rep.edges)
+
+
+@pytest.mark.parametrize("name", names("allocator"))
+@pytest.mark.parametrize("k", [1, 2, 7, 50])
+@pytest.mark.parametrize("budget", [100, 1024, 5120])
+def test_allocator_contract(name, k, budget):
+    areas = np.random.default_rng(k).uniform(0.01, 3.0, k)
+    counts = build("allocator", name).allocate(areas.tolist(), budget)
+    assert len(counts) == k and sum(counts) == budget and min(counts) >= 0
+
+
+@pytest.mark.parametrize("name", names("fracturer"))
+def test_fracturer_contract(name):
+    import trimesh
+
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.5)
+    pieces = build("fracturer", name).fracture(mesh, 3, seed=0)
+    assert len(pieces) == 3 and all(p.is_watertight for p in pieces)
+    assert np.isclose(sum(p.volume for p in pieces), mesh.volume, rtol=1e-6)
+    again = build("fracturer", name).fracture(mesh, 3, seed=0)
+    assert all(np.array_equal(a.vertices, b.vertices) for a, b in zip(pieces, again)), "must be deterministic under a seed"
+
+
+@pytest.mark.parametrize("name", names("reader"))
+def test_reader_implements_interface(name):
+    """Readers need a dataset on disk in their own layout; their behaviour is in test_readers.py."""
+    from sare.interfaces import Reader
+
+    assert issubclass(REGISTRY.get("reader", name).load(), Reader)

@@ -1,0 +1,159 @@
+"""SARe-Gen model: ShapeVAE checkpoint compatibility, gradient flow, anchor clamping, and a
+real learning test (overfitting one 3-fragment object to PA = 100 %)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from sare.errors import SareError
+from sare.model.build import build_model
+
+TINY = {
+    "encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "frozen": False},
+    "backbone": {"name": "dit", "width": 48, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4},
+    "heads": ["fracture", "contact"],
+    "head_layer": 1,
+    "max_parts": 8,
+    "fourier_freqs": 4,
+}
+
+# The public Hunyuan3D-2 ShapeVAE encoder keys for one self-attention layer (from the released files).
+PUBLIC_KEYS = {
+    "encoder.input_proj.weight", "encoder.input_proj.bias",
+    "encoder.cross_attn.attn.c_q.weight", "encoder.cross_attn.attn.c_kv.weight",
+    "encoder.cross_attn.attn.c_proj.weight", "encoder.cross_attn.attn.c_proj.bias",
+    "encoder.cross_attn.attn.attention.q_norm.weight", "encoder.cross_attn.attn.attention.q_norm.bias",
+    "encoder.cross_attn.attn.attention.k_norm.weight", "encoder.cross_attn.attn.attention.k_norm.bias",
+    *(f"encoder.cross_attn.{ln}.{p}" for ln in ("ln_1", "ln_2", "ln_3") for p in ("weight", "bias")),
+    *(f"encoder.cross_attn.mlp.{m}.{p}" for m in ("c_fc", "c_proj") for p in ("weight", "bias")),
+    "encoder.self_attn.resblocks.0.attn.c_qkv.weight",
+    "encoder.self_attn.resblocks.0.attn.c_proj.weight", "encoder.self_attn.resblocks.0.attn.c_proj.bias",
+    *(f"encoder.self_attn.resblocks.0.attn.attention.{n}.{p}" for n in ("q_norm", "k_norm") for p in ("weight", "bias")),
+    *(f"encoder.self_attn.resblocks.0.{ln}.{p}" for ln in ("ln_1", "ln_2") for p in ("weight", "bias")),
+    *(f"encoder.self_attn.resblocks.0.mlp.{m}.{p}" for m in ("c_fc", "c_proj") for p in ("weight", "bias")),
+    "encoder.ln_post.weight", "encoder.ln_post.bias",
+    "pre_kl.weight", "pre_kl.bias",
+}
+
+
+def shapevae(registry, **kw):
+    return registry.build("encoder", {"name": "shapevae", "width": 64, "heads": 4, "num_layers": 1, "embed_dim": 8, **kw}, key="model.encoder")
+
+
+def test_shapevae_uses_public_parameter_names(registry):
+    assert set(shapevae(registry).state_dict()) == PUBLIC_KEYS
+
+
+def test_shapevae_checkpoint_loads_and_reproduces_outputs(registry, batch, tmp_path):
+    source = shapevae(registry, frozen=False).eval()
+    state = {k: v.half() for k, v in source.state_dict().items()}  # released files are fp16
+    state["post_kl.weight"] = torch.zeros(4, 8)  # decoder tensors are present in full files and ignored
+    save_file(state, str(tmp_path / "model.fp16.safetensors"))
+    torch.save(state, tmp_path / "model.fp16.ckpt")
+    for name in ("model.fp16.safetensors", "model.fp16.ckpt"):
+        loaded = shapevae(registry, checkpoint=str(tmp_path / name)).eval()
+        expected = shapevae(registry, frozen=False).eval()
+        expected.load_state_dict({k: v.float() for k, v in source.state_dict().items() if k in PUBLIC_KEYS and True} | {k: v.half().float() for k, v in source.state_dict().items()})
+        assert torch.allclose(loaded(batch), expected(batch), atol=1e-5)
+        assert not any(p.requires_grad for p in loaded.parameters()), "the paper's encoder is frozen"
+
+
+def test_shapevae_rejects_decoder_only_and_permuted_layouts(registry, tmp_path):
+    decoder_only = {"post_kl.weight": torch.zeros(64, 8), "transformer.resblocks.0.ln_1.weight": torch.ones(64)}
+    save_file(decoder_only, str(tmp_path / "dec.safetensors"))
+    with pytest.raises(SareError, match="decoder-only"):
+        shapevae(registry, checkpoint=str(tmp_path / "dec.safetensors"))
+    good = shapevae(registry).state_dict()
+    renamed = {k.replace("c_qkv", "in_proj"): v for k, v in good.items()}  # nn.MultiheadAttention-style names
+    save_file(renamed, str(tmp_path / "renamed.safetensors"))
+    with pytest.raises(SareError, match="does not match"):
+        shapevae(registry, checkpoint=str(tmp_path / "renamed.safetensors"))
+    wrong = dict(good)
+    wrong["encoder.cross_attn.attn.c_kv.weight"] = torch.zeros(64, 64)
+    save_file(wrong, str(tmp_path / "wrong.safetensors"))
+    with pytest.raises(SareError, match="c_kv.weight"):
+        shapevae(registry, checkpoint=str(tmp_path / "wrong.safetensors"))
+
+
+def test_cross_attention_packs_kv_head_major(registry):
+    from sare_shapevae.blocks import CrossAttention
+
+    attn = CrossAttention(width=8, heads=2, qkv_bias=False, qk_norm=False)
+    x, data = torch.randn(1, 3, 8), torch.randn(1, 5, 8)
+    out = attn(x, data, None)
+    w = attn.c_kv.weight  # rows: head0 [k(4) v(4)], head1 [k(4) v(4)]
+    heads = []
+    for h in range(2):
+        q = attn.c_q(x)[..., 4 * h : 4 * h + 4]
+        k = data @ w[8 * h : 8 * h + 4].T
+        v = data @ w[8 * h + 4 : 8 * h + 8].T
+        heads.append(torch.softmax(q @ k.transpose(1, 2) / 2.0, -1) @ v)
+    assert torch.allclose(out, attn.c_proj(torch.cat(heads, -1)), atol=1e-5)
+
+
+def test_gradients_reach_backbone_heads_and_trainable_encoder(registry, batch):
+    model = build_model(TINY, registry)
+    g = torch.Generator().manual_seed(0)
+    terms = model(batch, torch.randn(batch.num_queries, 3, generator=g), model.sample_t(batch.num_objects, g, batch.device))
+    terms["loss"].backward()
+    for part in (model.encoder, model.backbone, model.heads["fracture"], model.heads["contact"]):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters()), type(part).__name__
+    frozen = build_model({**TINY, "encoder": {**TINY["encoder"], "frozen": True}}, registry)
+    frozen(batch, torch.randn(batch.num_queries, 3, generator=g), torch.full((batch.num_objects,), 0.5))["loss"].backward()
+    assert all(p.grad is None for p in frozen.encoder.parameters())
+
+
+def test_anchor_never_moves_during_sampling(registry, batch):
+    model = build_model(TINY, registry).eval()
+    visited = []
+    sampler = registry.build("sampler", {"name": "euler", "steps": 5}, key="eval.sampler")
+    real = model.backbone.forward
+
+    def spy(x, t, cond, b, layers=()):
+        visited.append(x[b.query_mask(b.anchor)].clone())
+        return real(x, t, cond, b, layers)
+
+    model.backbone.forward = spy
+    pred = model.predict(batch, sampler, torch.randn(batch.num_queries, 3))
+    anchor_in = batch.coord_in[batch.query_mask(batch.anchor)]
+    assert all(torch.equal(v, anchor_in) for v in visited)
+    assert torch.allclose(pred.rotations[batch.anchor], torch.eye(3).expand(batch.num_objects, 3, 3), atol=1e-5)
+
+
+def test_model_refuses_more_fragments_than_its_limit(registry, batch):
+    model = build_model({**TINY, "max_parts": 2}, registry)
+    with pytest.raises(ValueError, match="at most 2"):
+        model.condition(batch)
+
+
+def test_tiny_model_overfits_one_three_fragment_object(registry):
+    """A real learning test: ~1 CPU-minute of training places all three fragments (PA = 100 %)."""
+    from conftest import fractured
+
+    from sare.data.preprocess import collate, own_frame_points, own_frame_poses, pose_object, sample_object
+    from sare.eval.metrics import score_object
+
+    torch.manual_seed(0)
+    fs = fractured(registry, "box", 3, seed=3, fracturer="voronoi")
+    alloc = registry.build("allocator", {"name": "area", "min_per_part": 16}, key="a")
+    obj = sample_object(fs, alloc, 96, np.random.default_rng(0), dense_per_query=3)
+    sample = pose_object(obj, np.random.default_rng(1))
+    batch = collate([sample])
+    model = build_model({**TINY, "backbone": {**TINY["backbone"], "width": 64}}, registry)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(400):
+        terms = model(batch, torch.randn(batch.num_queries, 3, generator=g), model.sample_t(1, g, batch.device))
+        opt.zero_grad()
+        terms["loss"].backward()
+        opt.step()
+    model.eval()
+    sampler = registry.build("sampler", {"name": "euler", "steps": 20, "rigid_projection": True}, key="eval.sampler")
+    pred = model.predict(batch, sampler, torch.randn(batch.num_queries, 3, generator=g))
+    poses = own_frame_poses(sample, pred.rotations.double().numpy(), pred.translations.double().numpy())
+    gt = own_frame_poses(sample, sample.gt_rel[:, :3, :3], sample.gt_rel[:, :3, 3])
+    result = score_object(own_frame_points(sample), poses, gt, anchor=sample.anchor)
+    assert result["PA"] == 1.0, result
