@@ -96,6 +96,7 @@ class ModelSection:
     heads: list[Any] = field(default_factory=lambda: ["fracture", "contact"])
     head_layer: int = 4
     fourier_freqs: int = 10
+    prediction: str = "velocity"  # velocity (paper) | x0: the network outputs the clean assembly
     max_parts: int = 64
 
 

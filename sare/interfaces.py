@@ -131,6 +131,16 @@ class ObjectVerification:
         }
 
 
+def stable_mask(results: list[ObjectVerification], batch: QueryBatch) -> Tensor:
+    """(P,) bool: fragments that belong to a verified subassembly of their object."""
+    mask = torch.zeros(batch.num_fragments, dtype=torch.bool, device=batch.device)
+    for b, res in enumerate(results):
+        if res.stable:
+            local = torch.as_tensor(res.stable, device=batch.device)
+            mask |= (batch.part_obj == b) & torch.isin(batch.part_local, local)
+    return mask
+
+
 class Verifier(abc.ABC):
     """Checks predicted contact edges geometrically and returns verified subassemblies per object.
 

@@ -14,7 +14,7 @@ from safetensors.torch import load_file
 
 from sare import stages
 from sare.config import load_recipe
-from sare.train.trainer import TrainSettings, Trainer, learning_rate
+from sare.train.trainer import Trainer, TrainSettings, learning_rate
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [

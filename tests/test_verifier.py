@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-from sare_verifiers.voxel import VoxelVerifier, candidate_edges, stable_mask
+from sare_verifiers.voxel import VoxelVerifier, candidate_edges
 
 from sare.batch import QueryBatch, offsets_from_counts
 from sare.geometry import voxels
 from sare.geometry.rotations import axis_angle_matrix, random_rotation
+from sare.interfaces import stable_mask
 from sare.plugins import registry
 
 # three slabs of the box [-0.45, 0.45] x [-0.3, 0.3] x [-0.3, 0.3], cut at x = -0.15 and x = 0.15

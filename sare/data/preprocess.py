@@ -23,6 +23,7 @@ import torch
 from sare.batch import QueryBatch
 from sare.data.fragments import Fragment, FragmentSet
 from sare.errors import SareError
+from sare.geometry.rotations import random_rotation
 from sare.interfaces import Allocator
 
 
@@ -195,19 +196,6 @@ def _structure_labels(
     contact = (both >= min_queries).astype(np.float32)
     np.fill_diagonal(contact, 0)
     return labels, contact
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def pca_frame(points: np.ndarray) -> np.ndarray:

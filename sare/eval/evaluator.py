@@ -19,7 +19,7 @@ from sare.data.dataset import FragmentDataset, object_rng
 from sare.data.preprocess import Sample, collate, own_frame_points, own_frame_poses
 from sare.eval.metrics import aggregate, markdown_table, score_object
 from sare.geometry.kabsch import apply_segments
-from sare.interfaces import Guide, ObjectVerification, Sampler, Verifier
+from sare.interfaces import Guide, ObjectVerification, Sampler, Verifier, stable_mask
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.train.checkpoint import atomic_write_text
 
@@ -37,20 +37,10 @@ class Refiner:
 
             raise SareError("eval.refine needs a model trained with both the fracture and the contact heads (model.heads)")
         reports = self.verifier.verify(first.coords, first.structure["fracture"], first.structure["contact"], batch)
-        stable = stable_parts(reports, batch)
+        stable = stable_mask(reports, batch)
         second = replace(batch, known=batch.known | stable)
         guide = Guide(mask=batch.query_mask(stable & ~batch.hard), reference=first.coords)
         return model.predict(second, self.sampler, noise, guide), reports
-
-
-def stable_parts(reports: list[ObjectVerification], batch: QueryBatch) -> torch.Tensor:
-    """(P,) mask of the fragments in verified subassemblies."""
-    mask = torch.zeros(batch.num_fragments, dtype=torch.bool, device=batch.device)
-    starts = torch.cumsum(batch.num_parts, 0) - batch.num_parts
-    for b, rep in enumerate(reports):
-        for local in rep.stable:
-            mask[int(starts[b]) + local] = True
-    return mask
 
 
 def rigidity_residual(pred: Prediction, batch: QueryBatch) -> torch.Tensor:

@@ -31,6 +31,7 @@ def build_model(model: DictConfig | dict[str, Any], registry: Registry, timestep
             raise ConfigError(f"model.heads lists two heads for '{head.target}'")
         heads[head.target] = head
     try:
-        return SAReGen(encoder, backbone, heads, int(cfg.head_layer), int(cfg.max_parts), int(cfg.fourier_freqs), timestep)
+        return SAReGen(encoder, backbone, heads, int(cfg.head_layer), int(cfg.max_parts), int(cfg.fourier_freqs), timestep,
+                       str(cfg.get("prediction", "velocity")))
     except ValueError as exc:
         raise ConfigError(f"model: {exc}") from None

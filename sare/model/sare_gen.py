@@ -36,8 +36,12 @@ class SAReGen(nn.Module):
         max_parts: int,
         fourier_freqs: int = 10,
         timestep: str = "uniform",
+        prediction: str = "velocity",
     ):
         super().__init__()
+        if prediction not in ("velocity", "x0"):
+            raise ValueError(f"prediction must be 'velocity' or 'x0', got '{prediction}'")
+        self.prediction = prediction
         if heads and not 1 <= head_layer <= backbone.num_layers:
             raise ValueError(f"head_layer {head_layer} must be in 1..{backbone.num_layers} (the backbone's layers)")
         if timestep not in ("uniform", "u_shaped"):
@@ -82,7 +86,10 @@ class SAReGen(nn.Module):
         x_t = torch.where(hard, x0, (1 - tq) * x0 + tq * noise)
         target = torch.where(hard, torch.zeros_like(x0), noise - x0)
         out = self.backbone(x_t, t, self.condition(batch), batch, self._layers())
-        per_query = ((out.velocity - target) ** 2).mean(-1)
+        if self.prediction == "x0":  # the network output is the clean assembly; v follows from it
+            per_query = ((torch.where(hard, x0, out.velocity) - x0) ** 2).mean(-1)
+        else:
+            per_query = ((out.velocity - target) ** 2).mean(-1)
         terms = {"flow": batch.object_mean(per_query)}
         total = terms["flow"]
         for name, head in self.heads.items():
@@ -104,7 +111,10 @@ class SAReGen(nn.Module):
         cond = self.condition(batch)
 
         def field(x: Tensor, t: Tensor) -> Tensor:
-            return self.backbone(x, t, cond, batch).velocity
+            out = self.backbone(x, t, cond, batch).velocity
+            if self.prediction == "x0":
+                return (x - out) / t[batch.query_obj()][:, None].clamp_min(1e-4)
+            return out
 
         coords = sampler.sample(field, noise, batch, guide)
         final = self.backbone(coords, torch.zeros(batch.num_objects, device=coords.device), cond, batch, self._layers())

@@ -1,0 +1,31 @@
+"""``sare assemble PIECES... --checkpoint C --out DIR``: reassemble a user's fragments."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+
+def run(args: argparse.Namespace) -> int:
+    from sare.assemble import assemble
+    from sare.plugins import registry
+
+    fixed = [n for n in (args.fixed or "").split(",") if n]
+    result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), registry(args.plugins_dir), refine=args.refine,
+                      samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps)
+    print(f"anchor: {result.anchor}; wrote {args.out}/poses.json, assembled.ply, report.json")
+    return 0
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser("assemble", help="reassemble fragment files with a trained checkpoint")
+    p.add_argument("pieces", nargs="+", help="fragment files (OBJ/PLY/STL, meshes or point clouds) or folders of them")
+    p.add_argument("--checkpoint", required=True, help="model.safetensors written by `sare run`")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--refine", action="store_true", help="SARe-Refine second pass guided by verified subassemblies")
+    p.add_argument("--samples", type=int, default=1, help="draw N assemblies, keep the most rigid (model-side score)")
+    p.add_argument("--fixed", default="", help="comma-separated fragment names already in place (pinned, like the anchor)")
+    p.add_argument("--steps", type=int, default=None, help="override the checkpoint's sampling steps")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run)
