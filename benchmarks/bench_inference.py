@@ -18,6 +18,7 @@ faster than several: OpenMP threads waiting on each other dominate small ops).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -129,9 +130,7 @@ def bench(args: argparse.Namespace) -> list[dict[str, object]]:
             batch = random_batch(args.objects, args.parts, m, int(recipe.data.dense_per_query), int(recipe.data.min_dense)).to(device)
             noise = torch.randn(batch.coord_in.shape, generator=torch.Generator().manual_seed(1)).to(device)
 
-            def predict() -> object:
-                return model.predict(batch, sampler, noise)
-
+            predict = functools.partial(model.predict, batch, sampler, noise)
             seconds = best_of(predict, args.reps, device) / args.objects
             flops = count_flops(predict) / args.objects
             rows.append({"config": name, "M": m, "steps": sampler.steps, "dense": int(batch.dense_coord.shape[0]) // args.objects,

@@ -166,7 +166,7 @@ def _axis_plot(keys: list[str], points: list[PointResult], key: str, buckets: li
     fig, ax = plt.subplots(figsize=(6, 4))
     if _numeric(xs):
         for name, ys in series.items():
-            pts = [(x, ys[lab]) for x, lab in zip(xs, labels) if ys.get(lab) is not None]
+            pts = [(x, ys[lab]) for x, lab in zip(xs, labels, strict=True) if ys.get(lab) is not None]
             ax.plot([a for a, _ in pts], [b for _, b in pts], marker="o", label=name)
         ax.set_xticks(xs)
     else:
@@ -224,15 +224,27 @@ def build_report(sweep_dir: str | Path) -> tuple[Path, Path, list[Path]]:
     return md, out, write_plots(sweep_dir)
 
 
-def print_table(sweep_dir: str | Path) -> None:
-    """The sweep table on the terminal (rich)."""
+def console() -> Any:
+    """A rich console; when output goes to a file or pipe, wide enough not to squeeze tables."""
+    import sys
+
     from rich.console import Console
+
+    return Console(width=None if sys.stdout.isatty() else 200)
+
+
+def print_table(sweep_dir: str | Path) -> None:
+    """A compact sweep table on the terminal (rich): overall metrics and PA per bucket;
+    ``results.md`` has every column."""
     from rich.table import Table
 
-    md_cols, _, rows = table(sweep_dir)
-    t = Table(title=f"{Path(sweep_dir)}: {len(rows)} points")
-    for i, col in enumerate(md_cols):
-        t.add_column(col, justify="left" if i == 0 else "right")
-    for r in rows:
-        t.add_row(*(_text(v) for v in r))
-    Console().print(t)
+    keys, points = load_points(sweep_dir)
+    metrics, buckets = metric_names(points), bucket_names(points)
+    t = Table(title=f"{Path(sweep_dir)}: {len(points)} points")
+    for col in ["point", *keys, "n", *(DISPLAY[m][0] for m in metrics), *(f"PA {b}" for b in buckets), "s/obj", "params"]:
+        t.add_column(col, justify="left" if col == "point" else "right")
+    for p in points:
+        cells = [p.label, *(format_value(p.values[k]) for k in keys), p.summary["overall"].get("n")]
+        cells += [_cell(p.group("all"), m) for m in metrics] + [_cell(p.group(b), "PA") for b in buckets]
+        t.add_row(*(_text(v) for v in [*cells, p.summary.get("time_per_object"), p.summary.get("parameters")]))
+    console().print(t)

@@ -162,8 +162,9 @@ def plan(recipe: DictConfig, points: list[SweepPoint]) -> Plan:
 
 
 def print_plan(p: Plan) -> None:
-    from rich.console import Console
     from rich.table import Table
+
+    from sare.report import console
 
     table = Table(title=f"{p.sweep_dir}: {len(p.points)} points, {len(p.groups)} trainings, stages {'/'.join(p.stages)}")
     for col in ("point", "overrides", "train key", "status"):
@@ -172,13 +173,13 @@ def print_plan(p: Plan) -> None:
         status = "done" if p.done(i) else "trained" if p.trained(p.keys[i]) else "pending"
         overrides = " ".join(f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in point.overrides.items()) or "-"
         table.add_row(p.labels[i], overrides, p.keys[i], status)
-    Console().print(table)
+    console().print(table)
 
 
 def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
     from sare.train.checkpoint import atomic_write_text
 
-    doc = {"axes": axes, "points": [{"label": lab, "overrides": pt.overrides, "train_key": key} for lab, pt, key in zip(p.labels, p.points, p.keys)]}
+    doc = {"axes": axes, "points": [{"label": lab, "overrides": pt.overrides, "train_key": key} for lab, pt, key in zip(p.labels, p.points, p.keys, strict=True)]}
     p.sweep_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(p.sweep_dir / "sweep.json", json.dumps(doc, indent=1, default=str) + "\n")
 

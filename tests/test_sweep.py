@@ -9,12 +9,12 @@ import os
 from pathlib import Path
 
 import pytest
+from sare_launchers.local import LocalLauncher
 
 from sare import stages
 from sare.errors import SareError, UnknownComponentError
 from sare.report import build_report, load_points
 from sare.sweep import run
-from sare_launchers.local import LocalLauncher
 
 
 class FakeStages:
@@ -24,6 +24,7 @@ class FakeStages:
         self.data: list[str] = []
         self.train: list[Path] = []
         self.eval: list[tuple[Path, Path]] = []
+        self.order: list[str] = []
         self.fail_label = fail_label
         monkeypatch.setattr(stages, "data_stage", self.data_stage)
         monkeypatch.setattr(stages, "train_stage", self.train_stage)
@@ -35,6 +36,7 @@ class FakeStages:
 
     def train_stage(self, recipe, train_dir, plugins=None, progress=True):
         self.train.append(Path(train_dir))
+        self.order.append("train")
         train_dir.mkdir(parents=True, exist_ok=True)
         (train_dir / "model.safetensors").write_bytes(b"weights")
         (train_dir / "train_done.json").write_text("{}")
@@ -42,6 +44,7 @@ class FakeStages:
 
     def eval_stage(self, recipe, out_dir, checkpoint, plugins=None, progress=True):
         self.eval.append((Path(out_dir), Path(checkpoint)))
+        self.order.append("eval")
         if self.fail_label and Path(out_dir).name == self.fail_label:
             raise SareError("the evaluator broke")
         pa = 0.1 * int(recipe.model.head_layer)
@@ -74,9 +77,12 @@ def test_points_sharing_a_train_key_train_once(recipe, monkeypatch, tmp_path):
 
 def test_distinct_train_keys_each_train_then_eval(recipe, monkeypatch):
     fake = FakeStages(monkeypatch)
-    run(recipe, multi=["model.head_layer=1,2", "eval.queries=64,128"])
+    sweep_dir = run(recipe, multi=["model.heads=[],[contact]", "model.head_layer=1,2", "eval.queries=64,128"])
     assert len(fake.data) == 1
-    assert len({d.name for d in fake.train}) == 2 and len(fake.eval) == 4
+    assert len({d.name for d in fake.train}) == 4 and len(fake.eval) == 8
+    assert fake.order == ["train"] * 4 + ["eval"] * 8  # every training before the first evaluation
+    for name in ("pa_vs_model_heads.png", "pa_vs_model_head_layer.png", "pa_vs_eval_queries.png", "pa_by_bucket.png"):
+        assert (sweep_dir / name).read_bytes()[:4] == b"\x89PNG"
 
 
 def test_rerun_after_a_kill_redoes_only_the_unfinished_point(recipe, monkeypatch):

@@ -17,8 +17,8 @@ def _run(args: argparse.Namespace) -> int:
     plugins_dir = getattr(args, "plugins_dir", None)
     sweep_dir = run(args.recipe, args.overrides, args.multi, dry_run=args.dry_run, jobs=args.jobs,
                     plugins=default_plugins(plugins_dir), plugins_dir=plugins_dir)
-    if not args.dry_run:
-        print(f"results: {sweep_dir}/results.md")
+    if not args.dry_run and (sweep_dir / "results.md").is_file():
+        print(f"results: {sweep_dir / 'results.md'}")
     return 0
 
 
