@@ -1,0 +1,11 @@
+# SARe-Gen vs SARe-Refine (paper Table 4): one checkpoint, evaluated without and with the
+# refine pass. `sare report` adds refine_comparison.md: means over the objects whose first-pass
+# PA < 95 % and over all objects. At paper size: `base: sare_gen.yaml`.
+base: quickstart.yaml
+run:
+  name: sare_refine
+eval:
+  refine_sampler: {name: refine, steps: 20, alpha: 0.5, rigid_projection: true}
+  verifier: {name: voxel, threshold: 0.5, top_k: 2, voxel_size: 0.05, tau_overlap: 0.3}
+sweep:
+  eval.refine: [false, true]
