@@ -181,6 +181,17 @@ class Reader(abc.ABC):
         return len(self.items())
 
 
+class Launcher(abc.ABC):
+    """Runs a sweep's independent jobs: picklable zero-argument callables returning picklable
+    results (see :class:`sare.sweep.PointJob`). ``launch`` returns results in input order; jobs
+    report their own failures in their results. ``jobs`` is the requested parallelism."""
+
+    jobs: int
+
+    @abc.abstractmethod
+    def launch(self, jobs: Sequence[Callable[[], Any]]) -> list[Any]: ...
+
+
 INTERFACES: dict[str, type] = {
     "encoder": Encoder,
     "backbone": Backbone,
@@ -190,6 +201,7 @@ INTERFACES: dict[str, type] = {
     "allocator": Allocator,
     "fracturer": Fracturer,
     "reader": Reader,
+    "launcher": Launcher,
 }
 
 

@@ -186,12 +186,7 @@ def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
 
 # -- running ---------------------------------------------------------------------------------
 def _launcher(recipe: DictConfig, registry: Registry, jobs: int) -> Any:
-    from sare_launchers.base import Launcher
-
-    launcher = registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=jobs)
-    if not isinstance(launcher, Launcher):
-        raise ConfigError(f"run.launcher '{recipe.run.launcher.name}' built {type(launcher).__name__}, which is not a Launcher")
-    return launcher
+    return registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=jobs)
 
 
 def run_data(p: Plan, plugins: Plugins) -> None:

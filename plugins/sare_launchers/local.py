@@ -10,7 +10,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import TypeVar
 
 from sare.errors import SareError
-from sare_launchers.base import Launcher
+from sare.interfaces import Launcher
 
 R = TypeVar("R")
 
