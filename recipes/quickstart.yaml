@@ -3,6 +3,7 @@
 base: sare_gen.yaml
 run:
   name: quickstart
+  threads: 1               # tiny models on 2 cores: one thread avoids oversubscription stalls
 data:
   root: data/quickstart
   generate: {objects: 60, pieces: "2-5", fractures: 3, seed: 0, subset: everyday, fracturer: {name: voronoi}}
@@ -12,14 +13,16 @@ data:
   allocator: {name: area, min_per_part: 16}
   max_parts: 5
   max_eval_objects: 40
+  canonical: pca           # fragments in their principal-axes frames (see README, design notes)
 model:
   encoder: {name: shapevae, width: 64, heads: 4, num_layers: 1, embed_dim: 32, num_freqs: 6, frozen: false, checkpoint: null}
   backbone: {name: dit, width: 96, num_layers: 4, heads: 4, ff_mult: 2, time_dim: 64, fourier_freqs: 6}
   head_layer: 2
   max_parts: 8
   fourier_freqs: 6
+  prediction: x0           # the network outputs the clean assembly; the velocity follows from it
 train:
-  max_steps: 2000
+  max_steps: 1500
   batch_size: 8
   lr: 1.0e-3
   min_lr: 1.0e-5

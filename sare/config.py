@@ -21,6 +21,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from sare.errors import ConfigError, close_match
+from sare.train.settings import TrainSettings
 
 RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
 
@@ -101,23 +102,6 @@ class ModelSection:
 
 
 @dataclass
-class TrainSection:
-    epochs: int = 200
-    max_steps: int | None = None
-    max_minutes: float | None = None
-    batch_size: int = 32
-    lr: float = 1e-4
-    min_lr: float = 1e-5
-    constant_fraction: float = 0.5
-    weight_decay: float = 1e-6
-    grad_clip: float = 1.0
-    timestep: str = "uniform"  # uniform | u_shaped
-    log_every: int = 10
-    checkpoint_every: int = 200
-    workers: int = 0
-
-
-@dataclass
 class EvalSection:
     split: str = "val"
     sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
@@ -137,7 +121,7 @@ class Recipe:
     run: RunSection = field(default_factory=RunSection)
     data: DataSection = field(default_factory=DataSection)
     model: ModelSection = field(default_factory=ModelSection)
-    train: TrainSection = field(default_factory=TrainSection)
+    train: TrainSettings = field(default_factory=TrainSettings)
     eval: EvalSection = field(default_factory=EvalSection)
     sweep: dict[str, Any] = field(default_factory=dict)
 

@@ -21,7 +21,8 @@ from sare.model.build import build_model, head_nodes
 from sare.plugins import Plugins, default_plugins
 from sare.registry import Registry
 from sare.train.checkpoint import atomic_write_text, read_weights
-from sare.train.trainer import Trainer, TrainSettings, seed_everything
+from sare.train.settings import TrainSettings
+from sare.train.trainer import Trainer, seed_everything
 
 TRAIN_KEYS = ("data", "model", "train")
 
@@ -144,10 +145,8 @@ def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = N
     set_threads(recipe.run.threads)
     model = build_model(recipe.model, registry, timestep=str(recipe.train.timestep))
     dataset = make_dataset(recipe, registry, "train", train=True)
-    t = recipe.train
-    settings = TrainSettings(int(t.epochs), t.max_steps, int(t.batch_size), float(t.lr), float(t.min_lr), float(t.constant_fraction),
-                             float(t.weight_decay), float(t.grad_clip), int(t.log_every), int(t.checkpoint_every), int(recipe.run.seed), t.max_minutes)
-    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), pick_device(str(recipe.run.device)), progress=progress)
+    settings = TrainSettings(**container(recipe.train))
+    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), pick_device(str(recipe.run.device)), int(recipe.run.seed), progress)
     return trainer.run(resume=True)
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.metadata as md
 import json
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -102,8 +103,9 @@ def _run(args, **kw):
 def test_example_plugin_installed_via_pip_is_discovered(tmp_path):
     """pip-install plugins/sare-toy-encoder into a throwaway target and load it as an entry point."""
     target = tmp_path / "site"
+    source = shutil.copytree(ROOT / "plugins" / "sare-toy-encoder", tmp_path / "src")  # pip builds in place
     pip = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--target", str(target), str(ROOT / "plugins" / "sare-toy-encoder")],
+        [sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--target", str(target), str(source)],
         capture_output=True, text=True,
     )
     assert pip.returncode == 0, pip.stderr[-2000:]

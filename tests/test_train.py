@@ -14,7 +14,8 @@ from safetensors.torch import load_file
 
 from sare import stages
 from sare.config import load_recipe
-from sare.train.trainer import Trainer, TrainSettings, learning_rate
+from sare.train.settings import TrainSettings
+from sare.train.trainer import Trainer, learning_rate
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [

@@ -8,31 +8,11 @@ as ``seg_head.*`` are dropped), any of these under ``module.`` (DDP) and/or insi
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import torch
 from torch import Tensor, nn
 
 from sare.errors import ConfigError
 
 PREFIXES = ("module.", "backbone.")
-
-
-def load_state_dict_file(path: str | Path) -> dict[str, Tensor]:
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"PTv3 weights '{path}' do not exist")
-    if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        return load_file(str(path))
-    obj = torch.load(path, map_location="cpu", weights_only=True)
-    for key in ("state_dict", "model"):
-        if isinstance(obj, dict) and isinstance(obj.get(key), dict):
-            obj = obj[key]
-    if not isinstance(obj, dict):
-        raise ConfigError(f"PTv3 weights '{path}' hold a {type(obj).__name__}, not a state dict")
-    return obj
 
 
 def strip_prefixes(state: dict[str, Tensor]) -> dict[str, Tensor]:

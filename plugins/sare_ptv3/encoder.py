@@ -9,9 +9,10 @@ from torch import Tensor
 
 from sare.batch import QueryBatch
 from sare.interfaces import Encoder
+from sare.model.weights import read_state_dict
 from sare.ops.scatter import scatter
 
-from .checkpoint import load_state_dict_file, load_strict
+from .checkpoint import load_strict
 from .model import PointTransformerV3, serialize
 from .serialization import MAX_DEPTH, ORDERS, z_order_encode
 
@@ -98,7 +99,7 @@ class PTv3Encoder(Encoder):
         state, name = (
             (source, "state dict")
             if isinstance(source, dict)
-            else (load_state_dict_file(source), str(source))
+            else (read_state_dict(source, what="PTv3 weights"), str(source))
         )
         load_strict(self.backbone, state, name)
 

@@ -20,6 +20,7 @@ from sare.errors import ConfigError
 from sare.interfaces import Encoder
 from sare.model.fourier import Fourier
 from sare.model.packing import Padding
+from sare.model.weights import read_state_dict
 from sare_shapevae.blocks import ResidualCrossAttentionBlock, Transformer
 
 POINT_FEATS = 4  # unit normal + sharp-edge flag (0 for uniform surface samples)
@@ -75,7 +76,7 @@ class ShapeVAEEncoder(Encoder):
 
     def load_checkpoint(self, path: str | Path) -> None:
         """Strictly load ``encoder.*`` and ``pre_kl.*`` from a Hunyuan3D ShapeVAE file."""
-        state = read_state_dict(path)
+        state = read_state_dict(path, what="ShapeVAE weights")
         wanted = {k: v for k, v in state.items() if k.startswith(("encoder.", "pre_kl."))}
         if not wanted:
             raise ConfigError(
@@ -107,23 +108,3 @@ class ShapeVAEEncoder(Encoder):
         h = enc.ln_post(enc.self_attn(h, qpad.attention_mask()))
         mean = self.pre_kl(h)[..., : self.latent_dim]
         return qpad.unpad(mean)
-
-
-def read_state_dict(path: str | Path) -> dict[str, Tensor]:
-    """Read a flat state dict from ``.safetensors`` or a ``torch.save`` file (weights only)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"checkpoint not found: {path}")
-    if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        return load_file(str(path))
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # pickle errors of every kind
-        raise ConfigError(f"{path}: not a readable weights file ({type(exc).__name__}: {exc})") from None
-    if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
-        state = state["state_dict"]
-    if not isinstance(state, dict):
-        raise ConfigError(f"{path}: expected a flat state dict")
-    return state

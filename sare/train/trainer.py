@@ -13,7 +13,6 @@ import csv
 import math
 import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,22 +24,7 @@ from sare.data.dataset import FragmentDataset, object_rng
 from sare.data.preprocess import collate
 from sare.model.sare_gen import SAReGen
 from sare.train.checkpoint import atomic_write_text, load_training, save_training, save_weights
-
-
-@dataclass
-class TrainSettings:
-    epochs: int = 200
-    max_steps: int | None = None
-    batch_size: int = 32
-    lr: float = 1e-4
-    min_lr: float = 1e-5
-    constant_fraction: float = 0.5
-    weight_decay: float = 1e-6
-    grad_clip: float = 1.0
-    log_every: int = 10
-    checkpoint_every: int = 200
-    seed: int = 0
-    max_minutes: float | None = None
+from sare.train.settings import TrainSettings
 
 
 def learning_rate(step: int, total: int, s: TrainSettings) -> float:
@@ -73,8 +57,8 @@ def _dist() -> tuple[int, int]:
 
 
 class Trainer:
-    def __init__(self, model: SAReGen, dataset: FragmentDataset, settings: TrainSettings, run_dir: Path, meta: dict[str, Any], device: torch.device, progress: bool = True):
-        self.model, self.dataset, self.s, self.run_dir, self.meta = model, dataset, settings, run_dir, meta
+    def __init__(self, model: SAReGen, dataset: FragmentDataset, settings: TrainSettings, run_dir: Path, meta: dict[str, Any], device: torch.device, seed: int = 0, progress: bool = True):
+        self.model, self.dataset, self.s, self.run_dir, self.meta, self.seed = model, dataset, settings, run_dir, meta, seed
         self.device, self.progress = device, progress
         self.rank, self.world = _dist()
         if settings.batch_size % self.world:
@@ -94,7 +78,7 @@ class Trainer:
 
     def batch_indices(self, step: int) -> list[int]:
         epoch, within = divmod(step, self.steps_per_epoch)
-        order = object_rng(self.s.seed, 4, epoch).permutation(len(self.dataset))
+        order = object_rng(self.seed, 4, epoch).permutation(len(self.dataset))
         chunk = order[within * self.s.batch_size : (within + 1) * self.s.batch_size].tolist()
         per = len(chunk) // self.world
         return chunk[self.rank * per : (self.rank + 1) * per]
@@ -104,7 +88,7 @@ class Trainer:
         indices = self.batch_indices(step)
         samples = [self.dataset.get(i, epoch) for i in indices]
         batch = collate(samples).to(self.device)
-        noise, t = step_noise([int(s.counts.sum()) for s in samples], indices, self.s.seed, step, self.model)
+        noise, t = step_noise([int(s.counts.sum()) for s in samples], indices, self.seed, step, self.model)
         lr = learning_rate(step, self.total, self.s)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
