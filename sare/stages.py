@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -186,5 +188,16 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     summary = evaluate(model, dataset, sampler, out_dir, protocol=str(e.protocol), buckets=[tuple(b) for b in container(e.buckets)],
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
                        device=device, subset=subset, progress=progress)
+    _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(done, json.dumps({"checkpoint": str(checkpoint)}) + "\n")
     return summary
+
+
+def _link(src: Path, dst: Path) -> None:
+    """Make the evaluated checkpoint reachable from the point dir (hard link, else a copy)."""
+    if dst.exists():
+        dst.unlink()
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)

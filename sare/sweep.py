@@ -4,7 +4,8 @@ generate data once, train each distinct checkpoint once, evaluate every point, w
 Layout under ``<run.out>/<run.name>/``::
 
     sweep.json                 axes and points (label, overrides, train key)
-    _train/<train_key>/        one training dir per distinct checkpoint (shared by eval-only points)
+    ../_train/<train_key>/     one training dir per distinct checkpoint, shared by eval-only points
+                               and by every recipe under the same run.out
     <point label>/             resolved.yaml, results.jsonl, summary.json, eval_done.json
     results.md, results.csv, *.png
 
@@ -134,7 +135,8 @@ class Plan:
         return self.sweep_dir / self.labels[i]
 
     def train_dir(self, key: str) -> Path:
-        return self.sweep_dir / "_train" / key
+        """Shared by every recipe under the same ``run.out``: equal keys reuse one checkpoint."""
+        return self.sweep_dir.parent / "_train" / key
 
     def done(self, i: int) -> bool:
         return (self.point_dir(i) / "eval_done.json").is_file()
@@ -204,7 +206,7 @@ def train_jobs(p: Plan, plugins_dir: str | None, progress: bool) -> list[PointJo
     for key, members in p.groups.items():
         if p.trained(key) or ("eval" in p.stages and all(p.done(i) for i in members)):
             continue
-        jobs.append(PointJob(to_yaml(p.points[members[0]].recipe), f"_train/{key}", "train", str(p.train_dir(key)), None, plugins_dir, progress))
+        jobs.append(PointJob(to_yaml(p.points[members[0]].recipe), f"../_train/{key}", "train", str(p.train_dir(key)), None, plugins_dir, progress))
     return jobs
 
 

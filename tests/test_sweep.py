@@ -67,7 +67,7 @@ def test_points_sharing_a_train_key_train_once(recipe, monkeypatch, tmp_path):
     sweep_dir = run(recipe, multi=["eval.queries=64,128,256"])
     assert sweep_dir == tmp_path / "runs" / "s"
     assert fake.data == [str(tmp_path / "data")]
-    assert len(fake.train) == 1 and fake.train[0].parent == sweep_dir / "_train"
+    assert len(fake.train) == 1 and fake.train[0].parent == sweep_dir.parent / "_train"
     assert [d.name for d, _ in fake.eval] == ["queries=64", "queries=128", "queries=256"]
     assert {c for _, c in fake.eval} == {fake.train[0] / "model.safetensors"}
     for d, _ in fake.eval:

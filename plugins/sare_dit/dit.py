@@ -17,6 +17,7 @@ from sare.batch import QueryBatch
 from sare.interfaces import Backbone, BackboneOutput
 from sare.model.fourier import Fourier
 from sare.model.packing import Padding
+from sare.ops.scatter import segment_offsets
 
 
 def timestep_embedding(t: Tensor, dim: int) -> Tensor:
@@ -89,7 +90,12 @@ class DiTLayer(nn.Module):
 
 
 class PointDiT(Backbone):
-    """Paper size (RPF): width 512, 6 layers, 8 heads, GEGLU x4."""
+    """Paper size (RPF): width 512, 6 layers, 8 heads, GEGLU x4.
+
+    ``output="points"`` (the paper's) predicts one 3-vector per query. ``output="rigid"`` pools the
+    final tokens per fragment into one rigid motion (6D rotation + translation) and returns every
+    query moved by its fragment's motion: an exactly rigid clean estimate, for ``prediction: x0``.
+    """
 
     TEST_CONFIG = {"width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4}
 
@@ -102,16 +108,24 @@ class PointDiT(Backbone):
         time_dim: int = 256,
         qk_norm: bool = True,
         fourier_freqs: int = 10,
+        output: str = "points",
     ):
         super().__init__()
         if width % heads:
             raise ValueError(f"width {width} is not divisible by heads {heads}")
+        if output not in ("points", "rigid"):
+            raise ValueError(f"output must be 'points' or 'rigid', got '{output}'")
+        self.output = output
         self.width, self.num_layers, self.time_dim = width, num_layers, time_dim
         self.fourier = Fourier(fourier_freqs)
         self.x_embed = nn.Linear(self.fourier.out_dim(3), width)
         self.time_mlp = nn.Sequential(nn.Linear(time_dim, width), nn.SiLU(), nn.Linear(width, width), nn.SiLU())
         self.layers = nn.ModuleList(DiTLayer(width, heads, width, ff_mult, qk_norm) for _ in range(num_layers))
-        self.final = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.SiLU(), nn.Linear(width, 3))
+        self.final = nn.Sequential(nn.LayerNorm(width), nn.Linear(width, width), nn.SiLU(), nn.Linear(width, 3 if output == "points" else 9))
+        if output == "rigid":  # start at the identity pose: 6D rotation [1,0,0, 0,1,0], no translation
+            nn.init.zeros_(self.final[-1].weight)
+            with torch.no_grad():
+                self.final[-1].bias.copy_(torch.tensor([1.0, 0, 0, 0, 1, 0, 0, 0, 0]))
 
     def forward(
         self, x_t: Tensor, t: Tensor, cond: Tensor, batch: QueryBatch, layers: Sequence[int] = ()
@@ -128,5 +142,15 @@ class PointDiT(Backbone):
             if index in layers:
                 hidden[index] = h
         with torch.autocast(device_type=h.device.type, enabled=False):
-            velocity = self.final(h.float())
-        return BackboneOutput(velocity, hidden)
+            if self.output == "points":
+                return BackboneOutput(self.final(h.float()), hidden)
+            pose = self.final(segment_offsets(h.float(), batch.offset_part, reduce="mean"))  # (P, 9)
+            rot = rotation_6d(pose[:, :6])
+            return BackboneOutput((rot[batch.part] @ batch.coord_in[..., None])[..., 0] + pose[batch.part, 6:], hidden)
+
+
+def rotation_6d(x: Tensor) -> Tensor:
+    """(P, 6) -> (P, 3, 3) rotations by Gram-Schmidt on two vectors (Zhou et al. 2019)."""
+    a = F.normalize(x[:, :3], dim=-1)
+    b = F.normalize(x[:, 3:] - (a * x[:, 3:]).sum(-1, keepdim=True) * a, dim=-1)
+    return torch.stack([a, b, torch.cross(a, b, dim=-1)], dim=-2)

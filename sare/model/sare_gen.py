@@ -42,6 +42,8 @@ class SAReGen(nn.Module):
         if prediction not in ("velocity", "x0"):
             raise ValueError(f"prediction must be 'velocity' or 'x0', got '{prediction}'")
         self.prediction = prediction
+        if getattr(backbone, "output", "points") == "rigid" and prediction != "x0":
+            raise ValueError("a backbone with output 'rigid' predicts the clean assembly: set model.prediction: x0")
         if heads and not 1 <= head_layer <= backbone.num_layers:
             raise ValueError(f"head_layer {head_layer} must be in 1..{backbone.num_layers} (the backbone's layers)")
         if timestep not in ("uniform", "u_shaped"):
