@@ -6,6 +6,7 @@ run:
   name: sare_refine
 eval:
   refine_sampler: {name: refine, steps: 20, alpha: 0.5, rigid_projection: true}
-  verifier: {name: voxel, threshold: 0.5, top_k: 2, voxel_size: 0.05, tau_overlap: 0.3}
+  # voxels no finer than the dense-sample spacing (about 0.17 normalised units at M = 128)
+  verifier: {name: voxel, threshold: 0.5, top_k: 2, voxel_size: 0.2, tau_overlap: 0.3}
 sweep:
   eval.refine: [false, true]

@@ -221,7 +221,25 @@ def build_report(sweep_dir: str | Path) -> tuple[Path, Path, list[Path]]:
     if not load_points(sweep_dir)[1]:
         raise SareError(f"{sweep_dir}: no finished points (no <point>/summary.json with resolved.yaml); run `sare run` first")
     md, out = write_tables(sweep_dir)
+    write_refine_comparison(sweep_dir)
     return md, out, write_plots(sweep_dir)
+
+
+def write_refine_comparison(sweep_dir: Path) -> Path | None:
+    """With points that differ only in ``eval.refine``, ``refine_comparison.md`` (paper Table 4)."""
+    from sare.eval.compare import markdown, refine_comparison
+    from sare.train.checkpoint import atomic_write_text
+
+    keys, points = load_points(sweep_dir)
+    if keys != ["eval.refine"]:
+        return None
+    by_value = {bool(p.values["eval.refine"]): sweep_dir / p.label / "results.jsonl" for p in points}
+    if set(by_value) != {False, True}:
+        return None
+    path = sweep_dir / "refine_comparison.md"
+    text = "# SARe-Gen vs SARe-Refine (same checkpoint, same first-pass noise)\n\n" + markdown(refine_comparison(by_value[False], by_value[True]))
+    atomic_write_text(path, text)
+    return path
 
 
 def console() -> Any:

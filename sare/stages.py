@@ -46,12 +46,46 @@ def container(node: Any) -> Any:
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
-def train_key(recipe: DictConfig) -> str:
-    """Hash of everything that determines a checkpoint (eval settings excluded)."""
+def train_key(recipe: DictConfig, registry: Registry | None = None) -> str:
+    """Hash of everything that determines a checkpoint (eval settings excluded). Component nodes
+    are completed with their constructors' defaults first, so ``{name: area}`` and
+    ``{name: area, min_per_part: 20}`` train the same checkpoint."""
+    registry = registry or default_plugins().registry
     parts = {k: container(recipe[k]) for k in TRAIN_KEYS}
     parts["data"].pop("max_eval_objects", None)
     parts["seed"] = int(recipe.run.seed)
+    heads = []
+    for key, (kind, node) in component_nodes(recipe).items():
+        if not key.startswith(("data.", "model.")):
+            continue
+        full = complete_node(kind, node, registry, key)
+        if kind == "head":
+            heads.append(full)
+            continue
+        section, *path = key.split(".")
+        target = parts[section]
+        for part in path[:-1]:
+            target = target[part]
+        target[path[-1]] = full
+    parts["model"]["heads"] = heads
     return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
+
+
+#: constructor arguments that the framework supplies, not the recipe node
+RUNTIME_ARGS = {"head": ("width",), "reader": ("root", "split", "path")}
+
+
+def complete_node(kind: str, node: Any, registry: Registry, key: str) -> dict[str, Any]:
+    """The node with every constructor parameter filled in (defaults included)."""
+    from sare.registry import validate_params
+
+    plain = container(node)
+    params = {"name": plain} if isinstance(plain, str) else dict(plain)
+    name = params.pop("name", None)
+    if not isinstance(name, str):
+        raise SareError(f"'{key}' needs a 'name' naming a registered {kind} (see `sare plugins`).")
+    factory = registry.get(kind, name, key=f"{key}.name").load()
+    return {"name": name, **validate_params(factory, params, key, exclude=RUNTIME_ARGS.get(kind, ()))}
 
 
 def component_nodes(recipe: DictConfig) -> dict[str, tuple[str, Any]]:

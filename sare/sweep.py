@@ -28,13 +28,11 @@ from sare import stages
 from sare.config import SweepPoint, expand, load_recipe, sweep_axes, to_yaml
 from sare.errors import ConfigError, SareError
 from sare.plugins import Plugins, default_plugins
-from sare.registry import Registry, validate_params
+from sare.registry import Registry
 
 STAGES = ("data", "train", "eval")
 #: components cheap enough to build during validation (readers only when their root exists)
 CHEAP_KINDS = ("allocator", "sampler")
-#: constructor arguments supplied at build time rather than by the recipe node
-RUNTIME_ARGS = {"head": ("width",)}
 
 #: the caller's plugins, used by jobs that run in this process (worker processes load their own)
 _ACTIVE: Plugins | None = None
@@ -93,18 +91,11 @@ def execute(job: PointJob) -> JobResult:
 def check_component(registry: Registry, kind: str, node: Any, key: str, recipe: DictConfig) -> None:
     """Resolve a node's name and check its keys and types against the constructor signature;
     build it when that is cheap."""
-    plain = stages.container(node)
-    params = {"name": plain} if isinstance(plain, str) else dict(plain or {})
-    name = params.pop("name", None)
-    if not isinstance(name, str):
-        raise ConfigError(f"'{key}' needs a 'name' naming a registered {kind} (see `sare plugins`).")
-    if kind == "reader":
-        params.update(root=str(recipe.data.root), split=str(recipe.eval.split))
-    factory = registry.get(kind, name, key=f"{key}.name").load()
-    validate_params(factory, params, key, exclude=RUNTIME_ARGS.get(kind, ()))
-    readable = kind == "reader" and (Path(recipe.data.root) / "data_split").is_dir()
-    if kind in CHEAP_KINDS or readable:
-        registry.build(kind, {"name": name, **params}, key=key)
+    full = stages.complete_node(kind, node, registry, key)
+    if kind in CHEAP_KINDS:
+        registry.build(kind, full, key=key)
+    elif kind == "reader" and (Path(recipe.data.root) / "data_split").is_dir():
+        registry.build(kind, {**full, "root": str(recipe.data.root), "split": str(recipe.eval.split)}, key=key)
 
 
 def validate(points: Sequence[SweepPoint], registry: Registry) -> None:
@@ -154,9 +145,9 @@ def unique_labels(points: Sequence[SweepPoint]) -> list[str]:
     return labels
 
 
-def plan(recipe: DictConfig, points: list[SweepPoint]) -> Plan:
+def plan(recipe: DictConfig, points: list[SweepPoint], plugins: Plugins) -> Plan:
     sweep_dir = Path(str(recipe.run.out)) / str(recipe.run.name)
-    keys = [stages.train_key(p.recipe) for p in points]
+    keys = [stages.train_key(p.recipe, plugins.registry) for p in points]
     result = Plan(sweep_dir, points, unique_labels(points), keys, tuple(str(s) for s in recipe.run.stages))
     for i, key in enumerate(keys):
         result.groups.setdefault(key, []).append(i)
@@ -244,7 +235,7 @@ def run(
     validate(points, plugins.registry)
     workers = int(jobs if jobs is not None else recipe.run.jobs)
     launcher = _launcher(recipe, plugins.registry, workers)
-    p = plan(recipe, points)
+    p = plan(recipe, points, plugins)
     print_plan(p)
     if dry_run:
         return p.sweep_dir
