@@ -104,14 +104,15 @@ def table(sweep_dir: str | Path) -> tuple[list[str], list[str], list[list[Any]]]
         suffix = "" if group == "all" else f" [{group}]"
         md_cols += [DISPLAY[m][0] + suffix for m in metrics]
         csv_cols += [f"{m}_{CSV_UNITS[m]}" + ("" if group == "all" else f"@{group.replace(' ', '')}") for m in metrics]
-    md_cols += ["time/obj (s)", "parameters"]
-    csv_cols += ["time_per_object_s", "parameters"]
+    md_cols += ["PA if left in place (%)", "time/obj (s)", "parameters"]
+    csv_cols += ["baseline_PA_pct", "time_per_object_s", "parameters"]
     rows = []
     for p in points:
         row: list[Any] = [p.label, *(format_value(p.values[k]) for k in keys), p.summary["overall"].get("n")]
         for group in ["all", *buckets]:
             row += [_cell(p.group(group), m) for m in metrics]
-        row += [p.summary.get("time_per_object"), p.summary.get("parameters")]
+        baseline = p.summary.get("baseline_PA")
+        row += [None if baseline is None else 100 * baseline, p.summary.get("time_per_object"), p.summary.get("parameters")]
         rows.append(row)
     return md_cols, csv_cols, rows
 
@@ -259,10 +260,12 @@ def print_table(sweep_dir: str | Path) -> None:
     keys, points = load_points(sweep_dir)
     metrics, buckets = metric_names(points), bucket_names(points)
     t = Table(title=f"{Path(sweep_dir)}: {len(points)} points")
-    for col in ["point", *keys, "n", *(DISPLAY[m][0] for m in metrics), *(f"PA {b}" for b in buckets), "s/obj", "params"]:
+    for col in ["point", *keys, "n", *(DISPLAY[m][0] for m in metrics), *(f"PA {b}" for b in buckets), "PA left in place", "s/obj", "params"]:
         t.add_column(col, justify="left" if col == "point" else "right")
     for p in points:
         cells = [p.label, *(format_value(p.values[k]) for k in keys), p.summary["overall"].get("n")]
         cells += [_cell(p.group("all"), m) for m in metrics] + [_cell(p.group(b), "PA") for b in buckets]
-        t.add_row(*(_text(v) for v in [*cells, p.summary.get("time_per_object"), p.summary.get("parameters")]))
+        baseline = p.summary.get("baseline_PA")
+        extra = [None if baseline is None else 100 * baseline, p.summary.get("time_per_object"), p.summary.get("parameters")]
+        t.add_row(*(_text(v) for v in [*cells, *extra]))
     console().print(t)

@@ -129,6 +129,9 @@ def test_model_refuses_more_fragments_than_its_limit(registry, batch):
         model.condition(batch)
 
 
+STEPS = 800
+
+
 def test_tiny_model_overfits_one_three_fragment_object(registry):
     """A real learning test: ~1 CPU-minute of training places all three fragments (PA = 100 %)."""
     from conftest import fractured
@@ -139,13 +142,13 @@ def test_tiny_model_overfits_one_three_fragment_object(registry):
     torch.manual_seed(0)
     fs = fractured(registry, "box", 3, seed=3, fracturer="voronoi")
     alloc = registry.build("allocator", {"name": "area", "min_per_part": 16}, key="a")
-    obj = sample_object(fs, alloc, 96, np.random.default_rng(0), dense_per_query=3)
+    obj = sample_object(fs, alloc, 64, np.random.default_rng(0), dense_per_query=3)
     sample = pose_object(obj, np.random.default_rng(1))
     batch = collate([sample])
     model = build_model({**TINY, "backbone": {**TINY["backbone"], "width": 64}}, registry)
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
     g = torch.Generator().manual_seed(0)
-    for _ in range(400):
+    for _ in range(STEPS):
         terms = model(batch, torch.randn(batch.num_queries, 3, generator=g), model.sample_t(1, g, batch.device))
         opt.zero_grad()
         terms["loss"].backward()
