@@ -15,8 +15,9 @@ from __future__ import annotations
 import fnmatch
 import os
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -98,13 +99,9 @@ def shared_faces(pieces: list[tuple[np.ndarray, np.ndarray]], decimals: int = 5)
     return out
 
 
-def write_rpf_hdf5(
-    bb_root: str | os.PathLike[str],
-    out_file: str | os.PathLike[str],
-    subset: str = "everyday",
-    patterns: tuple[str, ...] = ("fractured_*", "mode_*"),
-) -> int:
-    """Convert a Breaking Bad folder into the RPF HDF5 layout; returns the number of fractures."""
+def _write_hdf5(bb_root: str | os.PathLike[str], out_file: str | os.PathLike[str], subset: str,
+                patterns: tuple[str, ...], write_fracture: Callable[[Any, str, list], None]) -> int:
+    """Split lists plus one ``write_fracture(h5, key, pieces)`` call per fracture; returns the count."""
     import h5py
 
     root = Path(bb_root)
@@ -114,13 +111,27 @@ def write_rpf_hdf5(
         for split, keys in splits.items():
             h5.create_dataset(f"data_split/{subset}/{split}", data=np.array([k.encode() for k in keys], dtype="S"))
         for key in dict.fromkeys(splits["train"] + splits["val"]):
-            for name, vertices, faces in _load_pieces(root / key):
-                part = h5.create_group(f"{key}/{name}")
-                part.create_dataset("vertices", data=vertices, compression="gzip")
-                if faces is not None:
-                    part.create_dataset("faces", data=faces, compression="gzip")
+            write_fracture(h5, key, _load_pieces(root / key))
             count += 1
     return count
+
+
+def write_rpf_hdf5(
+    bb_root: str | os.PathLike[str],
+    out_file: str | os.PathLike[str],
+    subset: str = "everyday",
+    patterns: tuple[str, ...] = ("fractured_*", "mode_*"),
+) -> int:
+    """Convert a Breaking Bad folder into the RPF HDF5 layout; returns the number of fractures."""
+
+    def write(h5: Any, key: str, pieces: list) -> None:
+        for name, vertices, faces in pieces:
+            part = h5.create_group(f"{key}/{name}")
+            part.create_dataset("vertices", data=vertices, compression="gzip")
+            if faces is not None:
+                part.create_dataset("faces", data=faces, compression="gzip")
+
+    return _write_hdf5(bb_root, out_file, subset, patterns, write)
 
 
 def write_garf_hdf5(
@@ -130,25 +141,17 @@ def write_garf_hdf5(
     patterns: tuple[str, ...] = ("fractured_*", "mode_*"),
 ) -> int:
     """Convert a Breaking Bad folder into GARF's HDF5 layout (with ``shared_faces``)."""
-    import h5py
 
-    root = Path(bb_root)
-    splits = _bb_fractures(root, subset, patterns)
-    count = 0
-    with h5py.File(out_file, "w") as h5:
-        for split, keys in splits.items():
-            h5.create_dataset(f"data_split/{subset}/{split}", data=np.array([k.encode() for k in keys], dtype="S"))
-        for key in dict.fromkeys(splits["train"] + splits["val"]):
-            pieces = _load_pieces(root / key)
-            if any(faces is None for _, _, faces in pieces):
-                raise DatasetLayoutError(f"{root / key}: GARF layout needs meshes, found a point cloud")
-            labels = shared_faces([(v, f) for _, v, f in pieces])
-            group = h5.create_group(key)
-            group.create_dataset("pieces_names", data=np.array([n.encode() for n, _, _ in pieces], dtype="S"))
-            for k, ((_, vertices, faces), label) in enumerate(zip(pieces, labels, strict=False)):
-                g = group.create_group(f"pieces/{k}")
-                g.create_dataset("vertices", data=vertices, compression="gzip")
-                g.create_dataset("faces", data=faces, compression="gzip")
-                g.create_dataset("shared_faces", data=label, compression="gzip")
-            count += 1
-    return count
+    def write(h5: Any, key: str, pieces: list) -> None:
+        if any(faces is None for _, _, faces in pieces):
+            raise DatasetLayoutError(f"{Path(bb_root) / key}: GARF layout needs meshes, found a point cloud")
+        labels = shared_faces([(v, f) for _, v, f in pieces])
+        group = h5.create_group(key)
+        group.create_dataset("pieces_names", data=np.array([n.encode() for n, _, _ in pieces], dtype="S"))
+        for k, ((_, vertices, faces), label) in enumerate(zip(pieces, labels)):
+            g = group.create_group(f"pieces/{k}")
+            g.create_dataset("vertices", data=vertices, compression="gzip")
+            g.create_dataset("faces", data=faces, compression="gzip")
+            g.create_dataset("shared_faces", data=label, compression="gzip")
+
+    return _write_hdf5(bb_root, out_file, subset, patterns, write)
