@@ -151,7 +151,9 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
     prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts))
     limit = d.max_train_objects if train else d.max_eval_objects
-    return FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical))
+    dataset = FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical))
+    dataset.warm()
+    return dataset
 
 
 # -- train -----------------------------------------------------------------------------------

@@ -76,8 +76,9 @@ class FragmentDataset:
             return pose_object(obj, rng, global_rotation=self.global_rotation, shuffle=True, canonical=self.canonical)
         return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, canonical=self.canonical)
 
-    def warm(self, progress: bool = False) -> int:
-        """Preprocess every object once; returns how many were skipped as unreadable."""
+    def warm(self) -> int:
+        """Preprocess every object once, dropping (with a warning naming it) any that cannot be
+        used, so a bad object never stops a run midway; returns how many were skipped."""
         skipped = 0
         for i in range(len(self)):
             try:
@@ -88,4 +89,6 @@ class FragmentDataset:
         if skipped:
             self.items = [it for i, it in enumerate(self.items) if i in self._cache]
             self._cache = {new: self._cache[old] for new, old in enumerate(sorted(self._cache))}
+        if not self.items:
+            raise SareError(f"none of the {skipped} objects of the split can be used (see the warnings above)")
         return skipped
