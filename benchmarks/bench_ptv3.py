@@ -84,28 +84,7 @@ def object_batch(num_queries: int, dense_per_query: int, fragments: int, seed: i
 
     q, qn, qcount = split(num_queries)
     d, dn, dcount = split(num_queries * dense_per_query)
-    p = fragments
-    first = torch.arange(p) == 0
-    return QueryBatch(
-        coord_in=q,
-        normal_in=qn,
-        coord_gt=torch.zeros_like(q),
-        part=torch.repeat_interleave(torch.arange(p), qcount),
-        offset_obj=torch.tensor([num_queries]),
-        offset_part=qcount.cumsum(0),
-        part_obj=torch.zeros(p, dtype=torch.long),
-        part_local=torch.arange(p),
-        anchor=first,
-        known=first,
-        hard=first,
-        frac_label=torch.zeros(num_queries),
-        contact=torch.zeros(1, p, p),
-        num_parts=torch.tensor([p]),
-        scale=torch.ones(1),
-        dense_coord=d,
-        dense_normal=dn,
-        offset_dense=dcount.cumsum(0),
-    )
+    return QueryBatch.single_object(q, qn, qcount, d, dn, dcount)
 
 
 def bench_layer(grid: torch.Tensor, c_in: int, c_out: int, k: int, reps: int, spconv) -> tuple:

@@ -62,6 +62,22 @@ class QueryBatch:
     dense_normal: Tensor
     offset_dense: Tensor
 
+    @classmethod
+    def single_object(
+        cls, coord_in: Tensor, normal_in: Tensor, query_counts: Tensor, dense_coord: Tensor, dense_normal: Tensor, dense_counts: Tensor
+    ) -> QueryBatch:
+        """One unlabelled object (no GT, fragment 0 the anchor): for encoders, benchmarks, tests."""
+        p, n = int(query_counts.numel()), int(coord_in.shape[0])
+        first = torch.arange(p) == 0
+        return cls(
+            coord_in=coord_in, normal_in=normal_in, coord_gt=torch.zeros_like(coord_in),
+            part=torch.repeat_interleave(torch.arange(p), query_counts), offset_obj=torch.tensor([n]),
+            offset_part=query_counts.cumsum(0), part_obj=torch.zeros(p, dtype=torch.long), part_local=torch.arange(p),
+            anchor=first, known=first.clone(), hard=first.clone(), frac_label=torch.zeros(n), contact=torch.zeros(1, p, p),
+            num_parts=torch.tensor([p]), scale=torch.ones(1), dense_coord=dense_coord, dense_normal=dense_normal,
+            offset_dense=dense_counts.cumsum(0),
+        )
+
     @property
     def num_objects(self) -> int:
         return int(self.offset_obj.numel())

@@ -40,28 +40,8 @@ def make_batch(dense_counts, query_counts, seed=0):
             p, q = sphere(n, centre)
             pts.append(p)
             nrm.append(q)
-    p, n = len(query_counts), sum(query_counts)
-    qcount = torch.tensor(query_counts)
-    first = torch.arange(p) == 0
-    return QueryBatch(
-        coord_in=torch.cat(query),
-        normal_in=torch.cat(query_n),
-        coord_gt=torch.zeros(n, 3),
-        part=torch.repeat_interleave(torch.arange(p), qcount),
-        offset_obj=torch.tensor([n]),
-        offset_part=qcount.cumsum(0),
-        part_obj=torch.zeros(p, dtype=torch.long),
-        part_local=torch.arange(p),
-        anchor=first,
-        known=first,
-        hard=first,
-        frac_label=torch.zeros(n),
-        contact=torch.zeros(1, p, p),
-        num_parts=torch.tensor([p]),
-        scale=torch.ones(1),
-        dense_coord=torch.cat(dense),
-        dense_normal=torch.cat(dense_n),
-        offset_dense=torch.tensor(dense_counts).cumsum(0),
+    return QueryBatch.single_object(
+        torch.cat(query), torch.cat(query_n), torch.tensor(query_counts), torch.cat(dense), torch.cat(dense_n), torch.tensor(dense_counts)
     )
 
 
