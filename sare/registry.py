@@ -157,7 +157,8 @@ def config_schema(factory: Callable[..., Any], exclude: typing.Iterable[str] = (
             fields.append((pname, annotation, dataclasses.field(default_factory=lambda d=default: d)))
         else:
             fields.append((pname, annotation, dataclasses.field(default=param.default)))
-    fields.sort(key=lambda f: f[2].default is dataclasses.MISSING and f[2].default_factory is dataclasses.MISSING, reverse=True)
+    # dataclasses need the parameters without defaults first (keyword-only ones may follow defaults)
+    fields.sort(key=lambda f: f[2].default is not dataclasses.MISSING or f[2].default_factory is not dataclasses.MISSING)
     name = getattr(factory, "__name__", "Component") + "Config"
     return dataclasses.make_dataclass(name, fields)
 
