@@ -29,24 +29,12 @@ for path in (ROOT, ROOT / "plugins"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
-from sare_ptv3.encoder import PTv3Encoder  # noqa: E402
+from sare_ptv3.encoder import POINTCEPT_BASE, PTv3Encoder  # noqa: E402
 from sare_ptv3.sparse_conv import SubMConv3d, kernel_map  # noqa: E402
 
 from sare.batch import QueryBatch  # noqa: E402
 
-BASE = dict(
-    enc_depths=(2, 2, 2, 6, 2),
-    enc_channels=(32, 64, 128, 256, 512),
-    enc_num_head=(2, 4, 8, 16, 32),
-    enc_patch_size=(1024,) * 5,
-    dec_depths=(2, 2, 2, 2),
-    dec_channels=(64, 64, 128, 256),
-    dec_num_head=(4, 4, 8, 16),
-    dec_patch_size=(1024,) * 4,
-    stride=(2, 2, 2, 2),
-    drop_path=0.3,
-    grid_size=0.01,
-)
+BASE = {**POINTCEPT_BASE, "drop_path": 0.3, "grid_size": 0.01}
 
 
 def best_of(fn: Callable[[], object], reps: int) -> float:

@@ -2,7 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 from sare_ptv3.attention import SerializedAttention, patch_map
-from sare_ptv3.encoder import PTv3Encoder
+from sare_ptv3.encoder import POINTCEPT_BASE, PTv3Encoder
 from sare_ptv3.model import SerializedPooling, SerializedUnpooling, serialize
 from sare_ptv3.serialization import ORDERS, decode, encode
 from sare_ptv3.sparse_conv import SubMConv3d, kernel_map, neighbour_map, submanifold_conv
@@ -10,18 +10,6 @@ from sare_ptv3.sparse_conv import SubMConv3d, kernel_map, neighbour_map, submani
 from sare.batch import QueryBatch
 from sare.errors import ConfigError
 from sare.plugins import registry
-
-BASE = dict(
-    enc_depths=(2, 2, 2, 6, 2),
-    enc_channels=(32, 64, 128, 256, 512),
-    enc_num_head=(2, 4, 8, 16, 32),
-    enc_patch_size=(1024,) * 5,
-    dec_depths=(2, 2, 2, 2),
-    dec_channels=(64, 64, 128, 256),
-    dec_num_head=(4, 4, 8, 16),
-    dec_patch_size=(1024,) * 4,
-    stride=(2, 2, 2, 2),
-)
 
 
 def make_batch(dense_counts, query_counts, seed=0):
@@ -190,7 +178,7 @@ def _cell_max(x, inv):
 
 def test_base_config_has_pointcept_parameter_count_and_names():
     with torch.device("meta"):
-        enc = PTv3Encoder(**BASE)
+        enc = PTv3Encoder(**POINTCEPT_BASE)
     params = dict(enc.backbone.named_parameters())
     assert sum(p.numel() for p in params.values()) == 46_166_272
     assert sum(p.numel() for n, p in params.items() if ".cpe.0." in n) == 30_803_904

@@ -19,6 +19,20 @@ from .serialization import MAX_DEPTH, ORDERS, z_order_encode
 IN_CHANNELS = 6  # xyz + normal
 
 
+
+#: Pointcept's PTv3 base U-Net (46,166,272 parameters): ``PTv3Encoder(**POINTCEPT_BASE)``
+POINTCEPT_BASE = dict(
+    enc_depths=(2, 2, 2, 6, 2),
+    enc_channels=(32, 64, 128, 256, 512),
+    enc_num_head=(2, 4, 8, 16, 32),
+    enc_patch_size=(1024,) * 5,
+    dec_depths=(2, 2, 2, 2),
+    dec_channels=(64, 64, 128, 256),
+    dec_num_head=(4, 4, 8, 16),
+    dec_patch_size=(1024,) * 4,
+    stride=(2, 2, 2, 2),
+)
+
 class PTv3Encoder(Encoder):
     """PTv3 on each fragment's dense samples plus its queries, in the fragment's input frame.
 
