@@ -28,7 +28,7 @@ def main() -> None:
     parser.add_argument("recipe")
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("overrides", nargs="*")
-    args = parser.parse_args()
+    args = parser.parse_intermixed_args()
     recipe = load_recipe(args.recipe, args.overrides)
     stages.data_stage(recipe)
     work = Path(tempfile.mkdtemp(prefix="sare_curve_"))

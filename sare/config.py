@@ -56,7 +56,8 @@ class RunSection:
     out: str = "runs"
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda
-    threads: int | None = None  # torch intra-op threads; None = torch's default
+    threads: int | None = None  # torch intra-op threads (per process); None = torch's default
+    train_processes: int = 1  # >1: the train stage runs DistributedDataParallel workers (gloo on CPU)
     stages: list[str] = field(default_factory=lambda: ["data", "train", "eval"])
     jobs: int = 1
     launcher: Any = field(default_factory=lambda: {"name": "local"})
@@ -84,8 +85,9 @@ class DataSection:
     max_parts: int = 20
     frac_tau: float | None = None  # None: RPF's sqrt(2 A / N + 1e-4)
     contact_min_queries: int = 3
-    random_rotation: bool = True
-    canonical: str = "none"  # none | pca: express fragments in their principal-axes frames
+    random_rotation: bool = True  # training: random rotation of the whole object
+    part_rotation: bool = True  # fragments arrive randomly rotated (False: only displaced, upright known)
+    canonical: str = "none"  # none | pca | pca_parts: fragments in their principal-axes frames (see pose_object)
     max_train_objects: int | None = None
     max_eval_objects: int | None = None
 

@@ -41,6 +41,7 @@ class Plugins:
     manager: pluggy.PluginManager
     registry: Registry
     info: dict[str, PluginInfo] = field(default_factory=dict)
+    plugins_dir: str | None = None  # the ``--plugins-dir`` it was loaded with (worker processes reload it)
 
 
 def get_plugin_manager() -> pluggy.PluginManager:
@@ -120,7 +121,7 @@ def load_plugins(
             registry.add(Entry(kind, name, target, _m.name, f"{_m.dist} {_m.version}", description))  # type: ignore[arg-type]
 
         impl.function(register=register) if "register" in impl.argnames else impl.function()
-    return Plugins(pm, registry, info)
+    return Plugins(pm, registry, info, str(plugins_dir) if plugins_dir else None)
 
 
 _CACHE: dict[str, Plugins] = {}

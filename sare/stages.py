@@ -10,6 +10,7 @@ import hashlib
 import json
 import os
 import shutil
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -151,7 +152,8 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
     prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts))
     limit = d.max_train_objects if train else d.max_eval_objects
-    dataset = FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical))
+    dataset = FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical),
+                               part_rotation=bool(d.part_rotation))
     dataset.warm()
     return dataset
 
@@ -176,7 +178,11 @@ def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = N
     final = train_dir / "model.safetensors"
     if (train_dir / "train_done.json").is_file() and final.is_file():
         return final
-    registry = (plugins or default_plugins()).registry
+    plugins = plugins or default_plugins()
+    processes = int(recipe.run.train_processes)
+    if processes > 1 and "WORLD_SIZE" not in os.environ:
+        return _train_distributed(recipe, train_dir, plugins, processes, progress)
+    registry = plugins.registry
     train_dir.mkdir(parents=True, exist_ok=True)
     write_resolved(recipe, train_dir, registry)
     seed_everything(int(recipe.run.seed))
@@ -186,6 +192,32 @@ def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = N
     settings = TrainSettings(**container(recipe.train))
     trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), pick_device(str(recipe.run.device)), int(recipe.run.seed), progress)
     return trainer.run(resume=True)
+
+
+def _train_distributed(recipe: DictConfig, train_dir: Path, plugins: Plugins, processes: int, progress: bool) -> Path:
+    """Spawn ``processes`` DDP workers on this machine (the global batch is split between them,
+    so the result matches one process up to float summation order) and wait for them."""
+    import torch.multiprocessing as mp
+
+    if int(recipe.train.batch_size) % processes:
+        raise SareError(f"train.batch_size {int(recipe.train.batch_size)} is not divisible by run.train_processes {processes}")
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    text = OmegaConf.to_yaml(recipe, resolve=True)
+    mp.start_processes(_train_worker, args=(processes, port, text, str(train_dir), plugins.plugins_dir, progress),
+                       nprocs=processes, start_method="spawn")
+    return train_dir / "model.safetensors"
+
+
+def _train_worker(rank: int, world: int, port: int, recipe_yaml: str, train_dir: str, plugins_dir: str | None, progress: bool) -> None:
+    os.environ.update({"WORLD_SIZE": str(world), "RANK": str(rank), "LOCAL_RANK": str(rank),
+                       "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
+    try:
+        train_stage(OmegaConf.create(recipe_yaml), Path(train_dir), default_plugins(plugins_dir), progress and rank == 0)
+    finally:
+        if torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
 
 
 def load_checkpoint(path: Path, registry: Registry, device: torch.device | str = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:

@@ -3,13 +3,10 @@ the combined batch, the schedule follows the paper."""
 
 from __future__ import annotations
 
-import os
-import socket
 from pathlib import Path
 
 import pytest
 import torch
-import torch.multiprocessing as mp
 from safetensors.torch import load_file
 
 from sare import stages
@@ -74,21 +71,10 @@ def test_resume_after_interruption_equals_uninterrupted_run(data_root, tmp_path,
     assert [r.split(",")[-2] for r in rows[1:]] == [str(i) for i in range(1, 7)]
 
 
-def _ddp_worker(rank: int, world: int, port: int, data_root: str, out: str) -> None:
-    os.environ.update({"WORLD_SIZE": str(world), "RANK": str(rank), "LOCAL_RANK": str(rank), "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
-    stages.train_stage(recipe(Path(data_root)), Path(out), progress=False)
-    torch.distributed.destroy_process_group()
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_ddp_two_processes_match_one_process_with_combined_batch(data_root, tmp_path):
     single = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "single", progress=False)))
-    mp.start_processes(_ddp_worker, args=(2, _free_port(), str(data_root), str(tmp_path / "ddp")), nprocs=2, start_method="spawn")
+    # run.train_processes spawns the workers with torchrun's environment (RANK, WORLD_SIZE, ...)
+    stages.train_stage(recipe(data_root, "run.train_processes=2"), tmp_path / "ddp", progress=False)
     ddp = load_file(str(tmp_path / "ddp" / "model.safetensors"))
     torch.manual_seed(0)  # train_stage seeds with run.seed = 0 before building the model
     initial = stages.build_model(recipe(data_root).model, stages.default_plugins().registry).state_dict()

@@ -47,9 +47,11 @@ class FragmentDataset:
         global_rotation: bool = True,
         limit: int | None = None,
         canonical: str = "none",
+        part_rotation: bool = True,
     ):
         self.reader, self.allocator, self.prep = reader, allocator, prep
         self.seed, self.train, self.global_rotation, self.canonical = seed, train, global_rotation, canonical
+        self.part_rotation = part_rotation
         items = reader.items()
         self.items = items[:limit] if limit else items
         if not self.items:
@@ -73,8 +75,8 @@ class FragmentDataset:
         obj = self.geometry(index)
         if self.train:
             rng = object_rng(self.seed, 1, epoch, index)
-            return pose_object(obj, rng, global_rotation=self.global_rotation, shuffle=True, canonical=self.canonical)
-        return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, canonical=self.canonical)
+            return pose_object(obj, rng, global_rotation=self.global_rotation, rotate_parts=self.part_rotation, shuffle=True, canonical=self.canonical)
+        return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, rotate_parts=self.part_rotation, canonical=self.canonical)
 
     def warm(self) -> int:
         """Preprocess every object once, dropping (with a warning naming it) any that cannot be

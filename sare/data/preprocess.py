@@ -220,6 +220,10 @@ def object_scale(obj: ObjectSamples) -> float:
     return float(max(np.linalg.norm(d - d.mean(0), axis=1).max() for d in obj.dense))
 
 
+#: values of ``data.canonical``
+CANONICAL = ("none", "pca", "pca_parts")
+
+
 def pose_object(
     obj: ObjectSamples,
     rng: np.random.Generator,
@@ -234,9 +238,11 @@ def pose_object(
     ``canonical="pca"`` expresses every fragment in its own principal-axes frame (and the assembled
     frame in the anchor's), which makes the inputs invariant to how fragments arrive rotated;
     random rotations then only matter through degenerate (near-symmetric) fragments.
+    ``canonical="pca_parts"`` does so for the free fragments only: the anchor keeps its supplied
+    orientation, so the assembled frame stays the object's own (upright objects stay upright).
     """
-    if canonical not in ("none", "pca"):
-        raise ValueError(f"canonical must be 'none' or 'pca', got '{canonical}'")
+    if canonical not in CANONICAL:
+        raise ValueError(f"canonical must be one of {', '.join(CANONICAL)}, got '{canonical}'")
     k = len(obj.dense)
     order = rng.permutation(k) if shuffle else np.arange(k)
     scale = object_scale(obj)
@@ -255,7 +261,7 @@ def pose_object(
             rots[i] = r_global @ r_i
             centers[i] = r_i.T @ (anchor_center - t_i)
         else:
-            if canonical == "pca":
+            if canonical in ("pca", "pca_parts"):
                 rots[i] = pca_frame(obj.dense[i])
             else:
                 rots[i] = random_rotation(rng) if rotate_parts else np.eye(3)
