@@ -167,7 +167,8 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
         "timestep": str(recipe.train.timestep),
         "data": {"queries": int(d.queries), "dense_per_query": int(d.dense_per_query), "min_dense": int(d.min_dense),
                  "allocator": container(d.allocator), "max_parts": int(d.max_parts), "frac_tau": d.frac_tau,
-                 "contact_min_queries": int(d.contact_min_queries), "canonical": str(d.canonical)},
+                 "contact_min_queries": int(d.contact_min_queries), "canonical": str(d.canonical),
+                 "part_rotation": bool(d.part_rotation)},
         "sampler": container(recipe.eval.sampler),
         "sare_version": __version__,
     }

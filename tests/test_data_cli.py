@@ -71,6 +71,17 @@ def test_scramble_poses_map_pieces_back(generated, tmp_path):
     np.testing.assert_allclose(fs.poses[0], np.asarray(gt[0]["transform"]))
 
 
+def test_scramble_without_rotation_only_moves_pieces(generated, tmp_path):
+    out, _ = generated
+    src = out / (out / "data_split/everyday.train.txt").read_text().split()[0] / "fractured_0"
+    assert main(["data", "scramble", str(src), "--out", str(tmp_path), "--seed", "1", "--no-rotation"]) == 0
+    for entry in json.loads((tmp_path / "gt_poses.json").read_text())["fragments"]:
+        T = np.asarray(entry["transform"])
+        np.testing.assert_allclose(T[:3, :3], np.eye(3))
+        original = load_fragment(src / entry["name"]).vertices
+        np.testing.assert_allclose(load_fragment(tmp_path / entry["name"]).vertices + T[:3, 3], original, atol=1e-6)
+
+
 @pytest.mark.parametrize("layout", ["rpf", "garf"])
 def test_convert(generated, tmp_path, layout, capsys):
     out, _ = generated

@@ -1,7 +1,7 @@
 """``sare data``: generate fractured datasets, scramble a fracture, convert folders to HDF5.
 
     sare data generate --out DIR --objects N --pieces A-B --fractures F --seed S [--format bb|hdf5]
-    sare data scramble FRACTURE_DIR --out DIR --seed S
+    sare data scramble FRACTURE_DIR --out DIR --seed S [--no-rotation]
     sare data convert BB_ROOT --out FILE.hdf5 [--layout rpf|garf] [--subset everyday]
 """
 
@@ -54,7 +54,7 @@ def _generate(args: argparse.Namespace) -> int:
 def _scramble(args: argparse.Namespace) -> int:
     from sare.data.scramble import GT_FILE, scramble_fracture
 
-    poses = scramble_fracture(args.fracture_dir, args.out, seed=args.seed)
+    poses = scramble_fracture(args.fracture_dir, args.out, seed=args.seed, rotate=not args.no_rotation)
     print(f"{args.out}: {len(poses)} scrambled pieces + {GT_FILE}")
     return 0
 
@@ -92,6 +92,7 @@ def add_parser(subparsers: Any) -> None:
     s.add_argument("fracture_dir", help="a fracture folder, e.g. DIR/everyday/Vase/vase_000/fractured_0")
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--no-rotation", action="store_true", help="only move the pieces (keep their orientation), as the CPU quickstart is trained")
     s.set_defaults(func=_scramble)
 
     c = sub.add_parser("convert", help="convert a Breaking Bad folder into an HDF5 file")

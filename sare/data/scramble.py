@@ -2,7 +2,8 @@
 
 Piece ``i`` (natural order) becomes ``out/piece_<i>.obj`` = ``R_i (p - c_i)`` (random rotation,
 centroid ``c_i`` moved to the origin); ``out/gt_poses.json`` stores ``T_i = [R_i^T | c_i]``, which
-maps the scrambled piece back into the assembled frame (``p = R_i^T p' + c_i``).
+maps the scrambled piece back into the assembled frame (``p = R_i^T p' + c_i``). With
+``rotate=False`` every ``R_i`` is the identity: pieces keep their orientation and are only moved.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from sare.eval.poses import write_poses
 GT_FILE = "gt_poses.json"
 
 
-def scramble_fracture(fracture_dir: str | os.PathLike[str], out: str | os.PathLike[str], seed: int) -> dict[str, np.ndarray]:
+def scramble_fracture(fracture_dir: str | os.PathLike[str], out: str | os.PathLike[str], seed: int, rotate: bool = True) -> dict[str, np.ndarray]:
     """Write the scrambled pieces and ``gt_poses.json``; return ``{file name: 4x4 transform}``."""
     src = Path(fracture_dir)
     files = piece_files(src) if src.is_dir() else []
@@ -33,7 +34,7 @@ def scramble_fracture(fracture_dir: str | os.PathLike[str], out: str | os.PathLi
     poses: dict[str, np.ndarray] = {}
     for i, path in enumerate(files):
         frag = load_fragment(path)
-        rot = Rotation.random(random_state=rng).as_matrix()
+        rot = Rotation.random(random_state=rng).as_matrix() if rotate else np.eye(3)
         centre = frag.vertices.mean(axis=0)
         moved = (frag.vertices - centre) @ rot.T
         normals = None if frag.normals is None else frag.normals @ rot.T
