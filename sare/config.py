@@ -86,6 +86,7 @@ class DataSection:
     frac_tau: float | None = None  # None: RPF's sqrt(2 A / N + 1e-4)
     contact_min_queries: int = 3
     random_rotation: bool = True  # training: random rotation of the whole object
+    random_rotation_axis: str | None = None  # x | y | z: rotate about this axis only (objects stay upright)
     part_rotation: bool = True  # fragments arrive randomly rotated (False: only displaced, upright known)
     canonical: str = "none"  # none | pca | pca_parts: fragments in their principal-axes frames (see pose_object)
     max_train_objects: int | None = None

@@ -19,7 +19,8 @@ from omegaconf import DictConfig, OmegaConf
 
 from sare import __version__
 from sare.data.dataset import FragmentDataset, PrepConfig
-from sare.errors import SareError
+from sare.data.preprocess import AXES, CANONICAL
+from sare.errors import ConfigError, SareError
 from sare.model.build import build_model, head_nodes
 from sare.plugins import Plugins, default_plugins
 from sare.registry import Registry
@@ -147,13 +148,17 @@ def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
 
 def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool, queries: int | None = None, allocator: Any = None) -> FragmentDataset:
     d = recipe.data
+    if str(d.canonical) not in CANONICAL:
+        raise ConfigError(f"data.canonical: '{d.canonical}' is not one of {', '.join(CANONICAL)}")
+    if d.random_rotation_axis not in (None, *AXES):
+        raise ConfigError(f"data.random_rotation_axis: '{d.random_rotation_axis}' is not one of {', '.join(AXES)} (or null for any rotation)")
     reader_node = {**container(d.reader), "root": str(d.root), "split": split}
     reader = registry.build("reader", reader_node, key="data.reader")
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
     prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts))
     limit = d.max_train_objects if train else d.max_eval_objects
     dataset = FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical),
-                               part_rotation=bool(d.part_rotation))
+                               part_rotation=bool(d.part_rotation), rotation_axis=d.random_rotation_axis)
     dataset.warm()
     return dataset
 

@@ -48,10 +48,11 @@ class FragmentDataset:
         limit: int | None = None,
         canonical: str = "none",
         part_rotation: bool = True,
+        rotation_axis: str | None = None,
     ):
         self.reader, self.allocator, self.prep = reader, allocator, prep
         self.seed, self.train, self.global_rotation, self.canonical = seed, train, global_rotation, canonical
-        self.part_rotation = part_rotation
+        self.part_rotation, self.rotation_axis = part_rotation, rotation_axis
         items = reader.items()
         self.items = items[:limit] if limit else items
         if not self.items:
@@ -75,7 +76,8 @@ class FragmentDataset:
         obj = self.geometry(index)
         if self.train:
             rng = object_rng(self.seed, 1, epoch, index)
-            return pose_object(obj, rng, global_rotation=self.global_rotation, rotate_parts=self.part_rotation, shuffle=True, canonical=self.canonical)
+            return pose_object(obj, rng, global_rotation=self.global_rotation, rotate_parts=self.part_rotation, shuffle=True,
+                               canonical=self.canonical, rotation_axis=self.rotation_axis)
         return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, rotate_parts=self.part_rotation, canonical=self.canonical)
 
     def warm(self) -> int:

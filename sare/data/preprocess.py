@@ -23,7 +23,7 @@ import torch
 from sare.batch import QueryBatch
 from sare.data.fragments import Fragment, FragmentSet
 from sare.errors import SareError
-from sare.geometry.rotations import random_rotation
+from sare.geometry.rotations import axis_angle_matrix, random_rotation
 from sare.interfaces import Allocator
 
 
@@ -220,6 +220,17 @@ def object_scale(obj: ObjectSamples) -> float:
     return float(max(np.linalg.norm(d - d.mean(0), axis=1).max() for d in obj.dense))
 
 
+AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+
+
+def _global_rotation(rng: np.random.Generator, axis: str | None) -> np.ndarray:
+    if axis is None:
+        return random_rotation(rng)
+    if axis not in AXES:
+        raise ValueError(f"rotation axis must be one of x, y, z or None, got '{axis}'")
+    return axis_angle_matrix(np.array(AXES[axis]), float(rng.uniform(0.0, 360.0)))
+
+
 #: values of ``data.canonical``
 CANONICAL = ("none", "pca", "pca_parts")
 
@@ -232,8 +243,13 @@ def pose_object(
     shuffle: bool = False,
     fixed: tuple[int, ...] = (),
     canonical: str = "none",
+    rotation_axis: str | None = None,
 ) -> Sample:
     """Normalise and pose one object. ``fixed`` fragments (and the anchor) keep their supplied pose.
+
+    ``global_rotation`` turns the whole object by a random rotation (about ``rotation_axis`` only,
+    "x"/"y"/"z", when given: upright objects stay upright). ``rotate_parts=False`` presents every
+    free fragment in its true orientation in the assembled frame, only displaced (centred).
 
     ``canonical="pca"`` expresses every fragment in its own principal-axes frame (and the assembled
     frame in the anchor's), which makes the inputs invariant to how fragments arrive rotated;
@@ -252,7 +268,7 @@ def pose_object(
     if canonical == "pca":
         r_global = pca_frame(anchor_points)
     else:
-        r_global = random_rotation(rng) if global_rotation else np.eye(3)
+        r_global = _global_rotation(rng, rotation_axis) if global_rotation else np.eye(3)
     pinned = {obj.anchor, *fixed}
     rots, centers, gt_rel = np.zeros((k, 3, 3)), np.zeros((k, 3)), np.zeros((k, 4, 4))
     for i in range(k):
@@ -264,7 +280,7 @@ def pose_object(
             if canonical in ("pca", "pca_parts"):
                 rots[i] = pca_frame(obj.dense[i])
             else:
-                rots[i] = random_rotation(rng) if rotate_parts else np.eye(3)
+                rots[i] = random_rotation(rng) if rotate_parts else r_global @ r_i
             centers[i] = obj.dense[i].mean(0)
         rel = np.eye(4)
         rel[:3, :3] = r_global @ r_i @ rots[i].T

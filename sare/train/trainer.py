@@ -153,7 +153,8 @@ class _Progress:
         if self.enabled:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-            self.bar = Progress(TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.description}"))
+            self.bar = Progress(TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.description}"),
+                                refresh_per_second=1)  # rendering holds the GIL: 10 Hz cost a 1-thread CPU run ~25 %
             self.bar.start()
             self.task = self.bar.add_task("", total=self.total, completed=self.start)
         return self
