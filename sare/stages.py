@@ -243,8 +243,7 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     """Evaluate ``checkpoint`` on ``eval.split``; idempotent (``eval_done.json`` marks completion)."""
     from sare.eval.evaluator import Refiner, evaluate
 
-    done = out_dir / "eval_done.json"
-    if done.is_file() and (out_dir / "summary.json").is_file():
+    if eval_done(recipe, out_dir):
         return json.loads((out_dir / "summary.json").read_text())
     registry = (plugins or default_plugins()).registry
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -263,8 +262,27 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
                        device=device, subset=subset, progress=progress)
     _link(checkpoint, out_dir / "model.safetensors")
-    atomic_write_text(done, json.dumps({"checkpoint": str(checkpoint)}) + "\n")
+    atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe)}) + "\n")
     return summary
+
+
+def fingerprint(recipe: DictConfig) -> str:
+    """Hash of what an evaluation's numbers depend on (data, model, training, eval, seed)."""
+    parts = {k: container(recipe[k]) for k in (*TRAIN_KEYS, "eval")}
+    parts["seed"] = int(recipe.run.seed)
+    return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def eval_done(recipe: DictConfig, out_dir: Path) -> bool:
+    """Whether ``out_dir`` holds a finished evaluation of exactly this recipe (a point whose
+    recipe has changed since, e.g. an edited recipe file, is evaluated again)."""
+    done = out_dir / "eval_done.json"
+    if not (done.is_file() and (out_dir / "summary.json").is_file()):
+        return False
+    try:
+        return json.loads(done.read_text()).get("fingerprint") == fingerprint(recipe)
+    except (json.JSONDecodeError, AttributeError):
+        return False
 
 
 def _link(src: Path, dst: Path) -> None:

@@ -9,7 +9,7 @@ Layout under ``<run.out>/<run.name>/``::
     <point label>/             resolved.yaml, results.jsonl, summary.json, eval_done.json
     results.md, results.csv, *.png
 
-Points whose ``eval_done.json`` exists are skipped, so rerunning an interrupted sweep redoes only
+Points whose ``eval_done.json`` matches their recipe are skipped, so rerunning an interrupted sweep redoes only
 unfinished points. Trainings run first (through the launcher), evaluations after them.
 """
 
@@ -130,7 +130,7 @@ class Plan:
         return self.sweep_dir.parent / "_train" / key
 
     def done(self, i: int) -> bool:
-        return (self.point_dir(i) / "eval_done.json").is_file()
+        return stages.eval_done(self.points[i].recipe, self.point_dir(i))
 
     def trained(self, key: str) -> bool:
         return (self.train_dir(key) / "train_done.json").is_file()

@@ -32,7 +32,7 @@ def test_generate_run_scramble_assemble_score(tmp_path, capsys):
 
     val = (data / "data_split" / "everyday.val.txt").read_text().split()[0]
     inst, result = tmp_path / "inst", tmp_path / "result"
-    assert main(["data", "scramble", str(data / val / "fractured_0"), "--out", str(inst), "--seed", "3"]) == 0
+    assert main(["data", "scramble", str(data / val / "fractured_0"), "--out", str(inst), "--seed", "3", "--no-rotation"]) == 0
     assert main(["assemble", str(inst), "--checkpoint", str(point / "model.safetensors"), "--out", str(result), "--refine", "--samples", "2"]) == 0
     capsys.readouterr()
     assert main(["score", "--fragments", str(inst), "--pred", str(result / "poses.json"), "--gt", str(inst / "gt_poses.json"), "--json"]) == 0

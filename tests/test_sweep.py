@@ -51,7 +51,7 @@ class FakeStages:
         group = {"n": 4, "PA": pa, "CD": 0.002, "RMSE_R": 10.0, "RMSE_T": 0.05}
         summary = {"protocol": "garf", "overall": group, "buckets": {"K 2-20": group}, "time_per_object": 0.5, "parameters": 1234}
         (out_dir / "summary.json").write_text(json.dumps(summary))
-        (out_dir / "eval_done.json").write_text("{}")
+        (out_dir / "eval_done.json").write_text(json.dumps({"fingerprint": stages.fingerprint(recipe)}))
         return summary
 
 
@@ -94,6 +94,19 @@ def test_rerun_after_a_kill_redoes_only_the_unfinished_point(recipe, monkeypatch
     run(recipe, multi=["model.head_layer=1,2"])
     assert fake.train == []
     assert [d.name for d, _ in fake.eval] == ["head_layer=2"]
+
+
+def test_a_point_whose_recipe_changed_is_evaluated_again(recipe, monkeypatch):
+    fake = FakeStages(monkeypatch)
+    run(recipe, multi=["model.head_layer=1,2"])
+    fake.train.clear()
+    fake.eval.clear()
+    run(recipe, ["eval.sampler.steps=5"], multi=["model.head_layer=1,2"])  # e.g. an edited recipe file
+    assert fake.train == []  # training settings unchanged: checkpoints reused
+    assert sorted(d.name for d, _ in fake.eval) == ["head_layer=1", "head_layer=2"]
+    fake.eval.clear()
+    run(recipe, ["eval.sampler.steps=5"], multi=["model.head_layer=1,2"])
+    assert fake.eval == []
 
 
 def test_a_failed_point_is_reported_and_the_others_finish(recipe, monkeypatch):
