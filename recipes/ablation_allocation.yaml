@@ -7,8 +7,6 @@
 base: quickstart.yaml
 run:
   name: ablation_allocation
-train:
-  max_steps: 1500
 sweep:
   eval.allocator:
     - {name: area, min_per_part: 16}

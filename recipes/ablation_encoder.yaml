@@ -2,14 +2,12 @@
 # fracture + contact heads (paper, PTv3: 75.32 -> 87.62 % PA; ShapeVAE: 88.43 -> 94.81 %).
 # Four trainings; the small ShapeVAE is the quickstart's, PTv3 uses the ptv3 plugin's CPU defaults.
 #   sare run recipes/ablation_encoder.yaml
-# Paper size: `base: sare_gen.yaml`, drop train.max_steps, and use the frozen pretrained ShapeVAE
+# Paper size: `base: sare_gen.yaml` and use the frozen pretrained ShapeVAE
 # node of sare_gen.yaml and RPF's PTv3 (enc_depths [2,2,2,6,2], enc_channels [32,64,128,256,512], ...).
 base: quickstart.yaml
 run:
   name: ablation_encoder
   jobs: 2
-train:
-  max_steps: 1500
 sweep:
   model.encoder:
     - {name: shapevae, width: 64, heads: 4, num_layers: 1, embed_dim: 32, num_freqs: 6, frozen: false, checkpoint: null}

@@ -6,7 +6,5 @@
 base: quickstart.yaml
 run:
   name: testtime_scaling
-train:
-  max_steps: 1500
 sweep:
   eval.queries: [64, 128, 256]

@@ -44,7 +44,7 @@ def test_config_prints_the_resolved_recipe_with_overrides(capsys):
     assert main(["config", "recipes/ablation_layer.yaml", "train.lr=0.25", "model.heads=[contact]"]) == 0
     doc = yaml.safe_load(capsys.readouterr().out)
     assert doc["train"]["lr"] == 0.25 and doc["model"]["heads"] == ["contact"]
-    assert doc["train"]["max_steps"] == 1500 and doc["data"]["queries"] == 128  # own key, then quickstart's
+    assert doc["train"]["max_steps"] == 2400 and doc["data"]["queries"] == 128  # both inherited from quickstart.yaml
     assert doc["sweep"] == {"model.head_layer": [1, 2, 3, 4]}
 
 
