@@ -1,5 +1,5 @@
 # CPU quickstart: generate a small fractured dataset (if missing), train a small SARe-Gen,
-# evaluate on held-out objects and print the metrics table. About 12 minutes on 2 cores.
+# evaluate on held-out objects and print the metrics table. About 13 minutes on 2 cores.
 #
 # The task is CPU-sized: fragments arrive in their true orientation (data.part_rotation: false),
 # only displaced, so the model learns where each fragment goes, not how it is turned. With
