@@ -196,7 +196,10 @@ def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = N
     model = build_model(recipe.model, registry, timestep=str(recipe.train.timestep))
     dataset = make_dataset(recipe, registry, "train", train=True)
     settings = TrainSettings(**container(recipe.train))
-    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), pick_device(str(recipe.run.device)), int(recipe.run.seed), progress)
+    device = pick_device(str(recipe.run.device))
+    if device.type == "cuda" and device.index is None and "LOCAL_RANK" in os.environ:
+        device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))  # one GPU per DDP worker
+    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), device, int(recipe.run.seed), progress)
     return trainer.run(resume=True)
 
 
