@@ -38,6 +38,7 @@ COMPONENT_KEYS: tuple[str, ...] = (
     "eval.refine_sampler",
     "eval.verifier",
     "eval.allocator",
+    "eval.registrar",
     "sweep",
 )
 
@@ -116,6 +117,7 @@ class EvalSection:
     buckets: list[list[int]] = field(default_factory=lambda: [[2, 20], [21, 50]])
     queries: int | None = None  # test-time budget; None = data.queries
     allocator: Any = None  # test-time allocator; None = data.allocator
+    registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
     batch_size: int = 8
 
 

@@ -12,6 +12,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from torch import Tensor, nn
 
@@ -154,6 +155,81 @@ class Verifier(abc.ABC):
     ) -> list[ObjectVerification]: ...
 
 
+@dataclass
+class SurfacePoints:
+    """Dense surface samples of one fragment in its input frame (normalised units)."""
+
+    points: np.ndarray  # (n, 3)
+    normals: np.ndarray  # (n, 3) unit, outward
+
+
+@dataclass
+class PairEvidence:
+    """What registering fragment ``j`` onto fragment ``i`` found (local indices, normalised units).
+
+    ``fit``: fraction of the mating patch points within tolerance; ``rmse``: their RMS distance;
+    ``penetration``: fraction of the smaller fragment's points inside the other; ``coverage``: the
+    mated share of the smaller fracture patch; ``transform`` (4, 4) maps j's input frame to i's.
+    """
+
+    i: int
+    j: int
+    kept: bool
+    reason: str
+    fit: float = 0.0
+    rmse: float = float("inf")
+    penetration: float = 0.0
+    coverage: float = 0.0
+    contact_prob: float = 0.0
+    score: float = 0.0
+    transform: np.ndarray | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        keys = ("fit", "rmse", "penetration", "coverage", "contact_prob", "score")
+        finite = {k: (round(float(getattr(self, k)), 5) if np.isfinite(getattr(self, k)) else None) for k in keys}
+        return {"edge": [self.i, self.j], "kept": self.kept, "reason": self.reason, **finite}
+
+
+@dataclass
+class Registration:
+    """Per-object result of a registrar: poses input frame -> assembled frame (the anchor's)."""
+
+    rotations: np.ndarray  # (K, 3, 3)
+    translations: np.ndarray  # (K, 3)
+    placed: np.ndarray  # (K,) bool: pose from registration (the anchor and fixed fragments included)
+    confidence: np.ndarray  # (K,) in [0, 1]: registration evidence for the fragment's pose
+    edges: list[PairEvidence]
+    subassemblies: list[list[int]]  # connected groups of placed fragments (local indices)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "placed": [int(i) for i in np.flatnonzero(self.placed)],
+            "confidence": [round(float(c), 4) for c in self.confidence],
+            "edges": [e.to_dict() for e in self.edges],
+            "subassemblies": self.subassemblies,
+        }
+
+
+class Registrar(abc.ABC):
+    """Recovers rigid poses by registering the mating fracture surfaces of predicted contacts.
+
+    ``surfaces[i]``: dense samples of fragment i in its input frame; ``frac_prob[i]``: (n_i,)
+    fracture probability per sample; ``contact_prob``: (K, K); the anchor (and every ``fixed``
+    fragment) keeps its input pose. Fragments it cannot place keep ``placed = False``.
+    """
+
+    @abc.abstractmethod
+    def register(
+        self,
+        surfaces: Sequence[SurfacePoints],
+        frac_prob: Sequence[np.ndarray],
+        contact_prob: np.ndarray,
+        anchor: int,
+        fixed: Sequence[int] = (),
+        seed: int = 0,
+    ) -> Registration: ...
+
+
 class Allocator(abc.ABC):
     """Splits a query budget over fragments: returns K non-negative ints summing to ``budget``."""
 
@@ -202,6 +278,7 @@ INTERFACES: dict[str, type] = {
     "fracturer": Fracturer,
     "reader": Reader,
     "launcher": Launcher,
+    "registrar": Registrar,
 }
 
 

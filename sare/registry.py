@@ -33,6 +33,7 @@ KINDS: tuple[str, ...] = (
     "fracturer",
     "reader",
     "launcher",
+    "registrar",
 )
 
 
