@@ -24,17 +24,38 @@ class PrepConfig:
     frac_tau: float | None = None
     contact_min_queries: int = 3
     max_parts: int = 20
+    eval_points: int = 0  # fixed evaluation samples per object (0: none, e.g. for training)
 
 
 def object_rng(seed: int, *keys: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([seed, *keys]))
 
 
+def connected_subset(contact: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Indices of a random connected set of at least two fragments of a (K, K) contact graph:
+    a target size drawn from 2..K, grown from a random fragment through random contact edges
+    (smaller when the fragment's component is smaller; a lone fragment when it has no contact)."""
+    k = len(contact)
+    size = int(rng.integers(2, k + 1)) if k >= 2 else 1
+    chosen = [int(rng.integers(k))]
+    while len(chosen) < size:
+        inside = np.zeros(k, bool)
+        inside[chosen] = True
+        frontier = np.flatnonzero((contact[inside] > 0).any(0) & ~inside)
+        if frontier.size == 0:
+            break
+        chosen.append(int(rng.choice(frontier)))
+    return np.array(sorted(chosen), dtype=np.int64)
+
+
 class FragmentDataset:
     """Wraps a reader; caches each object's sampled geometry, poses it freshly per epoch.
 
     ``train=True``: random global rotation (if ``global_rotation``), random fragment poses and
-    order per epoch. ``train=False``: canonical frame, fragment poses fixed per object (seeded).
+    order per epoch; with probability ``known_prob`` a random connected subset of fragments (in
+    the ground-truth contact graph) is also marked known (s_i = 1) without being clamped, the
+    state SARe-Refine's second pass gives verified fragments. ``train=False``: canonical frame,
+    fragment poses fixed per object (seeded).
     """
 
     def __init__(
@@ -49,8 +70,12 @@ class FragmentDataset:
         canonical: str = "none",
         part_rotation: bool = True,
         rotation_axis: str | None = None,
+        known_prob: float = 0.0,
     ):
+        if not 0.0 <= known_prob <= 1.0:
+            raise SareError(f"data.known_prob must lie in [0, 1], got {known_prob}")
         self.reader, self.allocator, self.prep = reader, allocator, prep
+        self.known_prob = known_prob
         self.seed, self.train, self.global_rotation, self.canonical = seed, train, global_rotation, canonical
         self.part_rotation, self.rotation_axis = part_rotation, rotation_axis
         items = reader.items()
@@ -76,8 +101,12 @@ class FragmentDataset:
         obj = self.geometry(index)
         if self.train:
             rng = object_rng(self.seed, 1, epoch, index)
-            return pose_object(obj, rng, global_rotation=self.global_rotation, rotate_parts=self.part_rotation, shuffle=True,
-                               canonical=self.canonical, rotation_axis=self.rotation_axis)
+            sample = pose_object(obj, rng, global_rotation=self.global_rotation, rotate_parts=self.part_rotation, shuffle=True,
+                                 canonical=self.canonical, rotation_axis=self.rotation_axis)
+            known_rng = object_rng(self.seed, 6, epoch, index)  # own stream: poses do not change with known_prob
+            if self.known_prob > 0 and known_rng.random() < self.known_prob:
+                sample.known[connected_subset(sample.contact, known_rng)] = True
+            return sample
         return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, rotate_parts=self.part_rotation, canonical=self.canonical)
 
     def warm(self) -> int:
