@@ -90,6 +90,7 @@ class DataSection:
     random_rotation_axis: str | None = None  # x | y | z: rotate about this axis only (objects stay upright)
     part_rotation: bool = True  # fragments arrive randomly rotated (False: only displaced, upright known)
     canonical: str = "none"  # none | pca | pca_parts: fragments in their principal-axes frames (see pose_object)
+    known_prob: float = 0.0  # training: chance of marking a random connected subset known (s_i = 1), as SARe-Refine's second pass does
     max_train_objects: int | None = None
     max_eval_objects: int | None = None
 
@@ -119,6 +120,7 @@ class EvalSection:
     allocator: Any = None  # test-time allocator; None = data.allocator
     registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
     batch_size: int = 8
+    points: int = 5000  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
 
 
 @dataclass

@@ -155,10 +155,11 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
     reader_node = {**container(d.reader), "root": str(d.root), "split": split}
     reader = registry.build("reader", reader_node, key="data.reader")
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
-    prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts))
+    prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts),
+                      eval_points=0 if train else int(recipe.eval.points))
     limit = d.max_train_objects if train else d.max_eval_objects
     dataset = FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical),
-                               part_rotation=bool(d.part_rotation), rotation_axis=d.random_rotation_axis)
+                               part_rotation=bool(d.part_rotation), rotation_axis=d.random_rotation_axis, known_prob=float(d.known_prob) if train else 0.0)
     dataset.warm()
     return dataset
 
