@@ -1,7 +1,8 @@
 """Point-cloud DiT: one token per query; per layer part-wise self-attention (within a fragment),
 global self-attention (over the object) and a GEGLU feed-forward; adaLN scale/shift on t;
-RMS-norm on q and k. Attention runs through ``scaled_dot_product_attention`` on padded
-segments with boolean masks (fused kernels on GPU, no flash-attn import anywhere).
+RMS-norm on q and k. Attention runs within fragments / objects without padding
+(``segments.py``: equal-length groups on CPU, varlen kernels through nested tensors on CUDA; no
+flash-attn import anywhere).
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from torch import Tensor, nn
 from sare.batch import QueryBatch
 from sare.interfaces import Backbone, BackboneOutput
 from sare.model.fourier import Fourier
-from sare.model.packing import Padding
 from sare.ops.scatter import segment_offsets
+
+from .segments import BACKENDS, Segments, segment_attention
 
 
 def timestep_embedding(t: Tensor, dim: int) -> Tensor:
@@ -53,13 +55,11 @@ class Attention(nn.Module):
         self.q_norm = nn.RMSNorm(head_dim, eps=1e-6) if qk_norm else nn.Identity()
         self.k_norm = nn.RMSNorm(head_dim, eps=1e-6) if qk_norm else nn.Identity()
 
-    def forward(self, x: Tensor, pad: Padding, mask: Tensor) -> Tensor:
-        seqs = pad.pad(x)  # (S, L, W)
-        s, length, w = seqs.shape
-        q, k, v = self.qkv(seqs).view(s, length, 3, self.heads, w // self.heads).unbind(2)
+    def forward(self, x: Tensor, segments: Segments) -> Tensor:
+        n, w = x.shape
+        q, k, v = self.qkv(x).view(n, 3, self.heads, w // self.heads).unbind(1)
         q, k = self.q_norm(q), self.k_norm(k)
-        out = F.scaled_dot_product_attention(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=mask)
-        return self.out(pad.unpad(out.transpose(1, 2).reshape(s, length, w)))
+        return self.out(segment_attention(q, k, v.to(q.dtype), segments).reshape(n, w))
 
 
 class GEGLU(nn.Module):
@@ -83,9 +83,9 @@ class DiTLayer(nn.Module):
         self.norm_ff = nn.LayerNorm(width)
         self.ff = GEGLU(width, ff_mult)
 
-    def forward(self, x: Tensor, temb: Tensor, part: tuple[Padding, Tensor], obj: tuple[Padding, Tensor]) -> Tensor:
-        x = x + self.attn_part(self.norm_part(x, temb), *part)
-        x = x + self.attn_global(self.norm_global(x, temb), *obj)
+    def forward(self, x: Tensor, temb: Tensor, part: Segments, obj: Segments) -> Tensor:
+        x = x + self.attn_part(self.norm_part(x, temb), part)
+        x = x + self.attn_global(self.norm_global(x, temb), obj)
         return x + self.ff(self.norm_ff(x))
 
 
@@ -95,6 +95,8 @@ class PointDiT(Backbone):
     ``output="points"`` (the paper's) predicts one 3-vector per query. ``output="rigid"`` pools the
     final tokens per fragment into one rigid motion (6D rotation + translation) and returns every
     query moved by its fragment's motion: an exactly rigid clean estimate, for ``prediction: x0``.
+    ``attention`` picks how attention runs within segments (``segments.py``): ``auto`` (jagged on
+    CUDA, grouped elsewhere), ``grouped``, ``jagged`` or ``padded``; all give the same output.
     """
 
     TEST_CONFIG = {"width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4}
@@ -109,12 +111,16 @@ class PointDiT(Backbone):
         qk_norm: bool = True,
         fourier_freqs: int = 10,
         output: str = "points",
+        attention: str = "auto",
     ):
         super().__init__()
         if width % heads:
             raise ValueError(f"width {width} is not divisible by heads {heads}")
         if output not in ("points", "rigid"):
             raise ValueError(f"output must be 'points' or 'rigid', got '{output}'")
+        if attention not in BACKENDS:
+            raise ValueError(f"attention must be one of {', '.join(BACKENDS)}, got '{attention}'")
+        self.attention = attention
         self.output = output
         self.width, self.num_layers, self.time_dim = width, num_layers, time_dim
         self.fourier = Fourier(fourier_freqs)
@@ -132,9 +138,8 @@ class PointDiT(Backbone):
     ) -> BackboneOutput:
         obj_of_query = batch.query_obj()
         temb = self.time_mlp(timestep_embedding(t, self.time_dim))[obj_of_query]  # (N, width)
-        ppad = Padding.from_offsets(batch.offset_part)
-        opad = Padding.from_offsets(batch.offset_obj)
-        part, obj = (ppad, ppad.attention_mask()), (opad, opad.attention_mask())
+        part = Segments.build(batch.offset_part, self.attention)
+        obj = Segments.build(batch.offset_obj, self.attention)
         h = cond + self.x_embed(self.fourier(x_t))
         hidden: dict[int, Tensor] = {}
         for index, layer in enumerate(self.layers, start=1):
