@@ -72,6 +72,7 @@ class GenerateSection:
     seed: int = 0
     subset: str = "everyday"
     fracturer: Any = field(default_factory=lambda: {"name": "voronoi"})
+    meshes: list[str] | None = None  # mesh files / folders to fracture instead of `objects` procedural shapes
 
 
 @dataclass

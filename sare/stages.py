@@ -141,7 +141,7 @@ def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
     lo, _, hi = str(gen.pieces).partition("-")
     generate_dataset(
         root, objects=int(gen.objects), pieces=(int(lo), int(hi or lo)), fractures=int(gen.fractures), seed=int(gen.seed),
-        subset=str(gen.subset), fracturer=container(gen.fracturer),
+        subset=str(gen.subset), fracturer=container(gen.fracturer), meshes=[str(m) for m in gen.meshes or ()],
     )
     return root
 

@@ -1,6 +1,7 @@
 """``sare data``: generate fractured datasets, scramble a fracture, convert folders to HDF5.
 
     sare data generate --out DIR --objects N --pieces A-B --fractures F --seed S [--format bb|hdf5]
+    sare data generate --out DIR --mesh PATH... [--val-fraction 1]   (your own meshes; category = folder)
     sare data scramble FRACTURE_DIR --out DIR --seed S [--no-rotation]
     sare data convert BB_ROOT --out FILE.hdf5 [--layout rpf|garf] [--subset everyday]
 """
@@ -27,6 +28,8 @@ def _generate(args: argparse.Namespace) -> int:
     from sare.data.formats import write_rpf_hdf5
     from sare.data.generate import generate_dataset
 
+    if (args.objects is None) == (not args.mesh):
+        raise SareError("sare data generate: give either --objects N (procedural shapes) or --mesh PATH... (your meshes)")
     fracturer = {"name": args.fracturer, **({"roughness": args.roughness} if args.roughness is not None else {})}
     summary = generate_dataset(
         Path(args.out),
@@ -39,7 +42,10 @@ def _generate(args: argparse.Namespace) -> int:
         val_fraction=args.val_fraction,
         progress=not args.quiet,
         plugins_dir=getattr(args, "plugins_dir", None),
+        meshes=args.mesh,
     )
+    for reason in summary.refused:
+        print(f"refused {reason}")
     print(
         f"{args.out}: {summary.objects} objects ({summary.train} train / {summary.val} val), "
         f"{summary.fractures_written} fractures written, {summary.fractures_skipped} already present"
@@ -76,7 +82,9 @@ def add_parser(subparsers: Any) -> None:
 
     g = sub.add_parser("generate", help="procedural objects fractured into Breaking Bad folders")
     g.add_argument("--out", required=True, help="dataset root to write (resumes if it exists)")
-    g.add_argument("--objects", type=int, required=True, help="number of objects")
+    g.add_argument("--objects", type=int, default=None, help="number of procedural objects")
+    g.add_argument("--mesh", nargs="+", metavar="PATH", help="fracture these OBJ/PLY/STL/GLB files or folders instead (repaired if not watertight; "
+                   "category = folder name; the normalised mesh is saved as original.obj beside its fractures)")
     g.add_argument("--pieces", type=_pieces, default=(2, 20), help="pieces per fracture, A-B (default 2-20)")
     g.add_argument("--fractures", type=int, default=1, help="fractures per object (default 1)")
     g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")

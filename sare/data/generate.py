@@ -13,10 +13,11 @@ fractures that exist and writes the rest. The split is at object level.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,7 @@ class GenerateSummary:
     fractures_skipped: int
     train: int
     val: int
+    refused: tuple[str, ...] = ()  # --mesh inputs left out, one line each
 
 
 def object_path(subset: str, index: int) -> str:
@@ -108,11 +110,16 @@ def generate_dataset(
     val_fraction: float = 0.2,
     progress: bool = True,
     plugins_dir: str | None = None,
+    meshes: Sequence[str | os.PathLike[str]] | None = None,
 ) -> GenerateSummary:
     """Write (or complete) a Breaking-Bad-layout dataset under ``out``; see the module docstring.
 
     ``fracturer`` is a recipe node (default ``{"name": "voronoi"}``) built through the registry.
+    ``meshes``: fracture these mesh files / folders instead of ``objects`` procedural shapes
+    (:func:`generate_from_meshes`).
     """
+    if meshes:
+        return generate_from_meshes(out, meshes, pieces, fractures, seed, subset, fracturer, val_fraction, progress, plugins_dir)
     lo, hi = int(pieces[0]), int(pieces[1])
     if objects < 1 or fractures < 1:
         raise SareError(f"need objects >= 1 and fractures >= 1, got {objects} and {fractures}")
@@ -166,6 +173,106 @@ def generate_dataset(
     _write_text(split_dir / f"{subset}.train.txt", "".join(f"{n}\n" for n in train))
     _write_text(split_dir / f"{subset}.val.txt", "".join(f"{n}\n" for n in val))
     return GenerateSummary(objects, written, skipped, len(train), len(val))
+
+
+#: the unbroken, normalised mesh saved in each object folder of a --mesh dataset
+ORIGINAL_FILE = "original.obj"
+
+
+def generate_from_meshes(
+    out: Path,
+    meshes: Sequence[str | os.PathLike[str]],
+    pieces: tuple[int, int],
+    fractures: int,
+    seed: int,
+    subset: str = "everyday",
+    fracturer: Mapping[str, Any] | None = None,
+    val_fraction: float = 0.2,
+    progress: bool = True,
+    plugins_dir: str | None = None,
+) -> GenerateSummary:
+    """Fracture user meshes into ``out/<subset>/<Category>/<stem>/fractured_<k>/`` beside the
+    normalised ``original.obj`` (:mod:`sare.data.mesh_source`: category = the file's folder name).
+
+    A file that is not a mesh, cannot be repaired or cannot be fractured is left out with a
+    one-line reason in ``summary.refused``. Fracture seeds depend on the object's name, not on
+    the other files; the object-level split takes ``val_fraction`` of the objects (1: all val,
+    a held-out set).
+    """
+    from sare.data.mesh_source import MeshRefused, find_meshes, prepare_mesh
+    from sare.plugins import registry
+
+    lo, hi = int(pieces[0]), int(pieces[1])
+    if fractures < 1 or not 2 <= lo <= hi:
+        raise SareError(f"need fractures >= 1 and a pieces range 2 <= A <= B, got {fractures} and {lo}-{hi}")
+    if not 0 <= val_fraction <= 1:
+        raise SareError(f"val_fraction must be in [0, 1], got {val_fraction}")
+    if not subset or "/" in subset:
+        raise SareError(f"subset must be a plain folder name, got {subset!r}")
+    sources, refused = find_meshes(meshes)
+    node = dict(fracturer or {"name": "voronoi"})
+    breaker = registry(plugins_dir).build("fracturer", node, key="data.fracturer")
+    out = Path(out)
+    meta = {
+        "generator": "sare.data.generate",
+        "meshes": [str(Path(m).resolve()) for m in meshes],
+        "pieces": [lo, hi],
+        "fractures": fractures,
+        "seed": seed,
+        "subset": subset,
+        "fracturer": node,
+        "val_fraction": val_fraction,
+    }
+    _check_meta(out, meta)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
+    written = skipped = 0
+    names: list[str] = []
+    with _progress(progress) as bar:
+        task = bar.add_task("fracturing", total=len(sources) * fractures) if bar else None
+        for src in sources:
+            name = f"{subset}/{src.category}/{src.name}"
+            folder = out / name
+            index = int(hashlib.sha1(name.encode()).hexdigest()[:8], 16)
+            todo = [k for k in range(fractures) if not (folder / f"fractured_{k}").is_dir()]
+            try:
+                if todo or not (folder / ORIGINAL_FILE).is_file():
+                    mesh = prepare_mesh(src.path).mesh
+                    _write_mesh(folder / ORIGINAL_FILE, mesh)
+                for k in todo:
+                    _write_fracture(folder / f"fractured_{k}", _fracture(breaker, mesh, name, seed, index, k, lo, hi))
+                    if bar:
+                        bar.update(task, advance=1, description=f"fracturing {name}")
+            except MeshRefused as exc:
+                refused.append(str(exc))
+                continue
+            except SareError as exc:
+                refused.append(f"{src.path}: {exc}")
+                shutil.rmtree(folder, ignore_errors=True)
+                continue
+            written += len(todo)
+            skipped += fractures - len(todo)
+            names.append(name)
+            if bar:
+                bar.update(task, advance=fractures - len(todo))
+    if not names:
+        raise SareError(f"no usable mesh in {', '.join(map(str, meshes))} ({len(refused)} refused; first: {refused[0] if refused else 'no files'})")
+    if val_fraction == 1:
+        train, val = [], sorted(names)
+    else:
+        train, val = _split(names, seed, val_fraction)
+    split_dir = out / "data_split"
+    split_dir.mkdir(exist_ok=True)
+    _write_text(split_dir / f"{subset}.train.txt", "".join(f"{n}\n" for n in train))
+    _write_text(split_dir / f"{subset}.val.txt", "".join(f"{n}\n" for n in val))
+    return GenerateSummary(len(names), written, skipped, len(train), len(val), tuple(refused))
+
+
+def _write_mesh(path: Path, mesh: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}{path.suffix}")
+    save_mesh(mesh, tmp)
+    os.replace(tmp, path)
 
 
 def _fracture(breaker: Any, mesh: Any, name: str, seed: int, i: int, k: int, lo: int, hi: int) -> list[Any]:
