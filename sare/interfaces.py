@@ -8,8 +8,9 @@ classes. :func:`check_interface` is what ``registry.build`` callers use to enfor
 from __future__ import annotations
 
 import abc
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -268,6 +269,26 @@ class Launcher(abc.ABC):
     def launch(self, jobs: Sequence[Callable[[], Any]]) -> list[Any]: ...
 
 
+class Logger(abc.ABC):
+    """Records a training run's metrics (files, TensorBoard, a tracking service).
+
+    ``open`` is called once before the first row: ``directory`` is the training directory,
+    ``start`` the step training (re)starts from (rows an interrupted run logged past it are
+    dropped), ``config`` the run's settings. ``log`` receives one row: ``split`` is ``"train"``
+    (loss terms, lr, grad norm) or ``"val"`` (validation metrics). ``close`` flushes; it is
+    called when training ends or stops early.
+    """
+
+    @abc.abstractmethod
+    def open(self, directory: Path, start: int, config: Mapping[str, Any]) -> None: ...
+
+    @abc.abstractmethod
+    def log(self, step: int, metrics: Mapping[str, float], split: str = "train") -> None: ...
+
+    def close(self) -> None:
+        """Flush and release; the default has nothing to release."""
+
+
 INTERFACES: dict[str, type] = {
     "encoder": Encoder,
     "backbone": Backbone,
@@ -279,6 +300,7 @@ INTERFACES: dict[str, type] = {
     "reader": Reader,
     "launcher": Launcher,
     "registrar": Registrar,
+    "logger": Logger,
 }
 
 

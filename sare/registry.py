@@ -34,6 +34,7 @@ KINDS: tuple[str, ...] = (
     "reader",
     "launcher",
     "registrar",
+    "logger",
 )
 
 

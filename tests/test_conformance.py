@@ -157,3 +157,19 @@ def test_reader_implements_interface(name):
     from sare.interfaces import Reader
 
     assert issubclass(REGISTRY.get("reader", name).load(), Reader)
+
+
+@pytest.mark.parametrize("name", names("logger"))
+def test_logger_contract(name, tmp_path):
+    """A logger writes inside the training directory only, and reopening it at an earlier step
+    (a resume) continues the same record."""
+    pytest.importorskip(getattr(REGISTRY.get("logger", name).load(), "REQUIRES", "sare"))
+    run = tmp_path / "train"
+    for start, steps in ((0, (1, 2, 3)), (2, (3, 4))):
+        logger = build("logger", name)
+        logger.open(run, start, {"train": {"lr": 1e-3}})
+        for step in steps:
+            logger.log(step, {"loss": 1.0 / step, "lr": 1e-3})
+        logger.log(steps[-1], {"PA": 0.5}, split="val")
+        logger.close()
+    assert [p.name for p in tmp_path.iterdir()] == ["train"] and any(run.iterdir())

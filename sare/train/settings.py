@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 
 @dataclass
@@ -10,7 +11,9 @@ class TrainSettings:
     epochs: int = 200
     max_steps: int | None = None  # overrides epochs when set
     max_minutes: float | None = None  # stop early (checkpointed, resumable) after this long
-    batch_size: int = 32  # global batch, split across DDP processes
+    batch_size: int = 32  # global batch of one optimizer step, split across DDP processes
+    accumulate: int = 1  # forward/backward passes per optimizer step: each process's share of the batch in this many micro-batches
+    precision: str = "fp32"  # fp32 | bf16 | fp16 (autocast; fp16 with loss scaling)
     lr: float = 1e-4
     min_lr: float = 1e-5
     constant_fraction: float = 0.5  # constant lr for this fraction of the steps, then cosine
@@ -19,3 +22,22 @@ class TrainSettings:
     timestep: str = "uniform"  # uniform | u_shaped (RPF)
     log_every: int = 10
     checkpoint_every: int = 200
+    val_every: int | None = None  # evaluate the first val_objects of val_split every this many steps; None: never
+    val_objects: int = 16
+    val_split: str = "val"
+    best_metric: str = "PA"  # validation metric that picks best.safetensors
+    best_mode: str | None = None  # max | min; None: max for PA, min for every other metric (CD, RMSE, losses)
+    loggers: list[Any] = field(default_factory=lambda: ["csv"])  # logger components, all receive every row
+    progress_seconds: float = 30.0  # when stdout is not a terminal: a progress line this often
+
+
+#: ``train`` keys that do not change the trained weights (left out of the checkpoint's key)
+NON_WEIGHT_KEYS = ("val_every", "val_objects", "val_split", "best_metric", "best_mode", "loggers", "progress_seconds")
+#: keys added after checkpoints were first keyed: hashed only when set away from their default,
+#: so existing trainings keep their key
+LATER_KEYS = {"accumulate": 1, "precision": "fp32"}
+
+
+def weight_settings(train: dict[str, Any]) -> dict[str, Any]:
+    """The part of a ``train`` section that determines the trained weights (for checkpoint keys)."""
+    return {k: v for k, v in train.items() if k not in NON_WEIGHT_KEYS and not (k in LATER_KEYS and v == LATER_KEYS[k])}

@@ -1,0 +1,36 @@
+"""Numeric precision of training and inference: ``fp32 | bf16 | fp16`` (``train.precision``,
+``eval.precision``), through torch autocast on CUDA and CPU.
+
+Under autocast, matmuls and convolutions run in the low-precision type while reductions, losses
+and the weights stay fp32 (torch's per-op policy). fp16's narrow range needs loss scaling in
+training: :func:`grad_scaler` is enabled for it only. bf16 has fp32's range and needs none.
+"""
+
+from __future__ import annotations
+
+from contextlib import AbstractContextManager
+
+import torch
+
+from sare.errors import ConfigError, close_match
+
+DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
+
+
+def check_precision(precision: str, key: str) -> str:
+    """``precision`` if it is a known value, else a one-line :class:`ConfigError` naming ``key``."""
+    if precision not in DTYPES:
+        raise ConfigError(f"{key}: '{precision}' is not a precision;{close_match(precision, DTYPES)} use one of {', '.join(DTYPES)}")
+    return precision
+
+
+def autocast(precision: str, device: torch.device | str) -> AbstractContextManager[None]:
+    """Context manager running the enclosed forward passes in ``precision`` on ``device``'s type
+    (a no-op for ``fp32``). Wrap the forward pass only, not ``backward()``."""
+    device_type = torch.device(device).type
+    return torch.autocast(device_type, dtype=DTYPES[check_precision(precision, "precision")], enabled=precision != "fp32")
+
+
+def grad_scaler(precision: str, device: torch.device | str) -> torch.amp.GradScaler:
+    """Dynamic loss scaling, enabled for ``fp16`` only (a pass-through otherwise)."""
+    return torch.amp.GradScaler(torch.device(device).type, enabled=check_precision(precision, "precision") == "fp16")
