@@ -21,16 +21,12 @@ from sare.data.mesh_io import SUFFIXES, load_fragment
 from sare.data.preprocess import collate, own_frame_poses, pose_object, sample_object
 from sare.errors import SareError
 from sare.eval.evaluator import Refiner, object_noise, rigidity_residual, split_objects
-from sare.eval.poses import write_poses
+from sare.eval.poses import check_names, read_poses, write_poses
 from sare.registry import Registry
 from sare.stages import load_checkpoint
 from sare.train.checkpoint import atomic_write_text
-
-PALETTE = np.array(
-    [[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240],
-     [240, 50, 230], [210, 245, 60], [250, 190, 212], [0, 128, 128], [220, 190, 255], [170, 110, 40], [128, 0, 0]],
-    dtype=np.uint8,
-)
+from sare.viz import query_views, write_views
+from sare.viz.scene import write_merged_ply
 
 
 @dataclass
@@ -69,10 +65,16 @@ def assemble(
     fixed: list[str] | None = None,
     seed: int = 0,
     steps: int | None = None,
+    gt: Path | None = None,
 ) -> AssembleResult:
+    """Assemble ``inputs`` and write ``poses.json``, ``report.json``, ``assembled.ply`` and the
+    views of :func:`sare.viz.write_views` into ``out``; ``gt``: a ``gt_poses.json`` drawn in the preview."""
     paths = piece_paths(inputs)
     fragments = [load_fragment(p, name=p.name) for p in paths]
     names = [f.name for f in fragments]
+    gt_poses = None if gt is None else read_poses(gt)
+    if gt_poses is not None:
+        check_names(gt_poses, names, f"--gt {gt}")
     unknown = sorted(set(fixed or []) - set(names))
     if unknown:
         raise SareError(f"--fixed names {unknown} are not among the fragments {names}")
@@ -124,25 +126,8 @@ def assemble(
     out.mkdir(parents=True, exist_ok=True)
     write_poses(out / "poses.json", poses, anchor=anchor)
     atomic_write_text(out / "report.json", json.dumps(report, indent=1))
-    write_assembled(out / "assembled.ply", fragments, poses)
+    write_merged_ply(out / "assembled.ply", fragments, poses)
+    queries, fracture = query_views(sample, structure["fracture"]) if "fracture" in structure else (None, None)
+    write_views(out, fragments, poses, report, queries=queries, fracture=fracture, gt=gt_poses, title=out.name)
     return AssembleResult(poses, anchor, report)
 
-
-def write_assembled(path: Path, fragments: list, poses: dict[str, np.ndarray]) -> None:
-    """One PLY of every fragment under its pose, coloured per fragment."""
-    import trimesh
-
-    verts, faces, colors, offset, meshes = [], [], [], 0, all(f.is_mesh for f in fragments)
-    for i, frag in enumerate(fragments):
-        T = poses[frag.name]
-        v = frag.vertices @ T[:3, :3].T + T[:3, 3]
-        verts.append(v)
-        colors.append(np.tile(np.r_[PALETTE[i % len(PALETTE)], 255], (len(v), 1)))
-        if meshes:
-            faces.append(frag.faces + offset)
-        offset += len(v)
-    v, c = np.concatenate(verts), np.concatenate(colors).astype(np.uint8)
-    geom = trimesh.Trimesh(v, np.concatenate(faces), vertex_colors=c, process=False) if meshes else trimesh.PointCloud(v, colors=c)
-    tmp = path.with_name(f".{path.name}.tmp")
-    geom.export(str(tmp), file_type="ply")
-    tmp.replace(path)

@@ -13,8 +13,9 @@ def run(args: argparse.Namespace) -> int:
 
     fixed = [n for n in (args.fixed or "").split(",") if n]
     result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), registry(args.plugins_dir), refine=args.refine,
-                      samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps)
-    print(f"anchor: {result.anchor}; wrote {args.out}/poses.json, assembled.ply, report.json")
+                      samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
+                      gt=Path(args.gt) if args.gt else None)
+    print(f"anchor: {result.anchor}; wrote {args.out}/poses.json, report.json, assembled.ply, assembled.glb, preview.png")
     return 0
 
 
@@ -28,4 +29,5 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--fixed", default="", help="comma-separated fragment names already in place (pinned, like the anchor)")
     p.add_argument("--steps", type=int, default=None, help="override the checkpoint's sampling steps")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--gt", default=None, help="gt_poses.json of the pieces: also draw the ground truth in preview.png (and gt.glb)")
     p.set_defaults(func=run)

@@ -1,0 +1,24 @@
+"""The fracture head's output as a point cloud: queries coloured by predicted fracture probability."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sare.viz.colors import probability_rgba
+from sare.viz.files import atomic_write_bytes
+
+
+def write_fracture_ply(path: Path, points: np.ndarray, probability: np.ndarray) -> Path:
+    """Binary PLY of ``points`` (n, 3) coloured by ``probability`` (n,) under the
+    :data:`~sare.viz.colors.PROBABILITY_CMAP` map, with the value itself as the vertex property
+    ``fracture_probability`` (threshold it in CloudCompare or MeshLab)."""
+    import trimesh
+
+    points, probability = np.asarray(points, dtype=np.float64), np.asarray(probability, dtype=np.float64).reshape(-1)
+    if len(points) != len(probability):
+        raise ValueError(f"{len(points)} points but {len(probability)} probabilities")
+    cloud = trimesh.Trimesh(points, np.zeros((0, 3), dtype=np.int64), vertex_colors=probability_rgba(probability), process=False)
+    cloud.vertex_attributes["fracture_probability"] = probability.astype(np.float32)
+    return atomic_write_bytes(path, cloud.export(file_type="ply", encoding="binary"))

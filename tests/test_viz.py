@@ -1,0 +1,131 @@
+"""Views of an assembly: the GLB scene, the preview, the fracture PLY and the contact graph."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from sare.cli.main import main
+from sare.data.fragments import Fragment
+from sare.viz.colors import PALETTE, probability_rgba
+from sare.viz.contacts import contact_figure, write_contacts
+from sare.viz.fracture import write_fracture_ply
+from sare.viz.scene import write_glb
+
+TINY_MODEL = {
+    "encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "frozen": False},
+    "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4},
+    "heads": ["fracture", "contact"], "head_layer": 1, "max_parts": 8, "fourier_freqs": 4,
+}
+TINY_META = {"model": TINY_MODEL, "timestep": "uniform", "sampler": {"name": "euler", "steps": 2},
+             "data": {"queries": 96, "dense_per_query": 3, "min_dense": 64, "allocator": {"name": "area", "min_per_part": 8},
+                      "max_parts": 8, "frac_tau": None, "contact_min_queries": 3, "canonical": "none"}}
+
+
+def _pose(seed: int) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=seed).as_matrix()
+    T[:3, 3] = np.random.default_rng(seed).normal(size=3)
+    return T
+
+
+@pytest.fixture
+def assembled(registry, tmp_path):
+    """`sare assemble --gt` on a scrambled 3-piece object with a tiny checkpoint (both heads)."""
+    from conftest import fractured
+
+    from sare.data.mesh_io import save_mesh
+    from sare.data.scramble import scramble_fracture
+    from sare.model.build import build_model
+    from sare.train.checkpoint import save_weights
+
+    fs = fractured(registry, "blob", 3, seed=5, fracturer="voronoi")
+    for f in fs.fragments:
+        save_mesh(f, tmp_path / "src" / f"{f.name}.obj")
+    scramble_fracture(tmp_path / "src", tmp_path / "inst", seed=7)
+    save_weights(tmp_path / "model.safetensors", build_model(TINY_MODEL, registry), TINY_META)
+    out = tmp_path / "result"
+    rc = main(["assemble", str(tmp_path / "inst"), "--checkpoint", str(tmp_path / "model.safetensors"), "--out", str(out),
+               "--gt", str(tmp_path / "inst" / "gt_poses.json")])
+    assert rc == 0
+    return out
+
+
+def test_assemble_glb_has_one_node_per_fragment_with_its_pose(assembled):
+    import trimesh
+
+    poses = {f["name"]: np.array(f["transform"]) for f in json.loads((assembled / "poses.json").read_text())["fragments"]}
+    scene = trimesh.load(assembled / "assembled.glb", force="scene")
+    nodes = scene.graph.nodes_geometry
+    assert sorted(nodes) == sorted(poses) and len(nodes) == 3
+    for name, T in poses.items():
+        placed, geom = scene.graph[name]
+        np.testing.assert_allclose(placed, T, atol=1e-5)
+        assert len(scene.geometry[geom].vertices) > 0
+    assert len(trimesh.load(assembled / "gt.glb", force="scene").graph.nodes_geometry) == 3
+
+
+def test_assemble_writes_a_preview_with_every_fragment_colour(assembled):
+    from matplotlib.image import imread
+
+    img = imread(assembled / "preview.png")[..., :3]
+    assert img.shape[0] > 900 and img.shape[1] > 700  # three rows (input, assembly, ground truth) x two views
+    for i in range(3):
+        close = np.abs(img - PALETTE[i] / 255.0).max(-1) < 0.12
+        assert close.sum() > 200, f"fragment {i}'s colour is missing from the preview"
+    assert (assembled / "fracture.ply").stat().st_size > 0 and (assembled / "contacts.png").stat().st_size > 0
+    assert (assembled / "assembled.ply").stat().st_size > 0
+
+
+def test_glb_transforms_survive_the_round_trip(tmp_path):
+    import trimesh
+
+    box = trimesh.creation.box()
+    frags = [Fragment(f"p{i}.obj", np.asarray(box.vertices) + i, np.asarray(box.faces)) for i in range(4)]
+    frags.append(Fragment("cloud.ply", np.random.default_rng(0).normal(size=(50, 3))))
+    poses = {f.name: _pose(i) for i, f in enumerate(frags)}
+    scene = trimesh.load(write_glb(tmp_path / "a.glb", frags, poses), force="scene")
+    assert sorted(scene.graph.nodes_geometry) == sorted(poses)
+    for name, T in poses.items():
+        np.testing.assert_allclose(scene.graph[name][0], T, atol=1e-6)
+
+
+def test_fracture_colours_follow_the_probabilities(tmp_path):
+    import trimesh
+
+    rng = np.random.default_rng(0)
+    points, prob = rng.normal(size=(200, 3)), rng.random(200)
+    cloud = trimesh.load(write_fracture_ply(tmp_path / "fracture.ply", points, prob))
+    np.testing.assert_allclose(cloud.vertices, points, atol=1e-6)
+    np.testing.assert_array_equal(cloud.colors, probability_rgba(prob))
+    stored = cloud.metadata["_ply_raw"]["vertex"]["data"]["fracture_probability"]
+    np.testing.assert_allclose(stored, prob, atol=1e-7)
+    brightness = cloud.colors[np.argsort(prob), :3].astype(float) @ [0.299, 0.587, 0.114]
+    assert np.all(np.diff(brightness) >= -1.0), "viridis brightness must rise with the probability"
+    assert brightness[-1] - brightness[0] > 150
+
+
+def test_contact_graph_draws_kept_edges_solid_and_rejected_dashed_with_reasons(tmp_path):
+    names = ["a", "b", "c", "d"]
+    contact = np.full((4, 4), 0.2)
+    contact[0, 1] = contact[1, 0] = 0.9
+    verification = {"candidates": [[0, 1, 0.9], [1, 2, 0.7], [2, 3, 0.6]], "kept": [[0, 1]],
+                    "rejected": [{"edge": [1, 2], "reason": "penetration"}, {"edge": [2, 3], "reason": "no fracture match"}],
+                    "stable": [0, 1]}
+    registration = {"placed": [0, 1], "edges": [{"edge": [0, 1], "kept": True, "reason": "fit", "contact_prob": 0.9},
+                                               {"edge": [0, 3], "kept": False, "reason": "rmse too high", "contact_prob": 0.4}]}
+    fig = contact_figure(names, contact, registration, verification)
+    reg_ax, ver_ax = fig.axes
+    for ax, kept, rejected, reasons in ((reg_ax, 1, 1, ["rmse too high"]), (ver_ax, 1, 2, ["penetration", "no fracture match"])):
+        styles = [line.get_linestyle() for line in ax.lines]
+        assert styles.count("-") == kept and styles.count("--") == rejected
+        widths = sorted(line.get_linewidth() for line in ax.lines)
+        text = " ".join(t.get_text().replace("\n", " ") for t in ax.texts)
+        assert all(r in text for r in reasons) and "p=0.90" in text
+        assert widths[-1] > widths[0]  # the 0.9 edge is the widest
+    assert "1 kept, 2 rejected" in ver_ax.get_title()
+    assert write_contacts(tmp_path / "c.png", names, contact, registration, verification).stat().st_size > 0
+    assert write_contacts(tmp_path / "none.png", names) is None
