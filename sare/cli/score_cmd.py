@@ -19,6 +19,13 @@ from typing import Any
 import numpy as np
 
 from sare.errors import SareError
+from sare.eval.foreign import (
+    FORMATS,
+    detect_format,
+    garf_files_by_instance,
+    read_prediction,
+    read_rpf_results,
+)
 from sare.eval.metrics import DISPLAY, METRICS, PROTOCOLS, aggregate, score_object
 from sare.eval.poses import check_names, read_poses
 
@@ -66,10 +73,10 @@ def anchor_index(pieces: list[Piece]) -> int:
 
 
 def score_instance(
-    folder: Path, pred_file: Path, gt_file: Path, protocol: str, total_points: int, seed: int
+    folder: Path, pred_file: Path, gt_file: Path, protocol: str, total_points: int, seed: int, fmt: str = "poses"
 ) -> dict[str, Any]:
     gt = read_poses(gt_file)
-    pred = read_poses(pred_file)
+    pred = read_prediction(pred_file, fmt, gt)
     names = list(gt)
     check_names(pred, names, str(pred_file))
     pieces = load_pieces(folder, names, total_points, seed)
@@ -81,7 +88,7 @@ def score_instance(
     return {"name": folder.name, **result, "anchor": names[a], "parts": names}
 
 
-def _instances(fragments: Path, pred: Path, gt: Path | None) -> list[tuple[Path, Path, Path]]:
+def _instances(fragments: Path, pred: Path, gt: Path | None, fmt: str = "poses") -> list[tuple[Path, Path, Path]]:
     """(piece folder, predicted poses, GT poses) for one instance or every sub-folder instance."""
     if not fragments.is_dir():
         raise SareError(f"--fragments {fragments} is not a folder")
@@ -106,6 +113,12 @@ def _instances(fragments: Path, pred: Path, gt: Path | None) -> list[tuple[Path,
         raise SareError(
             f"--pred {pred} must be a folder with one sub-folder per instance when scoring a folder"
         )
+    if fmt == "garf":
+        files = garf_files_by_instance(pred, [d.name for d in subs])
+        missing = [d.name for d in subs if d.name not in files]
+        if missing:
+            raise SareError(f"--pred {pred}: no GARF result whose 'name' is instance {', '.join(missing)}")
+        return [(d, files[d.name], gt_root / d.name / GT_FILE) for d in subs]
     missing = [d.name for d in subs if not (pred / d.name / PRED_FILE).is_file()]
     if missing:
         raise SareError(f"--pred {pred}: no {PRED_FILE} for instances {', '.join(missing)}")
@@ -136,13 +149,23 @@ def _print_table(rows: list[dict[str, Any]], protocol: str) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.points < 1:
         raise SareError(f"--points must be positive, got {args.points}")
-    instances = _instances(Path(args.fragments), Path(args.pred), Path(args.gt) if args.gt else None)
-    rows = []
+    fmt = detect_format(Path(args.pred)) if args.format == "auto" else args.format
+    if fmt == "rpf":  # RPF's files hold its own metrics, not poses: aggregated as they are
+        if args.protocol != "rpf":
+            raise SareError("--format rpf: RPF's per-sample files hold RPF-protocol metrics only; add --protocol rpf")
+        rows = [{**r, "anchor": "-"} for r in read_rpf_results(Path(args.pred))]
+        instances = []
+    elif not args.fragments:
+        raise SareError(f"--fragments is required to score {fmt} predictions (the pieces and their gt_poses.json)")
+    else:
+        instances = _instances(Path(args.fragments), Path(args.pred), Path(args.gt) if args.gt else None, fmt)
+        rows = []
+    for row in rows if args.json else []:
+        print(json.dumps(row), flush=True)
     for folder, pred_file, gt_file in instances:
-        row = score_instance(folder, pred_file, gt_file, args.protocol, args.points, args.seed)
+        rows.append(score_instance(folder, pred_file, gt_file, args.protocol, args.points, args.seed, fmt))
         if args.json:
-            print(json.dumps(row), flush=True)
-        rows.append(row)
+            print(json.dumps(rows[-1]), flush=True)
     if not args.json:
         _print_table(rows, args.protocol)
     return 0
@@ -156,9 +179,12 @@ def add_parser(subparsers: Any) -> None:
         "through the anchor fragment (largest surface area).",
     )
     p.add_argument(
-        "--fragments", required=True, help="instance folder (pieces + gt_poses.json) or a folder of them"
+        "--fragments", default=None, help="instance folder (pieces + gt_poses.json) or a folder of them"
     )
-    p.add_argument("--pred", required=True, help="predicted poses.json, or a folder of <instance>/poses.json")
+    p.add_argument("--pred", required=True, help="predicted poses.json, or a folder of <instance>/poses.json "
+                   "(GARF: a json_results file or folder; RPF: a results/ file or folder)")
+    p.add_argument("--format", choices=("auto", *FORMATS), default="auto",
+                   help="prediction format (default: detected from the file's keys; see sare.eval.foreign)")
     p.add_argument("--gt", default=None, help=f"GT poses (default: <fragments>/{GT_FILE}, per instance)")
     p.add_argument("--protocol", choices=PROTOCOLS, default="garf", help="metric protocol (default: garf)")
     p.add_argument("--points", type=int, default=5000, help="surface samples per object (default 5000)")
