@@ -25,8 +25,9 @@ from sare.model.build import build_model, head_nodes
 from sare.plugins import Plugins, default_plugins
 from sare.registry import Registry
 from sare.train.checkpoint import atomic_write_text, read_weights
-from sare.train.settings import TrainSettings
+from sare.train.settings import TrainSettings, weight_settings
 from sare.train.trainer import Trainer, seed_everything
+from sare.train.validation import Validator
 
 TRAIN_KEYS = ("data", "model", "train")
 
@@ -55,6 +56,7 @@ def train_key(recipe: DictConfig, registry: Registry | None = None) -> str:
     registry = registry or default_plugins().registry
     parts = {k: container(recipe[k]) for k in TRAIN_KEYS}
     parts["data"].pop("max_eval_objects", None)
+    parts["train"] = weight_settings(parts["train"])
     parts["seed"] = int(recipe.run.seed)
     heads = []
     for key, (kind, node) in component_nodes(recipe).items():
@@ -108,6 +110,8 @@ def component_nodes(recipe: DictConfig) -> dict[str, tuple[str, Any]]:
         nodes["eval.verifier"] = ("verifier", recipe.eval.verifier)
     if recipe.eval.allocator is not None:
         nodes["eval.allocator"] = ("allocator", recipe.eval.allocator)
+    for i, node in enumerate(recipe.train.loggers):
+        nodes[f"train.loggers.{i}"] = ("logger", node)
     return nodes
 
 
@@ -146,7 +150,8 @@ def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
     return root
 
 
-def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool, queries: int | None = None, allocator: Any = None) -> FragmentDataset:
+def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool, queries: int | None = None, allocator: Any = None,
+                 limit: int | None = None) -> FragmentDataset:
     d = recipe.data
     if str(d.canonical) not in CANONICAL:
         raise ConfigError(f"data.canonical: '{d.canonical}' is not one of {', '.join(CANONICAL)}")
@@ -157,7 +162,7 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
     prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts),
                       eval_points=0 if train else int(recipe.eval.points))
-    limit = d.max_train_objects if train else d.max_eval_objects
+    limit = limit or (d.max_train_objects if train else d.max_eval_objects)
     dataset = FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical),
                                part_rotation=bool(d.part_rotation), rotation_axis=d.random_rotation_axis, known_prob=float(d.known_prob) if train else 0.0)
     dataset.warm()
@@ -200,8 +205,19 @@ def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = N
     device = pick_device(str(recipe.run.device))
     if device.type == "cuda" and device.index is None and "LOCAL_RANK" in os.environ:
         device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))  # one GPU per DDP worker
-    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), device, int(recipe.run.seed), progress)
+    loggers = [registry.build("logger", node, key=f"train.loggers.{i}") for i, node in enumerate(container(recipe.train.loggers))]
+    validator = make_validator(recipe, registry, train_dir / "val") if settings.val_every and os.environ.get("RANK", "0") == "0" else None
+    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), device, int(recipe.run.seed), progress, loggers, validator)
     return trainer.run(resume=True)
+
+
+def make_validator(recipe: DictConfig, registry: Registry, directory: Path) -> Validator:
+    """Validation during training: the first ``train.val_objects`` of ``train.val_split``, evaluated
+    as the eval stage would (sampler, protocol, test-time queries and allocator, precision)."""
+    t, e = recipe.train, recipe.eval
+    dataset = make_dataset(recipe, registry, str(t.val_split), train=False, queries=e.queries, allocator=e.allocator, limit=int(t.val_objects))
+    sampler = registry.build("sampler", e.sampler, key="eval.sampler")
+    return Validator(dataset, sampler, directory, protocol=str(e.protocol), batch_size=int(e.batch_size), seed=int(recipe.run.seed), precision=str(e.precision))
 
 
 def _train_distributed(recipe: DictConfig, train_dir: Path, plugins: Plugins, processes: int, progress: bool) -> Path:

@@ -1,5 +1,6 @@
-"""The training loop: AdamW, constant-then-cosine schedule, gradient clipping, CSV metrics,
-atomic checkpoints, bit-identical resume and DistributedDataParallel (``torchrun``).
+"""The training loop: AdamW, constant-then-cosine schedule, gradient clipping, mixed precision
+(:mod:`sare.precision`), gradient accumulation, validation with a best checkpoint, logger
+components, atomic checkpoints, bit-identical resume and DistributedDataParallel (``torchrun``).
 
 Determinism: the data order of epoch e, the poses of each object and the noise/time-step of
 each object at step s are derived from ``(seed, e)`` / ``(seed, s, object)``; nothing depends on
@@ -9,10 +10,15 @@ over W processes sees the same samples and noise as one process.
 
 from __future__ import annotations
 
-import csv
+import json
 import math
 import os
+import sys
 import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, nullcontext
+from dataclasses import asdict
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -22,9 +28,15 @@ from torch import nn
 
 from sare.data.dataset import FragmentDataset, object_rng
 from sare.data.preprocess import collate
+from sare.errors import ConfigError, close_match
+from sare.interfaces import Logger
 from sare.model.sare_gen import SAReGen
+from sare.precision import autocast, check_precision, grad_scaler
 from sare.train.checkpoint import atomic_write_text, load_training, save_training, save_weights
 from sare.train.settings import TrainSettings
+from sare.train.validation import Validator, best_mode, improves, metric_names
+
+LOSS_TERMS = ("loss", "flow", "fracture", "contact")
 
 
 def learning_rate(step: int, total: int, s: TrainSettings) -> float:
@@ -57,17 +69,32 @@ def _dist() -> tuple[int, int]:
 
 
 class Trainer:
-    def __init__(self, model: SAReGen, dataset: FragmentDataset, settings: TrainSettings, run_dir: Path, meta: dict[str, Any], device: torch.device, seed: int = 0, progress: bool = True):
+    """Trains ``model`` on ``dataset`` into ``run_dir``.
+
+    ``loggers`` receive every ``log_every``-th row and each validation (rank 0 only); with a
+    ``validator`` and ``settings.val_every``, ``best.safetensors`` is kept beside the last
+    weights (``best.json`` says which step and value).
+    """
+
+    def __init__(self, model: SAReGen, dataset: FragmentDataset, settings: TrainSettings, run_dir: Path, meta: dict[str, Any], device: torch.device, seed: int = 0,
+                 progress: bool = True, loggers: Sequence[Logger] = (), validator: Validator | None = None):
         self.model, self.dataset, self.s, self.run_dir, self.meta, self.seed = model, dataset, settings, run_dir, meta, seed
-        self.device, self.progress = device, progress
+        self.device, self.progress, self.loggers, self.validator = device, progress, list(loggers), validator
         self.rank, self.world = _dist()
-        if settings.batch_size % self.world:
-            raise ValueError(f"train.batch_size {settings.batch_size} is not divisible by {self.world} processes")
+        check_precision(settings.precision, "train.precision")
+        if settings.accumulate < 1 or settings.batch_size % (self.world * settings.accumulate):
+            raise ConfigError(f"train.batch_size {settings.batch_size} is not divisible by {self.world} process(es) x train.accumulate {settings.accumulate}")
+        self.best_mode = best_mode(settings.best_metric, settings.best_mode)
+        if validator is not None and settings.best_metric not in metric_names(validator.protocol, model):
+            names = metric_names(validator.protocol, model)
+            raise ConfigError(f"train.best_metric: '{settings.best_metric}' is not a validation metric;{close_match(settings.best_metric, names)} use one of {', '.join(names)}")
         model.to(device)
         params = [p for p in model.parameters() if p.requires_grad]
         self.optimizer = torch.optim.AdamW(params, lr=settings.lr, weight_decay=settings.weight_decay)
+        self.scaler = grad_scaler(settings.precision, device)
         self.steps_per_epoch = max(1, len(dataset) // settings.batch_size)
         self.total = settings.max_steps or settings.epochs * self.steps_per_epoch
+        self.best: dict[str, Any] | None = None  # {"step", "metric", "value"} of best.safetensors
         self.net: nn.Module = model
         if self.world > 1:
             self.net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -84,89 +111,145 @@ class Trainer:
         return chunk[self.rank * per : (self.rank + 1) * per]
 
     def train_step(self, step: int) -> dict[str, float]:
+        """One optimizer step over this process's share of the batch, in ``accumulate`` micro-batches
+        (each loss scaled by 1/accumulate, so the gradient is the combined batch's)."""
         epoch = step // self.steps_per_epoch
         indices = self.batch_indices(step)
-        samples = [self.dataset.get(i, epoch) for i in indices]
-        batch = collate(samples).to(self.device)
-        noise, t = step_noise([int(s.counts.sum()) for s in samples], indices, self.seed, step, self.model)
         lr = learning_rate(step, self.total, self.s)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         self.model.train()
-        terms = self.net(batch, noise.to(self.device), t.to(self.device))
         self.optimizer.zero_grad(set_to_none=True)
-        terms["loss"].backward()
+        parts = self.s.accumulate
+        size = len(indices) // parts
+        sums: dict[str, float] = {}
+        for i in range(parts):
+            chunk = indices[i * size : (i + 1) * size]
+            samples = [self.dataset.get(j, epoch) for j in chunk]
+            batch = collate(samples).to(self.device)
+            noise, t = step_noise([int(s.counts.sum()) for s in samples], chunk, self.seed, step, self.model)
+            sync = self.net.no_sync() if self.world > 1 and i < parts - 1 else nullcontext()  # DDP: all-reduce on the last one
+            with sync:
+                with autocast(self.s.precision, self.device):
+                    terms = self.net(batch, noise.to(self.device), t.to(self.device))
+                self.scaler.scale(terms["loss"] / parts).backward()
+            for key, value in terms.items():
+                sums[key] = sums.get(key, 0.0) + float(value.detach()) / parts
+        self.scaler.unscale_(self.optimizer)
         grad = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.s.grad_clip)
-        self.optimizer.step()
-        return {"lr": lr, "grad_norm": float(grad), **{k: float(v.detach()) for k, v in terms.items()}}
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        return {"lr": lr, "grad_norm": float(grad), **sums}
 
     def run(self, resume: bool = True) -> Path:
         start = 0
         if resume and (self.checkpoint_dir / "state.json").is_file():
-            start = int(load_training(self.checkpoint_dir, self.model, self.optimizer)["step"])
-        log_path = self.run_dir / "metrics.csv"
+            state = load_training(self.checkpoint_dir, self.model, self.optimizer)
+            start, self.best = int(state["step"]), state.get("best")
+            if state.get("scaler"):
+                self.scaler.load_state_dict(state["scaler"])
+        loggers = self.loggers if self.rank == 0 else []
+        for logger in loggers:
+            logger.open(self.run_dir, start, {"train": asdict(self.s), **self.meta})
         begun = time.time()
-        with _Progress(self.progress and self.rank == 0, self.total, start) as bar:
-            step = start
-            while step < self.total:
-                row = self.train_step(step)
-                step += 1
-                row["step"], row["time"] = step, round(time.time() - begun, 3)
-                if self.rank == 0 and (step % self.s.log_every == 0 or step == self.total):
-                    _append_csv(log_path, row, truncate_after=start if step - start <= self.s.log_every else None)
-                bar.update(step, row)
-                if self.rank == 0 and (step % self.s.checkpoint_every == 0 or step == self.total):
-                    self.save(step)
-                if self.s.max_minutes and (time.time() - begun) > 60 * self.s.max_minutes:
-                    if self.rank == 0:
+        try:
+            with _progress(self.progress and self.rank == 0, self.total, start, self.s.progress_seconds) as bar:
+                step = start
+                while step < self.total:
+                    row = self.train_step(step)
+                    step += 1
+                    row["time"] = round(time.time() - begun, 3)
+                    if step % self.s.log_every == 0 or step == self.total:
+                        for logger in loggers:
+                            logger.log(step, row)
+                    bar.update(step, row)
+                    if self.rank == 0 and self.validator is not None and self.s.val_every and (step % self.s.val_every == 0 or step == self.total):
+                        self.validate(step, loggers)
+                    if self.rank == 0 and (step % self.s.checkpoint_every == 0 or step == self.total):
                         self.save(step)
-                    break
+                    if self.s.max_minutes and (time.time() - begun) > 60 * self.s.max_minutes:
+                        if self.rank == 0:
+                            self.save(step)
+                        break
+        finally:
+            for logger in loggers:
+                logger.close()
         final = self.run_dir / "model.safetensors"
         if self.rank == 0 and step >= self.total:
             save_weights(final, self.model, self.meta)
             atomic_write_text(self.run_dir / "train_done.json", f'{{"steps": {step}}}\n')
         return final
 
+    def validate(self, step: int, loggers: Sequence[Logger]) -> dict[str, float]:
+        """Validate; when ``best_metric`` improves, write ``best.safetensors`` and ``best.json``."""
+        assert self.validator is not None
+        metrics = self.validator(self.model, self.device)
+        for logger in loggers:
+            logger.log(step, metrics, split="val")
+        value = metrics[self.s.best_metric]
+        if improves(value, None if self.best is None else self.best["value"], self.best_mode):
+            self.best = {"step": step, "metric": self.s.best_metric, "mode": self.best_mode, "value": value}
+            save_weights(self.run_dir / "best.safetensors", self.model, self.meta)
+            atomic_write_text(self.run_dir / "best.json", json.dumps(self.best) + "\n")
+        return metrics
+
     def save(self, step: int) -> None:
-        save_training(self.checkpoint_dir, self.model, self.optimizer, {"step": step, "total": self.total}, self.meta)
+        state = {"step": step, "total": self.total, "best": self.best, "scaler": self.scaler.state_dict()}
+        save_training(self.checkpoint_dir, self.model, self.optimizer, state, self.meta)
 
 
-def _append_csv(path: Path, row: dict[str, Any], truncate_after: int | None) -> None:
-    """Append a metrics row; on the first row after a resume, drop rows past the checkpoint."""
-    rows: list[dict[str, str]] = []
-    if path.is_file():
-        with path.open() as fh:
-            rows = list(csv.DictReader(fh))
-        if truncate_after is not None:
-            rows = [r for r in rows if int(r["step"]) <= truncate_after]
-    keys = list(rows[0].keys()) if rows else list(row.keys())
-    rows.append({k: f"{row[k]:.6g}" if isinstance(row.get(k), float) else str(row.get(k, "")) for k in keys})
-    text = ",".join(keys) + "\n" + "".join(",".join(r.get(k, "") for k in keys) + "\n" for r in rows)
-    atomic_write_text(path, text)
+def progress_line(step: int, total: int, rate: float, row: dict[str, Any]) -> str:
+    """``step 120/2400  2.31 step/s  ETA 0:16:27  loss 0.1234 ...``: position, speed and ETA first,
+    so an 80-column view never cuts them; the loss terms follow."""
+    eta = str(timedelta(seconds=round((total - step) / rate))) if rate > 0 else "?"
+    terms = "  ".join(f"{k} {row[k]:.4g}" for k in LOSS_TERMS if k in row)
+    return f"step {step}/{total}  {rate:.3g} step/s  ETA {eta}  {terms}"
 
 
-class _Progress:
-    def __init__(self, enabled: bool, total: int, start: int):
-        self.enabled, self.total, self.start = enabled, total, start
+class _Lines:
+    """Progress for logs (stdout not a terminal): a :func:`progress_line` every ``seconds``."""
 
-    def __enter__(self) -> _Progress:
-        if self.enabled:
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-            self.bar = Progress(TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.description}"),
-                                refresh_per_second=1)  # rendering holds the GIL: 10 Hz cost a 1-thread CPU run ~25 %
-            self.bar.start()
-            self.task = self.bar.add_task("", total=self.total, completed=self.start)
-        return self
+    def __init__(self, total: int, start: int, seconds: float):
+        self.total, self.start, self.seconds = total, start, seconds
+        self.begun = self.last = time.monotonic()
 
     def update(self, step: int, row: dict[str, Any]) -> None:
-        if self.enabled:
-            terms = " ".join(f"{k}={row[k]:.4f}" for k in ("loss", "flow", "fracture", "contact") if k in row)
-            self.bar.update(self.task, completed=step, description=terms)
+        now = time.monotonic()
+        if now - self.last >= self.seconds or step == self.total:
+            self.last = now
+            print(progress_line(step, self.total, (step - self.start) / max(now - self.begun, 1e-9), row), flush=True)
 
-    def __exit__(self, *exc: object) -> None:
-        if self.enabled:
-            self.bar.stop()
+
+class _Bar:
+    """Progress for a terminal: a rich bar with the loss terms."""
+
+    def __init__(self, total: int, start: int):
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.description}"),
+                            refresh_per_second=1)  # rendering holds the GIL: 10 Hz cost a 1-thread CPU run ~25 %
+        self.task = self.bar.add_task("", total=total, completed=start)
+
+    def update(self, step: int, row: dict[str, Any]) -> None:
+        terms = " ".join(f"{k}={row[k]:.4f}" for k in LOSS_TERMS if k in row)
+        self.bar.update(self.task, completed=step, description=terms)
+
+
+class _Silent:
+    def update(self, step: int, row: dict[str, Any]) -> None:
+        pass
+
+
+@contextmanager
+def _progress(enabled: bool, total: int, start: int, seconds: float) -> Iterator[_Bar | _Lines | _Silent]:
+    if not enabled:
+        yield _Silent()
+    elif not sys.stdout.isatty():
+        yield _Lines(total, start, seconds)
+    else:
+        bar = _Bar(total, start)
+        with bar.bar:
+            yield bar
 
 
 def seed_everything(seed: int) -> None:
