@@ -5,6 +5,10 @@ sweep simply has fewer rows. The swept keys come from ``sweep.json`` (written by
 :func:`sare.sweep.run`), else from the recipe keys whose values differ between points.
 Tables use the papers' display units, named in the column titles: PA in %, CD ×10⁻³,
 rotation errors in degrees, translation errors ×10⁻².
+
+Honest by construction: every PA carries a bootstrap 95 % interval over the point's objects (from
+its ``results.jsonl``; points without one show the mean alone), and a fragment-count bucket that
+holds the same objects as "all" at every point is shown once, as "all" (in tables and plots).
 """
 
 from __future__ import annotations
@@ -12,14 +16,17 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from sare.config import format_value
 from sare.errors import SareError
+from sare.eval.intervals import bootstrap_ci
 from sare.eval.metrics import DISPLAY, METRICS
 
 #: ASCII unit suffixes of the CSV columns (same scaling as the Markdown table)
@@ -31,9 +38,37 @@ class PointResult:
     label: str
     values: dict[str, Any]  # swept key -> value at this point
     summary: dict[str, Any]
+    rows: list[dict[str, Any]] | None = field(default=None, repr=False)  # per object (results.jsonl), if kept
 
     def group(self, name: str) -> dict[str, Any] | None:
         return self.summary["overall"] if name == "all" else self.summary.get("buckets", {}).get(name)
+
+    def members(self, name: str) -> list[dict[str, Any]] | None:
+        """The per-object rows of group ``name`` (``all`` or ``K lo-hi``); None without rows."""
+        if self.rows is None:
+            return None
+        bounds = _bucket_bounds(name)
+        return [r for r in self.rows if bounds is None or bounds[0] <= int(r["K"]) <= bounds[1]]
+
+    def interval(self, name: str, metric: str = "PA") -> tuple[float, float] | None:
+        """Bootstrap 95 % interval of the group's mean ``metric`` (display units); None without rows."""
+        members = self.members(name)
+        if not members:
+            return None
+        low, high = bootstrap_ci([float(r[metric]) for r in members if r.get(metric) is not None])
+        scale = DISPLAY[metric][1]
+        return None if math.isnan(low) else (low * scale, high * scale)
+
+
+def _bucket_bounds(name: str) -> tuple[int, int] | None:
+    found = re.fullmatch(r"K (\d+)-(\d+)", name)
+    return (int(found.group(1)), int(found.group(2))) if found else None
+
+
+def _read_rows(path: Path) -> list[dict[str, Any]] | None:
+    if not path.is_file():
+        return None
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def _select(tree: Any, dotted: str) -> Any:
@@ -68,18 +103,35 @@ def load_points(sweep_dir: str | Path) -> tuple[list[str], list[PointResult]]:
         flat = [_leaves(r) for r in recipes.values()]
         keys = [k for k in (flat[0] if flat else {}) if any(json.dumps(f.get(k), sort_keys=True) != json.dumps(flat[0][k], sort_keys=True) for f in flat)]
     points = [
-        PointResult(lab, {k: _select(recipes[lab], k) for k in keys}, json.loads((found[lab] / "summary.json").read_text()))
+        PointResult(lab, {k: _select(recipes[lab], k) for k in keys}, json.loads((found[lab] / "summary.json").read_text()),
+                    _read_rows(found[lab] / "results.jsonl"))
         for lab in labels
     ]
     return keys, points
 
 
-def bucket_names(points: list[PointResult]) -> list[str]:
-    """Fragment-count buckets present in any summary (``K lo-hi``), in first-seen order."""
+def bucket_names(points: list[PointResult], distinct: bool = True) -> list[str]:
+    """Fragment-count buckets present in any summary (``K lo-hi``), in first-seen order; with
+    ``distinct``, without those that repeat "all" (:func:`same_as_all`)."""
     names: list[str] = []
     for p in points:
         names += [b for b in p.summary.get("buckets", {}) if b.startswith("K ") and b not in names]
-    return names
+    return [b for b in names if not (distinct and same_as_all(points, b))]
+
+
+def same_as_all(points: list[PointResult], bucket: str) -> bool:
+    """True when ``bucket`` holds the same objects as "all" at every point: by the objects' names
+    when results.jsonl is there, else by equal counts and equal values of every metric."""
+    for p in points:
+        members, everyone = p.members(bucket), p.members("all")
+        if members is not None and everyone is not None:
+            if [r.get("name") for r in members] != [r.get("name") for r in everyone]:
+                return False
+            continue
+        group, overall = p.group(bucket), p.group("all")
+        if group is None or any(group.get(k) != overall.get(k) for k in {"n", *METRICS.get(p.summary.get("protocol", "garf"), ())}):
+            return False
+    return True
 
 
 def metric_names(points: list[PointResult]) -> list[str]:
@@ -95,22 +147,40 @@ def _cell(group: dict[str, Any] | None, metric: str) -> float | None:
     return float(group[metric]) * DISPLAY[metric][1]
 
 
+@dataclass(frozen=True)
+class Estimate:
+    """A mean over objects with its bootstrap 95 % interval (None where per-object rows are missing)."""
+
+    mean: float
+    interval: tuple[float, float] | None = None
+
+
+def _estimate(p: PointResult, group: str, metric: str) -> Estimate | None:
+    mean = _cell(p.group(group), metric)
+    return None if mean is None else Estimate(mean, p.interval(group, metric) if p.group(group) else None)
+
+
 def table(sweep_dir: str | Path) -> tuple[list[str], list[str], list[list[Any]]]:
-    """(Markdown column titles, CSV column names, rows of values in display units; None = empty)."""
+    """(Markdown column titles, CSV column names, rows of values in display units; None = empty).
+
+    PA cells are :class:`Estimate` objects; each takes three CSV columns (mean, ``_lo``, ``_hi``)."""
     keys, points = load_points(sweep_dir)
     metrics, buckets = metric_names(points), bucket_names(points)
     md_cols, csv_cols = ["point", *keys, "n"], ["point", *keys, "n"]
     for group in ["all", *buckets]:
         suffix = "" if group == "all" else f" [{group}]"
-        md_cols += [DISPLAY[m][0] + suffix for m in metrics]
-        csv_cols += [f"{m}_{CSV_UNITS[m]}" + ("" if group == "all" else f"@{group.replace(' ', '')}") for m in metrics]
+        at = "" if group == "all" else f"@{group.replace(' ', '')}"
+        md_cols += [DISPLAY[m][0] + (" [95% CI]" if m == "PA" else "") + suffix for m in metrics]
+        for m in metrics:
+            name = f"{m}_{CSV_UNITS[m]}"
+            csv_cols += [name + at, *((f"{name}_lo{at}", f"{name}_hi{at}") if m == "PA" else ())]
     md_cols += ["PA if left in place (%)", "time/obj (s)", "parameters"]
     csv_cols += ["baseline_PA_pct", "time_per_object_s", "parameters"]
     rows = []
     for p in points:
         row: list[Any] = [p.label, *(format_value(p.values[k]) for k in keys), p.summary["overall"].get("n")]
         for group in ["all", *buckets]:
-            row += [_cell(p.group(group), m) for m in metrics]
+            row += [_estimate(p, group, m) if m == "PA" else _cell(p.group(group), m) for m in metrics]
         baseline = p.summary.get("baseline_PA")
         row += [None if baseline is None else 100 * baseline, p.summary.get("time_per_object"), p.summary.get("parameters")]
         rows.append(row)
@@ -120,24 +190,45 @@ def table(sweep_dir: str | Path) -> tuple[list[str], list[str], list[list[Any]]]
 def _text(value: Any) -> str:
     if value is None:
         return "-"
+    if isinstance(value, Estimate):
+        return _text(value.mean) + ("" if value.interval is None else f" [{value.interval[0]:.1f}, {value.interval[1]:.1f}]")
     if isinstance(value, float):
         return f"{value:.3f}" if abs(value) < 1 else f"{value:.2f}"
     return str(value)
 
 
+def _csv_cells(row: list[Any]) -> list[Any]:
+    out: list[Any] = []
+    for v in row:
+        if isinstance(v, Estimate):
+            out += [v.mean, *(v.interval if v.interval else ("", ""))]
+        else:
+            out.append("" if v is None else v)
+    return out
+
+
 def write_tables(sweep_dir: Path) -> tuple[Path, Path]:
+    from sare.train.checkpoint import atomic_write_text
+
     md_cols, csv_cols, rows = table(sweep_dir)
-    protocols = sorted({p.summary.get("protocol", "?") for p in load_points(sweep_dir)[1]})
-    lines = [f"# {sweep_dir.name}", "", f"Protocol: {', '.join(protocols) or '-'}; {len(rows)} points.", "",
+    points = load_points(sweep_dir)[1]
+    protocols = sorted({p.summary.get("protocol", "?") for p in points})
+    merged = [b for b in bucket_names(points, distinct=False) if same_as_all(points, b)]
+    notes = [f"Protocol: {', '.join(protocols) or '-'}; {len(rows)} points."]
+    if any(isinstance(v, Estimate) and v.interval for r in rows for v in r):
+        notes.append("PA: mean over objects [bootstrap 95 % interval over objects, 2000 resamples].")
+    if merged:
+        notes.append(f"Every object falls in {', '.join(merged)}: shown once, as 'all'.")
+    lines = [f"# {sweep_dir.name}", "", " ".join(notes), "",
              "| " + " | ".join(md_cols) + " |", "|" + "|".join("---" if i == 0 else "---:" for i in range(len(md_cols))) + "|"]
     lines += ["| " + " | ".join(_text(v) for v in r) + " |" for r in rows]
     md = sweep_dir / "results.md"
-    md.write_text("\n".join(lines) + "\n")
+    atomic_write_text(md, "\n".join(lines) + "\n")
     out = sweep_dir / "results.csv"
     with out.open("w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(csv_cols)
-        writer.writerows([["" if v is None else v for v in r] for r in rows])
+        writer.writerows([_csv_cells(r) for r in rows])
     return md, out
 
 
@@ -146,39 +237,58 @@ def _numeric(values: list[Any]) -> bool:
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
-def _axis_plot(keys: list[str], points: list[PointResult], key: str, buckets: list[str], path: Path) -> Path:
-    import matplotlib.pyplot as plt
+def _errors(estimates: list[Estimate]) -> np.ndarray | None:
+    """(2, n) error-bar lengths below and above each mean; None when no estimate has an interval."""
+    if not any(e.interval for e in estimates):
+        return None
+    return np.array([[e.mean - e.interval[0], e.interval[1] - e.mean] if e.interval else [0.0, 0.0] for e in estimates]).T
 
+
+def axis_series(keys: list[str], points: list[PointResult], key: str, buckets: list[str]) -> tuple[list[Any], dict[str, dict[str, Estimate]]]:
+    """The x values of swept ``key`` and the PA series against it: one per combination of the
+    other keys (PA over all objects), or, for a one-key sweep, "all" plus each distinct bucket."""
     xs: list[Any] = []
     for p in points:
         if json.dumps(p.values[key], sort_keys=True) not in [json.dumps(x, sort_keys=True) for x in xs]:
             xs.append(p.values[key])
     others = [k for k in keys if k != key]
-    series: dict[str, dict[str, float | None]] = {}  # series -> x label -> PA
+    series: dict[str, dict[str, Estimate]] = {}  # series -> x label -> PA
     for p in points:
         x = format_value(p.values[key])
-        if others:
-            name = ", ".join(f"{k.split('.')[-1]}={format_value(p.values[k])}" for k in others)
-            series.setdefault(name, {})[x] = _cell(p.group("all"), "PA")
-        else:
-            for group in ["all", *buckets]:
-                series.setdefault("PA all" if group == "all" else f"PA {group}", {})[x] = _cell(p.group(group), "PA")
+        groups = [("all", ", ".join(f"{k.split('.')[-1]}={format_value(p.values[k])}" for k in others))] if others else \
+            [(g, "PA all" if g == "all" else f"PA {g}") for g in ["all", *buckets]]
+        for group, name in groups:
+            est = _estimate(p, group, "PA")
+            if est is not None:
+                series.setdefault(name, {})[x] = est
+    return xs, series
+
+
+def _axis_plot(keys: list[str], points: list[PointResult], key: str, buckets: list[str], path: Path) -> Path:
+    """:func:`axis_series` drawn with 95 % intervals as error bars."""
+    import matplotlib.pyplot as plt
+
+    xs, series = axis_series(keys, points, key, buckets)
     labels = [format_value(x) for x in xs]
     fig, ax = plt.subplots(figsize=(6, 4))
-    if _numeric(xs):
-        for name, ys in series.items():
-            pts = [(x, ys[lab]) for x, lab in zip(xs, labels, strict=True) if ys.get(lab) is not None]
-            ax.plot([a for a, _ in pts], [b for _, b in pts], marker="o", label=name)
+    numeric = _numeric(xs)
+    width = 0.8 / max(1, len(series))
+    for j, (name, ys) in enumerate(series.items()):
+        at = [(x, i, ys[lab]) for i, (x, lab) in enumerate(zip(xs, labels, strict=True)) if lab in ys]
+        est = [e for _, _, e in at]
+        if numeric:
+            ax.errorbar([x for x, _, _ in at], [e.mean for e in est], yerr=_errors(est), marker="o", capsize=3, label=name)
+        else:
+            ax.bar([i + (j - (len(series) - 1) / 2) * width for _, i, _ in at], [e.mean for e in est], width,
+                   yerr=_errors(est), capsize=3, label=name)
+    if numeric:
         ax.set_xticks(xs)
     else:
-        width = 0.8 / max(1, len(series))
-        for j, (name, ys) in enumerate(series.items()):
-            ax.bar([i + (j - (len(series) - 1) / 2) * width for i in range(len(labels))],
-                   [ys.get(lab) or 0.0 for lab in labels], width, label=name)
         ax.set_xticks(range(len(labels)), labels, rotation=20)
     ax.set_xlabel(key)
-    ax.set_ylabel("PA (%)")
-    ax.legend(fontsize=8)
+    ax.set_ylabel("PA (%), 95 % CI over objects" if any(e.interval for ys in series.values() for e in ys.values()) else "PA (%)")
+    if len(series) > 1:
+        ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -187,17 +297,20 @@ def _axis_plot(keys: list[str], points: list[PointResult], key: str, buckets: li
 
 
 def _bucket_plot(points: list[PointResult], buckets: list[str], path: Path) -> Path:
+    """PA per point for "all" and each distinct bucket, with 95 % intervals."""
     import matplotlib.pyplot as plt
 
     groups = ["all", *buckets]
     width = 0.8 / len(groups)
     fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(points) + 2), 4))
     for j, group in enumerate(groups):
-        ax.bar([i + (j - (len(groups) - 1) / 2) * width for i in range(len(points))],
-               [_cell(p.group(group), "PA") or 0.0 for p in points], width, label="all K" if group == "all" else group)
+        at = [(i, e) for i, p in enumerate(points) if (e := _estimate(p, group, "PA")) is not None]
+        ax.bar([i + (j - (len(groups) - 1) / 2) * width for i, _ in at], [e.mean for _, e in at], width,
+               yerr=_errors([e for _, e in at]), capsize=3, label="all K" if group == "all" else group)
     ax.set_xticks(range(len(points)), [p.label for p in points], rotation=25, ha="right", fontsize=8)
-    ax.set_ylabel("PA (%)")
-    ax.legend(fontsize=8)
+    ax.set_ylabel("PA (%), 95 % CI over objects" if any(p.rows for p in points) else "PA (%)")
+    if len(groups) > 1:
+        ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -264,7 +377,8 @@ def print_table(sweep_dir: str | Path) -> None:
         t.add_column(col, justify="left" if col == "point" else "right")
     for p in points:
         cells = [p.label, *(format_value(p.values[k]) for k in keys), p.summary["overall"].get("n")]
-        cells += [_cell(p.group("all"), m) for m in metrics] + [_cell(p.group(b), "PA") for b in buckets]
+        cells += [_estimate(p, "all", m) if m == "PA" else _cell(p.group("all"), m) for m in metrics]
+        cells += [_estimate(p, b, "PA") for b in buckets]
         baseline = p.summary.get("baseline_PA")
         extra = [None if baseline is None else 100 * baseline, p.summary.get("time_per_object"), p.summary.get("parameters")]
         t.add_row(*(_text(v) for v in [*cells, *extra]))

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import csv
+import json
 import math
 
 import numpy as np
+import pytest
 
 from sare.eval.intervals import bootstrap_ci
 
@@ -23,3 +26,70 @@ def test_bootstrap_interval_degenerate_inputs():
     assert bootstrap_ci([0.5]) == (0.5, 0.5)
     assert bootstrap_ci([0.3, 0.3, float("nan")]) == (0.3, 0.3)
     assert all(math.isnan(v) for v in bootstrap_ci([]))
+
+
+# -- sweep report --------------------------------------------------------------------------------
+def synthetic_point(sweep_dir, label: str, queries: int, per_object: list[tuple[int, float]], buckets=((2, 20), (21, 50))):
+    """A finished point: results.jsonl with (K, PA) per object and the summary the evaluator writes."""
+    from sare.eval.metrics import aggregate
+
+    d = sweep_dir / label
+    d.mkdir(parents=True)
+    (d / "resolved.yaml").write_text(f"recipe:\n  eval: {{queries: {queries}}}\n  run: {{name: t}}\n")
+    rows = [{"name": f"obj{i}", "K": k, "protocol": "garf", "PA": pa, "CD": 0.001 * (i + 1), "RMSE_R": 2.0, "RMSE_T": 0.01}
+            for i, (k, pa) in enumerate(per_object)]
+    (d / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    groups = aggregate(rows, buckets)["groups"]
+    summary = {"protocol": "garf", "overall": groups["all"], "buckets": {k: v for k, v in groups.items() if k != "all"},
+               "time_per_object": 0.5, "parameters": 10}
+    (d / "summary.json").write_text(json.dumps(summary))
+    return rows
+
+
+def test_sweep_report_shows_intervals_and_no_repeated_group(tmp_path):
+    from sare.report import axis_series, build_report, load_points
+
+    sweep = tmp_path / "sweep"
+    rng = np.random.default_rng(0)
+    pa = {q: [float(v) for v in rng.choice([0.0, 0.5, 1.0], size=12)] for q in (64, 128)}
+    for q in (64, 128):  # every object has K <= 5: "K 2-20" holds exactly the objects of "all"
+        synthetic_point(sweep, f"queries={q}", q, [(int(k), v) for k, v in zip(rng.integers(2, 6, 12), pa[q])])
+    md, csv_path, plots = build_report(sweep)
+    text = md.read_text()
+    assert "K 2-20" not in text.split("\n\n")[2]  # no bucket columns: they would repeat "all"
+    assert "Every object falls in K 2-20: shown once" in text
+    for q in (64, 128):
+        low, high = bootstrap_ci(pa[q])
+        assert f"| {100 * np.mean(pa[q]):.2f} [{100 * low:.1f}, {100 * high:.1f}] |" in text
+    header, *rows = list(csv.reader(csv_path.open()))
+    assert "PA_pct_lo" in header and not any("@K2-20" in h for h in header)
+    assert len(rows) == 2 and len({tuple(r) for r in rows}) == 2
+    keys, points = load_points(sweep)
+    xs, series = axis_series(keys, points, "eval.queries", [])
+    assert list(series) == ["PA all"] and sorted(xs) == [64, 128]
+    assert series["PA all"]["64"].interval == pytest.approx(tuple(100 * v for v in bootstrap_ci(pa[64])))
+    assert [p.name for p in plots] == ["pa_vs_eval_queries.png", "pa_by_bucket.png"]
+
+
+def test_distinct_buckets_keep_their_own_columns_and_intervals(tmp_path):
+    from sare.report import bucket_names, load_points, table
+
+    sweep = tmp_path / "sweep"
+    objects = [(3, 1.0), (4, 0.5), (3, 1.0), (25, 0.0), (30, 0.5), (22, 0.0)]
+    synthetic_point(sweep, "queries=64", 64, objects)
+    synthetic_point(sweep, "queries=128", 128, objects[::-1])
+    points = load_points(sweep)[1]
+    assert bucket_names(points) == ["K 2-20", "K 21-50"]
+    md_cols, csv_cols, rows = table(sweep)
+    assert "PA (%) [95% CI] [K 21-50]" in md_cols and "PA_pct_hi@K21-50" in csv_cols
+    big = rows[0][md_cols.index("PA (%) [95% CI] [K 21-50]")]
+    assert big.mean == pytest.approx(100 / 6) and big.interval == pytest.approx(tuple(100 * v for v in bootstrap_ci([0.0, 0.5, 0.0])))
+
+
+def test_a_summary_without_per_object_rows_shows_the_mean_alone(tmp_path):
+    from sare.report import build_report
+
+    synthetic_point(tmp_path / "s", "a", 64, [(3, 1.0), (3, 0.0)])
+    (tmp_path / "s" / "a" / "results.jsonl").unlink()
+    md, _, _ = build_report(tmp_path / "s")
+    assert "| a | 2 | 50.00 |" in md.read_text() and "bootstrap" not in md.read_text()
