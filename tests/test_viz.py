@@ -129,3 +129,29 @@ def test_contact_graph_draws_kept_edges_solid_and_rejected_dashed_with_reasons(t
     assert "1 kept, 2 rejected" in ver_ax.get_title()
     assert write_contacts(tmp_path / "c.png", names, contact, registration, verification).stat().st_size > 0
     assert write_contacts(tmp_path / "none.png", names) is None
+
+
+def test_evaluator_gallery_shows_the_worst_objects(registry, objects, tmp_path):
+    import trimesh
+    from test_dataset import ListReader
+
+    from sare.data.dataset import FragmentDataset, PrepConfig
+    from sare.eval.evaluator import evaluate
+    from sare.model.build import build_model
+
+    alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="data.allocator")
+    dataset = FragmentDataset(ListReader(objects), alloc, PrepConfig(queries=96, dense_per_query=3), train=False)
+    sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="eval.sampler")
+    evaluate(build_model(TINY_MODEL, registry), dataset, sampler, tmp_path, progress=False, gallery=2)
+    rows = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
+    order = sorted(rows, key=lambda r: (r["PA"], -r["CD"]))[:2]
+    page = (tmp_path / "gallery.md").read_text()
+    assert [line.split(" | ")[1] for line in page.splitlines() if line.startswith("| 1 ") or line.startswith("| 2 ")] == [r["name"] for r in order]
+    for rank, row in enumerate(order, start=1):
+        folder = tmp_path / "gallery" / f"{rank:02d}_{row['name']}"
+        assert f"gallery/{folder.name}/preview.png" in page and (folder / "preview.png").stat().st_size > 0
+        for glb, key in (("assembled.glb", "pred_poses"), ("gt.glb", "gt_poses")):
+            scene = trimesh.load(folder / glb, force="scene")
+            assert sorted(scene.graph.nodes_geometry) == sorted(row["names"])
+            for name, T in zip(row["names"], row[key], strict=True):
+                np.testing.assert_allclose(scene.graph[name][0], T, atol=1e-4)

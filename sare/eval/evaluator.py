@@ -87,8 +87,10 @@ def evaluate(
     device: torch.device | str = "cpu",
     subset: str | None = None,
     progress: bool = True,
+    gallery: int = 0,
 ) -> dict[str, Any]:
-    """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``."""
+    """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
+    and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`)."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
@@ -139,6 +141,10 @@ def evaluate(
 
     write_csv(agg, out_dir / "metrics.csv")
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1))
+    if gallery > 0:
+        from sare.viz.gallery import write_gallery
+
+        write_gallery(out_dir, rows, dataset, gallery)
     return summary
 
 
