@@ -122,6 +122,7 @@ class EvalSection:
     allocator: Any = None  # test-time allocator; None = data.allocator
     registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
     batch_size: int = 8
+    gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder
     precision: str = "fp32"  # fp32 | bf16 | fp16: autocast of the inference forward passes (sare.precision)
     points: int = 5000  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
 

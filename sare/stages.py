@@ -280,7 +280,7 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     subset = container(recipe.data.reader).get("subset")
     summary = evaluate(model, dataset, sampler, out_dir, protocol=str(e.protocol), buckets=[tuple(b) for b in container(e.buckets)],
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
-                       device=device, subset=subset, progress=progress)
+                       device=device, subset=subset, progress=progress, gallery=int(e.gallery))
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe)}) + "\n")
     return summary
