@@ -155,3 +155,21 @@ def test_evaluator_gallery_shows_the_worst_objects(registry, objects, tmp_path):
             assert sorted(scene.graph.nodes_geometry) == sorted(row["names"])
             for name, T in zip(row["names"], row[key], strict=True):
                 np.testing.assert_allclose(scene.graph[name][0], T, atol=1e-4)
+
+
+def test_refine_run_draws_the_verifier_decisions(assembled, tmp_path):
+    from sare.viz.contacts import verifier_edges
+
+    out = tmp_path / "refined"
+    inst = tmp_path / "inst"
+    assert main(["assemble", str(inst), "--checkpoint", str(tmp_path / "model.safetensors"), "--out", str(out), "--refine"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    verification = report["verification"]
+    edges = verifier_edges(verification, np.asarray(report["contact_probability"]))
+    assert len(edges) == len(verification["candidates"]) > 0
+    fig = contact_figure(report["fragment_order"], report["contact_probability"], None, verification)
+    (ax,) = fig.axes
+    styles = [line.get_linestyle() for line in ax.lines]
+    assert styles.count("-") == len(verification["kept"]) and styles.count("--") == len(verification["rejected"])
+    assert all(r["reason"].split()[0] in " ".join(t.get_text() for t in ax.texts) for r in verification["rejected"])
+    assert "SARe-Refine verifier" in ax.get_title() and (out / "contacts.png").stat().st_size > 0
