@@ -1,24 +1,41 @@
 """Sampling time per object vs the query budget M, with FLOPs and achieved FLOP/s.
 
     python benchmarks/bench_inference.py [--configs quickstart,sare_gen] [--queries 128,512]
-        [--objects 2] [--parts 8] [--steps N] [--reps 2] [--threads T] [--device cpu|cuda] [--json FILE]
+        [--objects 2] [--parts 8] [--sizes even|ragged] [--attention padded,auto] [--precision fp32,bf16]
+        [--steps N] [--reps 2] [--clock wall|cpu] [--threads T] [--device cpu|cuda] [--json FILE]
 
 For each recipe (``recipes/<config>.yaml``) the model is built from its ``model`` section with
 random weights (the ShapeVAE checkpoint is not loaded) and samples poses for a synthetic batch of
 ``--objects`` objects with ``--parts`` fragments and M queries each (dense samples as the recipe's
 ``data.dense_per_query`` / ``data.min_dense`` say), with the recipe's sampler (``--steps``
-overrides its step count; time scales linearly with it). Reported per object: wall time (best of
-``--reps`` after a warm-up), matmul FLOPs counted by ``torch.utils.flop_counter.FlopCounterMode``
-(encoder once, backbone once per step plus the final structure pass), achieved FLOP/s, and that as
-a fraction of a plain fp32 ``torch.mm`` measured in the same run on the same device.
-``--threads`` sets ``torch.set_num_threads`` (on a CPU shared with other jobs, 1 thread can be far
-faster than several: OpenMP threads waiting on each other dominate small ops).
+overrides its step count; time scales linearly with it). ``--sizes ragged`` draws unequal
+fragment sizes (as real fractures have) instead of equal ones.
+
+Every combination of ``--attention`` (the DiT's backend: ``padded``, ``grouped``, ``jagged``,
+``auto``) and ``--precision`` (``fp32``, or ``bf16`` / ``fp16`` autocast) runs on the same model,
+batch and noise in this one process, so their time ratios are measured under the same load. The
+first combination is the reference of each (config, M): every other reports its speed-up and how
+far one network evaluation (encoder + backbone at t = 0.5 on the noise) is from the reference's,
+as ``field_rel_diff`` = ||v - v_ref|| / ||v_ref||. (Whole sampled assemblies are not compared:
+with random weights the sampler is chaotic; 1e-6 of extra noise moves its output by ~0.2.)
+
+Reported per object: time (best and worst of ``--reps`` after a warm-up; the combinations take
+turns, so each sees the same load; ``--clock cpu`` counts this process's CPU time instead of wall
+time, for 1-thread runs on a CPU shared with other jobs), matmul FLOPs counted by
+``torch.utils.flop_counter.FlopCounterMode`` on a padding-free fp32 pass (encoder once, backbone
+once per step plus the final structure pass; so padding is never counted as work), achieved
+FLOP/s, and that as a fraction of a plain fp32 ``torch.mm`` measured in the same run on the same
+device (the best of its samples, one after every round). torch's counter knows the CUDA attention kernels but not the CPU one
+(``_scaled_dot_product_flash_attention_for_cpu``); the same formula is registered for it here, and
+``of_matmul_no_attention`` keeps the rate without attention FLOPs (how CPU rows were counted
+before). ``--threads`` sets ``torch.set_num_threads`` (on a CPU shared with other jobs, 1 thread
+can be far faster than several: OpenMP threads waiting on each other dominate small ops).
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
+import contextlib
 import json
 import sys
 import time
@@ -33,6 +50,8 @@ for path in (ROOT, ROOT / "plugins"):
     if str(path) not in sys.path:
         sys.path.insert(0, str(path))
 
+from sare_dit.segments import resolve_backend  # noqa: E402
+
 from sare.batch import QueryBatch  # noqa: E402
 from sare.config import load_recipe  # noqa: E402
 from sare.data.preprocess import Sample, collate  # noqa: E402
@@ -41,12 +60,26 @@ from sare.plugins import default_plugins  # noqa: E402
 
 #: recipe overrides for benchmarking with random weights
 RANDOM_WEIGHTS = {"sare_gen": ["model.encoder.checkpoint=null"]}
+PRECISIONS = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
+#: aten ops whose FLOPs are attention (the rest are linear layers)
+ATTENTION_OPS = ("_scaled_dot_product", "_flash_attention", "_efficient_attention", "_cudnn_attention")
 
 
-def random_sample(rng: np.random.Generator, parts: int, queries: int, dense_per_query: int, min_dense: int) -> Sample:
-    """A synthetic object: ``parts`` blobs, ``queries`` queries split evenly, labels at random."""
-    counts = np.full(parts, queries // parts)
-    counts[: queries % parts] += 1
+def fragment_counts(rng: np.random.Generator, parts: int, queries: int, ragged: bool) -> np.ndarray:
+    """Queries per fragment: an even split, or Dirichlet(1) shares of all but 8 per fragment."""
+    if not ragged:
+        counts = np.full(parts, queries // parts)
+        counts[: queries % parts] += 1
+        return counts
+    floor = min(8, queries // parts)
+    return floor + rng.multinomial(queries - floor * parts, rng.dirichlet(np.ones(parts)))
+
+
+def random_sample(
+    rng: np.random.Generator, parts: int, queries: int, dense_per_query: int, min_dense: int, ragged: bool = False
+) -> Sample:
+    """A synthetic object: ``parts`` blobs of ``queries`` queries in all, labels at random."""
+    counts = fragment_counts(rng, parts, queries, ragged)
     dense_counts = np.maximum(min_dense, dense_per_query * counts)
 
     def unit(n: int) -> np.ndarray:
@@ -69,9 +102,11 @@ def random_sample(rng: np.random.Generator, parts: int, queries: int, dense_per_
     )
 
 
-def random_batch(objects: int, parts: int, queries: int, dense_per_query: int, min_dense: int, seed: int = 0) -> QueryBatch:
+def random_batch(
+    objects: int, parts: int, queries: int, dense_per_query: int, min_dense: int, seed: int = 0, ragged: bool = False
+) -> QueryBatch:
     rng = np.random.default_rng(seed)
-    return collate([random_sample(rng, parts, queries, dense_per_query, min_dense) for _ in range(objects)])
+    return collate([random_sample(rng, parts, queries, dense_per_query, min_dense, ragged) for _ in range(objects)])
 
 
 def sync(device: torch.device) -> None:
@@ -79,31 +114,61 @@ def sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def best_of(fn: Callable[[], object], reps: int, device: torch.device) -> float:
+#: ``wall``: elapsed time; ``cpu``: this process's CPU time (1 thread: the time it actually ran,
+#: so the scheduler's waits on a CPU shared with other jobs are left out)
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+
+
+def timed(fn: Callable[[], object], device: torch.device, clock: str = "wall") -> float:
+    """Time of one call on ``clock``."""
+    now = CLOCKS[clock]
+    start = now()
     fn()
     sync(device)
-    times = []
-    for _ in range(reps):
-        start = time.perf_counter()
-        fn()
-        sync(device)
-        times.append(time.perf_counter() - start)
-    return min(times)
+    return now() - start
 
 
-def count_flops(fn: Callable[[], object]) -> int:
+class MatmulRate:
+    """The best fp32 FLOP/s of a square ``torch.mm`` (2 n³ FLOPs) seen so far in this run; sampled
+    after every round of timed runs, so that it sees the same load they do."""
+
+    def __init__(self, device: torch.device, clock: str):
+        n = 4096 if device.type == "cuda" else 1024
+        self.device, self.clock, self.flops, self.best = device, clock, 2 * n**3, float("inf")
+        self.a, self.b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
+        torch.mm(self.a, self.b)
+
+    def sample(self, reps: int = 3) -> None:
+        for _ in range(reps):
+            self.best = min(self.best, timed(lambda: torch.mm(self.a, self.b), self.device, self.clock))
+
+    @property
+    def rate(self) -> float:
+        return self.flops / self.best
+
+
+def register_cpu_attention_flops() -> None:
+    """Count the CPU fused attention kernel with the formula torch uses for the CUDA ones."""
+    from torch.utils.flop_counter import flop_registry, register_flop_formula, sdpa_flop_count
+
+    op = torch.ops.aten._scaled_dot_product_flash_attention_for_cpu
+    if op in flop_registry:
+        return
+
+    @register_flop_formula(op)
+    def _sdpa_cpu_flop(query_shape, key_shape, value_shape, *args, out_shape=None, **kwargs) -> int:
+        return sdpa_flop_count(query_shape, key_shape, value_shape)
+
+
+def count_flops(fn: Callable[[], object]) -> tuple[int, int]:
+    """(matmul FLOPs, the attention part of them) of one call."""
     from torch.utils.flop_counter import FlopCounterMode
 
     with FlopCounterMode(display=False) as counter:
         fn()
-    return int(counter.get_total_flops())
-
-
-def matmul_peak(device: torch.device, reps: int) -> float:
-    """fp32 FLOP/s of one square ``torch.mm`` (2 n³ FLOPs)."""
-    n = 4096 if device.type == "cuda" else 1024
-    a, b = torch.randn(n, n, device=device), torch.randn(n, n, device=device)
-    return 2 * n**3 / best_of(lambda: torch.mm(a, b), max(3, reps), device)
+    per_op = counter.get_flop_counts().get("Global", {})
+    attention = sum(n for op, n in per_op.items() if any(name in str(op) for name in ATTENTION_OPS))
+    return int(counter.get_total_flops()), int(attention)
 
 
 def config_model(name: str, device: torch.device, steps: int | None) -> tuple[torch.nn.Module, object, object]:
@@ -117,27 +182,97 @@ def config_model(name: str, device: torch.device, steps: int | None) -> tuple[to
     return model, registry.build("sampler", sampler_node, key="eval.sampler"), recipe
 
 
+def precision_context(precision: str, device: torch.device) -> contextlib.AbstractContextManager:
+    dtype = PRECISIONS[precision]
+    return torch.autocast(device.type, dtype=dtype) if dtype is not None else contextlib.nullcontext()
+
+
+def sampler_run(model, batch, sampler, noise, attention: str, precision: str, device: torch.device) -> Callable[[], object]:
+    def run():
+        model.backbone.attention = attention  # same weights for every backend
+        with precision_context(precision, device):
+            return model.predict(batch, sampler, noise)
+
+    return run
+
+
+@torch.no_grad()
+def field(model, batch, noise, attention: str, precision: str, device: torch.device) -> torch.Tensor:
+    """One network evaluation (encoder + backbone at t = 0.5), in fp32."""
+    model.backbone.attention = attention
+    with precision_context(precision, device):
+        t = torch.full((batch.num_objects,), 0.5, device=device)
+        return model.backbone(noise, t, model.condition(batch), batch).velocity.float()
+
+
 def bench(args: argparse.Namespace) -> list[dict[str, object]]:
     device = torch.device(args.device)
-    peak = matmul_peak(device, args.reps)
-    print(f"device {device}, torch threads {torch.get_num_threads()}, fp32 matmul {peak / 1e9:.1f} GFLOP/s")
+    register_cpu_attention_flops()
+    if args.clock == "cpu" and (device.type != "cpu" or torch.get_num_threads() != 1):
+        raise SystemExit("--clock cpu measures one CPU thread: use it with --device cpu --threads 1")
+    mm = MatmulRate(device, args.clock)
+    mm.sample()
+    print(f"device {device}, torch threads {torch.get_num_threads()}, fp32 matmul {mm.rate / 1e9:.1f} GFLOP/s")
+    combos = [(resolve_backend(a, device), p) for a in args.attention.split(",") for p in args.precision.split(",")]
+    unknown = sorted({p for _, p in combos} - set(PRECISIONS))
+    if unknown:
+        raise SystemExit(f"--precision: unknown {unknown}; choose from {', '.join(PRECISIONS)}")
+    padding_free = [a for a, _ in combos if a != "padded"]
+    counted = padding_free[0] if padding_free else resolve_backend("auto", device)
     rows = []
     for name in args.configs.split(","):
         model, sampler, recipe = config_model(name, device, args.steps)
         params = sum(p.numel() for p in model.parameters())
         trainable = sum(p.numel() for p in model.parameters() if p.requires_grad)
         for m in [int(q) for q in args.queries.split(",")]:
-            batch = random_batch(args.objects, args.parts, m, int(recipe.data.dense_per_query), int(recipe.data.min_dense)).to(device)
+            batch = random_batch(args.objects, args.parts, m, int(recipe.data.dense_per_query), int(recipe.data.min_dense),
+                                 ragged=args.sizes == "ragged").to(device)
             noise = torch.randn(batch.coord_in.shape, generator=torch.Generator().manual_seed(1)).to(device)
-
-            predict = functools.partial(model.predict, batch, sampler, noise)
-            seconds = best_of(predict, args.reps, device) / args.objects
-            flops = count_flops(predict) / args.objects
-            rows.append({"config": name, "M": m, "steps": sampler.steps, "dense": int(batch.dense_coord.shape[0]) // args.objects,
-                         "s_per_object": seconds, "GFLOP_per_object": flops / 1e9, "GFLOP_s": flops / seconds / 1e9,
-                         "of_matmul": flops / seconds / peak, "params": params, "trainable": trainable})
-            print(json.dumps(rows[-1]))
+            run = {c: sampler_run(model, batch, sampler, noise, *c, device) for c in combos}
+            # useful work: the FLOPs of a padding-free fp32 pass (which also warms that combination up)
+            flops, attention_flops = count_flops(sampler_run(model, batch, sampler, noise, counted, "fp32", device))
+            for combo in combos:
+                if combo != (counted, "fp32"):
+                    run[combo]()
+            times = {c: [] for c in combos}
+            for _ in range(args.reps):  # the combinations take turns, so that they see the same load
+                for combo in combos:
+                    times[combo].append(timed(run[combo], device, args.clock))
+                mm.sample()
+            best = {c: min(t) for c, t in times.items()}
+            reference = field(model, batch, noise, *combos[0], device)
+            for combo in combos:
+                seconds = best[combo] / args.objects
+                row = {"config": name, "M": m, "steps": sampler.steps, "parts": args.parts, "sizes": args.sizes,
+                       "dense": int(batch.dense_coord.shape[0]) // args.objects, "attention": combo[0], "precision": combo[1],
+                       "clock": args.clock, "s_per_object": seconds, "s_per_object_worst": max(times[combo]) / args.objects,
+                       "GFLOP_per_object": flops / args.objects / 1e9,
+                       "GFLOP_attention_per_object": attention_flops / args.objects / 1e9,
+                       "GFLOP_s": flops / args.objects / seconds / 1e9, "params": params, "trainable": trainable}
+                if combo != combos[0]:
+                    velocity = field(model, batch, noise, *combo, device)
+                    row |= {"speedup": best[combos[0]] / best[combo],
+                            "field_rel_diff": float((velocity - reference).norm() / reference.norm())}
+                rows.append(row)
+                print(json.dumps(row))
+    for row in rows:  # rates against the best matmul rate of the whole run
+        row["matmul_GFLOP_s"] = mm.rate / 1e9
+        row["of_matmul"] = row["GFLOP_s"] * 1e9 / mm.rate
+        row["of_matmul_no_attention"] = (row["GFLOP_per_object"] - row["GFLOP_attention_per_object"]) / row["s_per_object"] * 1e9 / mm.rate
+    print(f"fp32 matmul, best over the run: {mm.rate / 1e9:.1f} GFLOP/s")
     return rows
+
+
+def growth(rows: list[dict[str, object]]) -> list[str]:
+    """Time ratios between consecutive budgets M of one (config, attention, precision)."""
+    lines, last = [], {}
+    for r in rows:
+        key = (r["config"], r["attention"], r["precision"])
+        if key in last:
+            m0, s0 = last[key]
+            lines.append(f"{key[0]} {key[1]} {key[2]}: M {m0} -> {r['M']}: time x{r['s_per_object'] / s0:.2f}")
+        last[key] = (r["M"], r["s_per_object"])
+    return lines
 
 
 def main() -> None:
@@ -146,8 +281,12 @@ def main() -> None:
     parser.add_argument("--queries", default="128,512")
     parser.add_argument("--objects", type=int, default=2)
     parser.add_argument("--parts", type=int, default=8)
+    parser.add_argument("--sizes", choices=("even", "ragged"), default="even", help="fragment sizes")
+    parser.add_argument("--attention", default="auto", help="DiT attention backends to compare, comma-separated")
+    parser.add_argument("--precision", default="fp32", help="fp32, bf16, fp16, comma-separated")
     parser.add_argument("--steps", type=int, default=None, help="sampler steps (default: the recipe's)")
     parser.add_argument("--reps", type=int, default=2)
+    parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall", help="wall time, or CPU time (1 thread)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--json", default=None, help="also write the rows to this file")
@@ -158,14 +297,20 @@ def main() -> None:
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=f"sampling time per object ({args.objects} objects x {args.parts} fragments, device {args.device})")
-    for col in ("config", "M", "steps", "dense/obj", "s/object", "GFLOP/object", "GFLOP/s", "% of fp32 mm", "params (trainable)"):
+    table = Table(title=f"sampling time per object ({args.objects} objects x {args.parts} {args.sizes} fragments, device {args.device}, "
+                        f"{args.clock} clock)")
+    for col in ("config", "M", "steps", "dense/obj", "attention", "precision", "s/object", "speed-up", "GFLOP/object (attention)",
+                "GFLOP/s", "% of fp32 mm (w/o attention)", "field vs ref"):
         table.add_column(col, justify="right")
     for r in rows:
-        table.add_row(str(r["config"]), str(r["M"]), str(r["steps"]), str(r["dense"]), f"{r['s_per_object']:.3f}",
-                      f"{r['GFLOP_per_object']:.2f}", f"{r['GFLOP_s']:.1f}", f"{100 * r['of_matmul']:.0f}",
-                      f"{r['params'] / 1e6:.2f}M ({r['trainable'] / 1e6:.2f}M)")
-    Console(width=140).print(table)
+        diff = f"{r['field_rel_diff']:.1e}" if "speedup" in r else "ref"
+        table.add_row(str(r["config"]), str(r["M"]), str(r["steps"]), str(r["dense"]), str(r["attention"]), str(r["precision"]),
+                      f"{r['s_per_object']:.3f}", f"{r.get('speedup', 1.0):.2f}",
+                      f"{r['GFLOP_per_object']:.1f} ({r['GFLOP_attention_per_object']:.1f})", f"{r['GFLOP_s']:.1f}",
+                      f"{100 * r['of_matmul']:.0f} ({100 * r['of_matmul_no_attention']:.0f})", diff)
+    Console(width=160).print(table)
+    for line in growth(rows):
+        print(line)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

@@ -1,14 +1,16 @@
-"""Padding-free attention within segments (sare_dit.segments) against the padded reference and an
-explicit per-segment softmax, on ragged batches, forward and backward."""
+"""Padding-free attention against the padded reference, on ragged batches, forward and backward:
+the DiT's part-wise / global attention (sare_dit.segments, also against an explicit per-segment
+softmax) and PTv3's patch attention for fragments smaller than a patch."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
+from sare_dit.segments import Segments, segment_attention
+from sare_ptv3.attention import SerializedAttention, patch_map
 
 from sare.data.preprocess import collate, pose_object, sample_object
-from sare_dit.segments import Segments, segment_attention
 
 # objects of 3, 1 and 4 fragments with unequal sizes; two fragments share a length (a group of 2)
 RAGGED = torch.tensor([5, 17, 17, 1, 23, 2, 9, 30, 4]).cumsum(0)
@@ -88,3 +90,31 @@ def test_dit_output_and_gradients_equal_with_and_without_padding(registry, objec
 def test_unknown_attention_backend_names_the_options(registry):
     with pytest.raises(Exception, match="grouped"):
         registry.build("backbone", {"name": "dit", "attention": "flex"}, key="model.backbone")
+
+
+def masked_patches(attn, feat, order, inverse, pmap):
+    """PTv3 patch attention the padded way: every patch K slots, padded keys masked."""
+    h, c = attn.num_heads, attn.channels
+    p, k = pmap.gather.shape
+    q, key, v = attn.qkv(feat)[order][pmap.gather].reshape(p, k, 3, h, c // h).permute(2, 0, 3, 1, 4).unbind(0)
+    out = torch.nn.functional.scaled_dot_product_attention(q, key, v, attn_mask=pmap.valid[:, None, None, :])
+    return attn.proj(out.transpose(1, 2).reshape(p * k, c)[pmap.slot][inverse])
+
+
+def test_ptv3_short_patches_attend_without_padding_like_the_masked_patches():
+    attn = SerializedAttention(12, 3, patch_size=16).eval()
+    offset = torch.tensor([5, 35, 5, 7, 0, 9, 39]).cumsum(0)  # fragments of these sizes
+    pmap = patch_map(offset, 16)
+    assert [(n, len(rows)) for n, rows in pmap.groups] == [(5, 2), (7, 1), (9, 1), (16, 6)]
+    n = int(offset[-1])
+    order = torch.randperm(n)
+    inverse = torch.argsort(order)
+    feat = torch.randn(n, 12, requires_grad=True)
+    weight = torch.randn(n, 12)
+    results = []
+    for forward in (masked_patches, lambda *a: attn(*a[1:])):
+        out = forward(attn, feat, order, inverse, pmap)
+        grads = torch.autograd.grad((out * weight).sum(), (feat, attn.qkv.weight))
+        results.append((out, *grads))
+    for got, want in zip(results[1], results[0]):
+        torch.testing.assert_close(got, want, atol=1e-5, rtol=0)

@@ -31,7 +31,8 @@ def timestep_embedding(t: Tensor, dim: int) -> Tensor:
 
 
 class AdaLayerNorm(nn.Module):
-    """LayerNorm without affine, modulated by ``(1 + scale)`` and ``shift`` from the time embedding."""
+    """LayerNorm without affine, modulated by ``(1 + scale)`` and ``shift`` from the time embedding
+    (computed once per object, ``temb`` (B, T), and handed to its queries by ``query_obj`` (N,))."""
 
     def __init__(self, width: int, time_dim: int):
         super().__init__()
@@ -40,8 +41,8 @@ class AdaLayerNorm(nn.Module):
         nn.init.zeros_(self.modulation.weight)
         nn.init.zeros_(self.modulation.bias)
 
-    def forward(self, x: Tensor, temb: Tensor) -> Tensor:
-        scale, shift = self.modulation(temb).chunk(2, -1)
+    def forward(self, x: Tensor, temb: Tensor, query_obj: Tensor) -> Tensor:
+        scale, shift = self.modulation(temb)[query_obj].chunk(2, -1)
         return self.norm(x) * (1 + scale) + shift
 
 
@@ -59,7 +60,7 @@ class Attention(nn.Module):
         n, w = x.shape
         q, k, v = self.qkv(x).view(n, 3, self.heads, w // self.heads).unbind(1)
         q, k = self.q_norm(q), self.k_norm(k)
-        return self.out(segment_attention(q, k, v.to(q.dtype), segments).reshape(n, w))
+        return self.out(segment_attention(q, k, v, segments).reshape(n, w))
 
 
 class GEGLU(nn.Module):
@@ -83,9 +84,9 @@ class DiTLayer(nn.Module):
         self.norm_ff = nn.LayerNorm(width)
         self.ff = GEGLU(width, ff_mult)
 
-    def forward(self, x: Tensor, temb: Tensor, part: Segments, obj: Segments) -> Tensor:
-        x = x + self.attn_part(self.norm_part(x, temb), part)
-        x = x + self.attn_global(self.norm_global(x, temb), obj)
+    def forward(self, x: Tensor, temb: Tensor, query_obj: Tensor, part: Segments, obj: Segments) -> Tensor:
+        x = x + self.attn_part(self.norm_part(x, temb, query_obj), part)
+        x = x + self.attn_global(self.norm_global(x, temb, query_obj), obj)
         return x + self.ff(self.norm_ff(x))
 
 
@@ -136,14 +137,14 @@ class PointDiT(Backbone):
     def forward(
         self, x_t: Tensor, t: Tensor, cond: Tensor, batch: QueryBatch, layers: Sequence[int] = ()
     ) -> BackboneOutput:
-        obj_of_query = batch.query_obj()
-        temb = self.time_mlp(timestep_embedding(t, self.time_dim))[obj_of_query]  # (N, width)
+        query_obj = batch.query_obj()
+        temb = self.time_mlp(timestep_embedding(t, self.time_dim))  # (B, width)
         part = Segments.build(batch.offset_part, self.attention)
         obj = Segments.build(batch.offset_obj, self.attention)
         h = cond + self.x_embed(self.fourier(x_t))
         hidden: dict[int, Tensor] = {}
         for index, layer in enumerate(self.layers, start=1):
-            h = layer(h, temb, part, obj)
+            h = layer(h, temb, query_obj, part, obj)
             if index in layers:
                 hidden[index] = h
         with torch.autocast(device_type=h.device.type, enabled=False):

@@ -3,8 +3,10 @@
 Patches never cross fragments. A fragment of ``n >= K`` points gets ``ceil(n / K)`` patches; the
 last one is its last K points, overlapping the one before (each point takes its output from its
 own, first, patch), which is what Pointcept's padding by copying earlier points amounts to. A
-fragment of ``n < K`` points is one patch of its n points, with the padded key slots masked out,
-so one small fragment does not shrink K for the whole batch.
+fragment of ``n < K`` points is one patch of its n points, so one small fragment does not shrink
+K for the whole batch. Such short patches are attended without padding: full patches run as one
+unmasked SDPA batch and short ones in groups of equal length (deep levels, where fragments have
+shrunk below K, would otherwise pay K² per fragment).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ class PatchMap:
     valid: Tensor  # (P, K) bool, False on padded slots
     slot: Tensor  # (N,) flat index ``patch * K + slot`` holding each serialized position's output
     has_padding: bool
+    groups: tuple[tuple[int, Tensor], ...] = ()  # with padding: (length n, patches of n valid points)
 
 
 def patch_map(offset: Tensor, patch_size: int) -> PatchMap:
@@ -48,7 +51,10 @@ def patch_map(offset: Tensor, patch_size: int) -> PatchMap:
     own = r // k
     patch = first_patch[point_seg] + own
     slot = patch * k + (r - patch_start[patch])
-    return PatchMap(gather, valid, slot, bool((~valid).any()))
+    lengths = valid.sum(1)
+    has_padding = bool((lengths < k).any())
+    groups = tuple((n, (lengths == n).nonzero()[:, 0]) for n in torch.unique(lengths).tolist()) if has_padding else ()
+    return PatchMap(gather, valid, slot, has_padding, groups)
 
 
 def flash_attn_available() -> bool:
@@ -86,18 +92,29 @@ class SerializedAttention(nn.Module):
         self.proj_drop = nn.Dropout(proj_drop)
 
     def forward(self, feat: Tensor, order: Tensor, inverse: Tensor, pmap: PatchMap) -> Tensor:
-        h, c = self.num_heads, self.channels
         qkv = self.qkv(feat)[order]  # serialized
         drop = self.attn_drop if self.training else 0.0
         if self.backend == "flash" and feat.is_cuda and flash_attn_available():
             out = self._flash(qkv, pmap, drop)
         else:
-            p, k = pmap.gather.shape
-            q, key, v = qkv[pmap.gather].reshape(p, k, 3, h, c // h).permute(2, 0, 3, 1, 4).unbind(0)
-            mask = pmap.valid[:, None, None, :] if pmap.has_padding else None
-            out = F.scaled_dot_product_attention(q, key, v, attn_mask=mask, dropout_p=drop)
-            out = out.transpose(1, 2).reshape(p * k, c)[pmap.slot]
+            out = self._sdpa(qkv, pmap, drop)
         return self.proj_drop(self.proj(out[inverse]))
+
+    def _sdpa(self, qkv: Tensor, pmap: PatchMap, drop: float) -> Tensor:
+        h, c = self.num_heads, self.channels
+        p, k = pmap.gather.shape
+
+        def attend(gather: Tensor) -> Tensor:  # (r, n) serialized positions -> (r, n, C)
+            r, n = gather.shape
+            q, key, v = qkv[gather].reshape(r, n, 3, h, c // h).permute(2, 0, 3, 1, 4).unbind(0)
+            return F.scaled_dot_product_attention(q, key, v, dropout_p=drop).transpose(1, 2).reshape(r, n, c)
+
+        if not pmap.has_padding:
+            return attend(pmap.gather).reshape(p * k, c)[pmap.slot]
+        out = qkv.new_zeros((p, k, c))
+        for n, patches in pmap.groups:  # a short patch's first n slots are its n points
+            out[patches, :n] = attend(pmap.gather[patches, :n]).to(out.dtype)
+        return out.reshape(p * k, c)[pmap.slot]
 
     def _flash(self, qkv: Tensor, pmap: PatchMap, drop: float) -> Tensor:
         from flash_attn import flash_attn_varlen_qkvpacked_func
