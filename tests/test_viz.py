@@ -76,7 +76,13 @@ def test_assemble_writes_a_preview_with_every_fragment_colour(assembled):
     for i in range(3):
         close = np.abs(img - PALETTE[i] / 255.0).max(-1) < 0.12
         assert close.sum() > 200, f"fragment {i}'s colour is missing from the preview"
-    assert (assembled / "fracture.ply").stat().st_size > 0 and (assembled / "contacts.png").stat().st_size > 0
+    import trimesh
+
+    cloud = trimesh.load(assembled / "fracture.ply")
+    prob = cloud.metadata["_ply_raw"]["vertex"]["data"]["fracture_probability"]
+    assert len(cloud.vertices) == TINY_META["data"]["queries"] and 0 <= prob.min() <= prob.max() <= 1
+    np.testing.assert_array_equal(cloud.colors, probability_rgba(prob))
+    assert (assembled / "contacts.png").stat().st_size > 0
     assert (assembled / "assembled.ply").stat().st_size > 0
 
 
@@ -100,9 +106,9 @@ def test_fracture_colours_follow_the_probabilities(tmp_path):
     points, prob = rng.normal(size=(200, 3)), rng.random(200)
     cloud = trimesh.load(write_fracture_ply(tmp_path / "fracture.ply", points, prob))
     np.testing.assert_allclose(cloud.vertices, points, atol=1e-6)
-    np.testing.assert_array_equal(cloud.colors, probability_rgba(prob))
     stored = cloud.metadata["_ply_raw"]["vertex"]["data"]["fracture_probability"]
     np.testing.assert_allclose(stored, prob, atol=1e-7)
+    np.testing.assert_array_equal(cloud.colors, probability_rgba(stored))
     brightness = cloud.colors[np.argsort(prob), :3].astype(float) @ [0.299, 0.587, 0.114]
     assert np.all(np.diff(brightness) >= -1.0), "viridis brightness must rise with the probability"
     assert brightness[-1] - brightness[0] > 150

@@ -16,9 +16,10 @@ def write_fracture_ply(path: Path, points: np.ndarray, probability: np.ndarray) 
     ``fracture_probability`` (threshold it in CloudCompare or MeshLab)."""
     import trimesh
 
-    points, probability = np.asarray(points, dtype=np.float64), np.asarray(probability, dtype=np.float64).reshape(-1)
+    points = np.asarray(points, dtype=np.float64)
+    probability = np.asarray(probability, dtype=np.float32).reshape(-1)  # as stored: colours match the property exactly
     if len(points) != len(probability):
         raise ValueError(f"{len(points)} points but {len(probability)} probabilities")
     cloud = trimesh.Trimesh(points, np.zeros((0, 3), dtype=np.int64), vertex_colors=probability_rgba(probability), process=False)
-    cloud.vertex_attributes["fracture_probability"] = probability.astype(np.float32)
+    cloud.vertex_attributes["fracture_probability"] = probability
     return atomic_write_bytes(path, cloud.export(file_type="ply", encoding="binary"))
