@@ -20,6 +20,7 @@ import yaml
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from sare.bounds import bounded, check_bounds, folder_name, pieces_range
 from sare.errors import ConfigError, close_match
 from sare.train.settings import TrainSettings
 
@@ -54,24 +55,24 @@ def _open_components(node: DictConfig) -> None:
 
 @dataclass
 class RunSection:
-    name: str = "run"
+    name: str = folder_name("run")  # the sweep folder under run.out
     out: str = "runs"
-    seed: int = 0
+    seed: int = bounded(0, ge=0)
     device: str = "auto"  # auto | cpu | cuda
-    threads: int | None = None  # torch intra-op threads (per process); None = torch's default
-    train_processes: int = 1  # >1: the train stage runs DistributedDataParallel workers (gloo on CPU)
+    threads: int | None = bounded(None, ge=1)  # torch intra-op threads (per process); None = torch's default
+    train_processes: int = bounded(1, ge=1)  # >1: the train stage runs DistributedDataParallel workers (gloo on CPU)
     stages: list[str] = field(default_factory=lambda: ["data", "train", "eval"])
-    jobs: int = 1
+    jobs: int = bounded(1, ge=1)
     launcher: Any = field(default_factory=lambda: {"name": "local"})
 
 
 @dataclass
 class GenerateSection:
-    objects: int = 40
-    pieces: str = "2-5"
-    fractures: int = 2
-    seed: int = 0
-    subset: str = "everyday"
+    objects: int = bounded(40, ge=1)
+    pieces: str = pieces_range("2-5")
+    fractures: int = bounded(2, ge=1)
+    seed: int = bounded(0, ge=0)
+    subset: str = folder_name("everyday")
     fracturer: Any = field(default_factory=lambda: {"name": "voronoi"})
     meshes: list[str] | None = None  # mesh files / folders to fracture instead of `objects` procedural shapes
 
@@ -81,20 +82,20 @@ class DataSection:
     root: str = "data/quickstart"
     generate: GenerateSection | None = field(default_factory=GenerateSection)
     reader: Any = field(default_factory=lambda: {"name": "breaking_bad", "subset": "everyday"})
-    queries: int = 5120
-    dense_per_query: int = 4
-    min_dense: int = 64
+    queries: int = bounded(5120, ge=1)
+    dense_per_query: int = bounded(4, ge=1)
+    min_dense: int = bounded(64, ge=1)
     allocator: Any = field(default_factory=lambda: {"name": "area"})
-    max_parts: int = 20
-    frac_tau: float | None = None  # None: RPF's sqrt(2 A / N + 1e-4)
-    contact_min_queries: int = 3
+    max_parts: int = bounded(20, ge=2)
+    frac_tau: float | None = bounded(None, gt=0)  # None: RPF's sqrt(2 A / N + 1e-4)
+    contact_min_queries: int = bounded(3, ge=0)
     random_rotation: bool = True  # training: random rotation of the whole object
     random_rotation_axis: str | None = None  # x | y | z: rotate about this axis only (objects stay upright)
     part_rotation: bool = True  # fragments arrive randomly rotated (False: only displaced, upright known)
     canonical: str = "none"  # none | pca | pca_parts: fragments in their principal-axes frames (see pose_object)
-    known_prob: float = 0.0  # training: chance of marking a random connected subset known (s_i = 1), as SARe-Refine's second pass does
-    max_train_objects: int | None = None
-    max_eval_objects: int | None = None
+    known_prob: float = bounded(0.0, ge=0, le=1)  # training: chance of marking a random connected subset known (s_i = 1), as SARe-Refine's second pass does
+    max_train_objects: int | None = bounded(None, ge=1)
+    max_eval_objects: int | None = bounded(None, ge=1)
 
 
 @dataclass
@@ -105,26 +106,26 @@ class ModelSection:
     head_layer: int = 4
     fourier_freqs: int = 10
     prediction: str = "velocity"  # velocity (paper) | x0: the network outputs the clean assembly
-    max_parts: int = 64
+    max_parts: int = bounded(64, ge=2)
 
 
 @dataclass
 class EvalSection:
     split: str = "val"
     sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
-    samples: int = 1
+    samples: int = bounded(1, ge=1)
     refine: bool = False
     refine_sampler: Any = field(default_factory=lambda: {"name": "refine", "alpha": 0.5})
     verifier: Any = field(default_factory=lambda: {"name": "voxel"})
     protocol: str = "garf"
     buckets: list[list[int]] = field(default_factory=lambda: [[2, 20], [21, 50]])
-    queries: int | None = None  # test-time budget; None = data.queries
+    queries: int | None = bounded(None, ge=1)  # test-time budget; None = data.queries
     allocator: Any = None  # test-time allocator; None = data.allocator
     registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
-    batch_size: int = 8
+    batch_size: int = bounded(8, ge=1)
     gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder
     precision: str = "fp32"  # fp32 | bf16 | fp16: autocast of the inference forward passes (sare.precision)
-    points: int = 5000  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
+    points: int = bounded(5000, ge=1)  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
 
 
 @dataclass
@@ -254,7 +255,17 @@ def load_recipe(path: str | Path, overrides: list[str] | None = None) -> DictCon
     node = _validate(_load_chain(path), str(path))
     _open_components(node)
     apply_overrides(node, overrides or [])
+    check_values(node, f"{path} (with overrides)" if overrides else str(path))
     return node
+
+
+def check_values(node: DictConfig, origin: str) -> None:
+    """Resolve every interpolation and check every value against the schema's ranges, naming the key."""
+    try:
+        values = OmegaConf.to_container(node, resolve=True)
+    except OmegaConfBaseException as exc:
+        raise ConfigError(_describe(exc, origin)) from None
+    check_bounds(values, Recipe, origin)
 
 
 def sweep_axes(recipe: DictConfig, multi: list[str] | None = None) -> dict[str, list[Any]]:
@@ -307,6 +318,7 @@ def expand(recipe: DictConfig, multi: list[str] | None = None) -> list[SweepPoin
             except OmegaConfBaseException as exc:
                 raise ConfigError(_describe(exc, "sweep")) from None
         node.sweep = {}
+        check_values(node, f"sweep point {point_label(overrides)}")
         points.append(SweepPoint(overrides, node))
     return points
 

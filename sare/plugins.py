@@ -66,7 +66,12 @@ def _module_from_path(path: Path) -> ModuleType:
         raise ConfigError(f"cannot load plugin file {path}")
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
-    spec.loader.exec_module(module)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:  # the user's own file: one line naming it, not a traceback
+        del sys.modules[name]
+        first = (str(exc).splitlines() or [""])[0]
+        raise ConfigError(f"plugin file {path} failed to load ({type(exc).__name__}: {first}); fix it or move it out of --plugins-dir") from None
     return module
 
 

@@ -18,13 +18,16 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from sare import __version__
+from sare.bounds import parse_pieces
 from sare.data.dataset import FragmentDataset, PrepConfig
 from sare.data.preprocess import AXES, CANONICAL
 from sare.errors import ConfigError, SareError
+from sare.locking import hold
 from sare.model.build import build_model, head_nodes
+from sare.paths import check_out_dir
 from sare.plugins import Plugins, default_plugins
 from sare.registry import Registry
-from sare.train.checkpoint import atomic_write_text, read_weights
+from sare.train.checkpoint import atomic_write_text, read_weights, recover_training
 from sare.train.settings import TrainSettings, weight_settings
 from sare.train.trainer import Trainer, seed_everything
 from sare.train.validation import Validator
@@ -133,20 +136,25 @@ def write_resolved(recipe: DictConfig, directory: Path, registry: Registry) -> N
 
 # -- data ------------------------------------------------------------------------------------
 def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
-    """Generate the dataset if ``data.root`` is missing and ``data.generate`` is set."""
+    """Generate (or complete) ``data.generate``'s dataset under ``data.root``, holding the root's lock
+    (a second run waits, then finds it done). A root sare did not generate (``data_split/`` but no
+    ``meta.json``, e.g. Breaking Bad) is used as it is; a generated one must match ``data.generate``."""
     root = Path(recipe.data.root)
-    if (root / "data_split").is_dir():
+    gen = recipe.data.generate
+    if (root / "data_split").is_dir() and (gen is None or not (root / "meta.json").is_file()):
         return root
-    if recipe.data.generate is None:
+    if gen is None:
         raise SareError(f"data.root {root} has no data_split/ folder; point data.root at a Breaking Bad layout or set data.generate")
     from sare.data.generate import generate_dataset
 
-    gen = recipe.data.generate
-    lo, _, hi = str(gen.pieces).partition("-")
-    generate_dataset(
-        root, objects=int(gen.objects), pieces=(int(lo), int(hi or lo)), fractures=int(gen.fractures), seed=int(gen.seed),
-        subset=str(gen.subset), fracturer=container(gen.fracturer), meshes=[str(m) for m in gen.meshes or ()],
-    )
+    check_out_dir(root, "data.root")
+    lo, hi = parse_pieces(str(gen.pieces))  # checked by the recipe schema
+    with hold(root, "data root"):
+        generate_dataset(
+            root, objects=int(gen.objects), pieces=(lo, hi), fractures=int(gen.fractures), seed=int(gen.seed),
+            subset=str(gen.subset), fracturer=container(gen.fracturer), meshes=[str(m) for m in gen.meshes or ()],
+            plugins_dir=plugins.plugins_dir if plugins else None,
+        )
     return root
 
 
@@ -186,11 +194,25 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
 
 
 def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = None, progress: bool = True) -> Path:
-    """Train (or resume) the checkpoint of this recipe in ``train_dir``; returns the weights path."""
+    """Train (or resume) the checkpoint of this recipe in ``train_dir``; returns the weights path.
+
+    One process trains a directory at a time (its lock): a second run of the same train key waits,
+    then finds the training done (or resumes it, if the first was killed). DDP workers run under
+    their launcher's lock (under ``torchrun``, nothing is locked)."""
     final = train_dir / "model.safetensors"
     if (train_dir / "train_done.json").is_file() and final.is_file():
         return final
     plugins = plugins or default_plugins()
+    if "WORLD_SIZE" in os.environ:
+        return _train(recipe, train_dir, plugins, progress)
+    with hold(train_dir, "training"):
+        if (train_dir / "train_done.json").is_file() and final.is_file():
+            return final  # trained by the run that held the lock
+        recover_training(train_dir / "checkpoint")
+        return _train(recipe, train_dir, plugins, progress)
+
+
+def _train(recipe: DictConfig, train_dir: Path, plugins: Plugins, progress: bool) -> Path:
     processes = int(recipe.run.train_processes)
     if processes > 1 and "WORLD_SIZE" not in os.environ:
         return _train_distributed(recipe, train_dir, plugins, processes, progress)

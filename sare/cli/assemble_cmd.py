@@ -6,12 +6,16 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from sare.cli.argtypes import positive_int, seed
+from sare.paths import check_out_dir
+
 
 def run(args: argparse.Namespace) -> int:
     from sare.assemble import assemble
     from sare.plugins import registry
 
     fixed = [n for n in (args.fixed or "").split(",") if n]
+    check_out_dir(args.out, "--out")  # before the model runs, not after
     result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), registry(args.plugins_dir), refine=args.refine,
                       samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
                       gt=Path(args.gt) if args.gt else None)
@@ -25,9 +29,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--checkpoint", required=True, help="model.safetensors written by `sare run`")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--refine", action="store_true", help="SARe-Refine second pass guided by verified subassemblies")
-    p.add_argument("--samples", type=int, default=1, help="draw N assemblies, keep the most rigid (model-side score)")
+    p.add_argument("--samples", type=positive_int, default=1, help="draw N assemblies, keep the most rigid (model-side score)")
     p.add_argument("--fixed", default="", help="comma-separated fragment names already in place (pinned, like the anchor)")
-    p.add_argument("--steps", type=int, default=None, help="override the checkpoint's sampling steps")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=positive_int, default=None, help="override the checkpoint's sampling steps")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--gt", default=None, help="gt_poses.json of the pieces: also draw the ground truth in preview.png (and gt.glb)")
     p.set_defaults(func=run)

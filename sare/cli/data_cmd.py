@@ -2,48 +2,61 @@
 
     sare data generate --out DIR --objects N --pieces A-B --fractures F --seed S [--format bb|hdf5]
     sare data generate --out DIR --mesh PATH... [--val-fraction 1]   (your own meshes; category = folder)
-    sare data scramble FRACTURE_DIR --out DIR --seed S [--no-rotation]
+    sare data scramble FRACTURE_DIR --out DIR --seed S [--no-rotation] [--force]
     sare data convert BB_ROOT --out FILE.hdf5 [--layout rpf|garf] [--subset everyday]
 """
 
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 from typing import Any
 
+from sare.bounds import folder_name_problem, parse_pieces
+from sare.cli.argtypes import fraction, non_negative_float, positive_int, seed
 from sare.errors import SareError
+from sare.paths import check_out_dir, check_out_file
 
 
 def _pieces(text: str) -> tuple[int, int]:
-    match = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+))?\s*", text)
-    if not match:
-        raise argparse.ArgumentTypeError(f"expected A-B (e.g. 2-20) or a single count, got '{text}'")
-    lo = int(match.group(1))
-    return lo, int(match.group(2) or lo)
+    try:
+        return parse_pieces(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{exc}, got '{text}'") from None
+
+
+def _folder_name(text: str) -> str:
+    problem = folder_name_problem(text)
+    if problem:
+        raise argparse.ArgumentTypeError(f"{problem}, got '{text}'")
+    return text
 
 
 def _generate(args: argparse.Namespace) -> int:
     from sare.data.formats import write_rpf_hdf5
     from sare.data.generate import generate_dataset
+    from sare.locking import hold
+    from sare.plugins import registry
 
     if (args.objects is None) == (not args.mesh):
         raise SareError("sare data generate: give either --objects N (procedural shapes) or --mesh PATH... (your meshes)")
     fracturer = {"name": args.fracturer, **({"roughness": args.roughness} if args.roughness is not None else {})}
-    summary = generate_dataset(
-        Path(args.out),
-        objects=args.objects,
-        pieces=args.pieces,
-        fractures=args.fractures,
-        seed=args.seed,
-        subset=args.subset,
-        fracturer=fracturer,
-        val_fraction=args.val_fraction,
-        progress=not args.quiet,
-        plugins_dir=getattr(args, "plugins_dir", None),
-        meshes=args.mesh,
-    )
+    out = check_out_dir(args.out, "--out")
+    registry(getattr(args, "plugins_dir", None)).build("fracturer", fracturer, key="--fracturer")  # a bad name or parameter: before any write
+    with hold(out, "data root"):  # one writer per root: a second run waits, then resumes (skips what exists)
+        summary = generate_dataset(
+            out,
+            objects=args.objects,
+            pieces=args.pieces,
+            fractures=args.fractures,
+            seed=args.seed,
+            subset=args.subset,
+            fracturer=fracturer,
+            val_fraction=args.val_fraction,
+            progress=not args.quiet,
+            plugins_dir=getattr(args, "plugins_dir", None),
+            meshes=args.mesh,
+        )
     for reason in summary.refused:
         print(f"refused {reason}")
     print(
@@ -60,7 +73,7 @@ def _generate(args: argparse.Namespace) -> int:
 def _scramble(args: argparse.Namespace) -> int:
     from sare.data.scramble import GT_FILE, scramble_fracture
 
-    poses = scramble_fracture(args.fracture_dir, args.out, seed=args.seed, rotate=not args.no_rotation)
+    poses = scramble_fracture(args.fracture_dir, args.out, seed=args.seed, rotate=not args.no_rotation, force=args.force)
     print(f"{args.out}: {len(poses)} scrambled pieces + {GT_FILE}")
     return 0
 
@@ -70,6 +83,7 @@ def _convert(args: argparse.Namespace) -> int:
 
     if not Path(args.bb_root).is_dir():
         raise SareError(f"Breaking Bad root not found: {args.bb_root}")
+    check_out_file(args.out, "--out")
     writer = write_rpf_hdf5 if args.layout == "rpf" else write_garf_hdf5
     count = writer(args.bb_root, args.out, subset=args.subset)
     print(f"{args.out}: {count} fractures ({args.layout} layout)")
@@ -82,24 +96,25 @@ def add_parser(subparsers: Any) -> None:
 
     g = sub.add_parser("generate", help="procedural objects fractured into Breaking Bad folders")
     g.add_argument("--out", required=True, help="dataset root to write (resumes if it exists)")
-    g.add_argument("--objects", type=int, default=None, help="number of procedural objects")
+    g.add_argument("--objects", type=positive_int, default=None, help="number of procedural objects")
     g.add_argument("--mesh", nargs="+", metavar="PATH", help="fracture these OBJ/PLY/STL/GLB files or folders instead (repaired if not watertight; "
                    "category = folder name; the normalised mesh is saved as original.obj beside its fractures)")
     g.add_argument("--pieces", type=_pieces, default=(2, 20), help="pieces per fracture, A-B (default 2-20)")
-    g.add_argument("--fractures", type=int, default=1, help="fractures per object (default 1)")
-    g.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    g.add_argument("--subset", default="everyday", help="subset folder name (default everyday)")
+    g.add_argument("--fractures", type=positive_int, default=1, help="fractures per object (default 1)")
+    g.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
+    g.add_argument("--subset", type=_folder_name, default="everyday", help="subset folder name (default everyday)")
     g.add_argument("--format", choices=("bb", "hdf5"), default="bb", help="hdf5 also writes DIR/<subset>.hdf5 (RPF layout)")
     g.add_argument("--fracturer", default="voronoi", help="registered fracturer (default voronoi; see `sare plugins`)")
-    g.add_argument("--roughness", type=float, default=None, help="fracture surface roughness (voronoi; 0 = planar)")
-    g.add_argument("--val-fraction", type=float, default=0.2, help="fraction of objects in val (default 0.2)")
+    g.add_argument("--roughness", type=non_negative_float, default=None, help="fracture surface roughness (voronoi; 0 = planar)")
+    g.add_argument("--val-fraction", type=fraction, default=0.2, help="fraction of objects in val (default 0.2)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_generate)
 
     s = sub.add_parser("scramble", help="write a fracture's pieces under random poses + gt_poses.json")
     s.add_argument("fracture_dir", help="a fracture folder, e.g. DIR/everyday/Vase/vase_000/fractured_0")
     s.add_argument("--out", required=True, help="output folder")
-    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
+    s.add_argument("--force", action="store_true", help="replace what --out holds (by default a non-empty --out is refused)")
     s.add_argument("--no-rotation", action="store_true", help="only move the pieces (keep their orientation), as the CPU quickstart is trained")
     s.set_defaults(func=_scramble)
 

@@ -1,7 +1,8 @@
 """The ``sare`` command line. Each sub-command lives in its own ``sare.cli.*_cmd`` module that
 exposes ``add_parser(subparsers)``; plugins add more through the ``register_commands`` hook.
 
-Every :class:`sare.errors.SareError` becomes one line on stderr and exit code 2.
+Every :class:`sare.errors.SareError`, argument error and file-system error (an unwritable or
+missing path) becomes one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from sare import __version__
 from sare.errors import SareError
@@ -24,8 +26,16 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument error is one line (a :class:`SareError`), not usage text plus the error; sub-command
+    parsers inherit the class."""
+
+    def error(self, message: str) -> NoReturn:
+        raise SareError(f"{self.prog}: {message} (see `{self.prog} --help`)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sare", description="Structure-aware 3D fragment reassembly.")
+    parser = _Parser(prog="sare", description="Structure-aware 3D fragment reassembly.")
     parser.add_argument("--version", action="version", version=f"sare {__version__}")
     parser.add_argument(
         "--plugins-dir", default=None, help="also load every *.py plugin file in this directory"
@@ -65,6 +75,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except SareError as exc:
         print(f"sare: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a path the checks before the work could not foresee (disk full, races)
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"sare: error: cannot access{where}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("sare: interrupted; rerun the same command to resume.", file=sys.stderr)

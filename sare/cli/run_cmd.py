@@ -7,14 +7,19 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 
 def _run(args: argparse.Namespace) -> int:
+    from sare.config import load_recipe
+    from sare.paths import check_out_dir
     from sare.plugins import default_plugins
     from sare.sweep import run
 
     plugins_dir = getattr(args, "plugins_dir", None)
+    recipe = load_recipe(args.recipe, args.overrides)
+    check_out_dir(Path(str(recipe.run.out)) / str(recipe.run.name), "run.out/run.name")  # before any stage runs
     sweep_dir = run(args.recipe, args.overrides, args.multi, dry_run=args.dry_run, jobs=args.jobs,
                     plugins=default_plugins(plugins_dir), plugins_dir=plugins_dir)
     if not args.dry_run and (sweep_dir / "results.md").is_file():

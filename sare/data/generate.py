@@ -8,7 +8,10 @@ Object ``i`` is family ``FAMILIES[i % len(FAMILIES)]`` drawn from ``rng([seed, i
 fracture ``k`` draws K in ``pieces`` and a fracture seed from ``[seed, i, k]``, so any object
 is reproducible on its own. Each fracture folder is written to a temporary folder and renamed,
 so an interrupted run never leaves a complete-looking partial folder; a rerun skips the
-fractures that exist and writes the rest. The split is at object level.
+fractures that exist and writes the rest (more objects or fractures extend a root; other
+settings are refused). The split is at object level. Callers that may run beside another
+writer of the same root hold its lock (:func:`sare.locking.hold`), as ``sare data generate`` and
+the data stage do.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from sare.bounds import folder_name_problem
 from sare.data.mesh_io import save_mesh
 from sare.data.shapes import FAMILIES, category, make_shape
 from sare.errors import SareError
@@ -73,6 +77,9 @@ def _write_text(path: Path, text: str) -> None:
 
 
 def _check_meta(out: Path, meta: dict[str, Any]) -> None:
+    """Refuse to resume ``out`` with settings other than those it was generated with (naming the
+    keys); more objects or fractures extend it. A root with no fracture written yet (a failed first
+    run) takes the new settings."""
     path = out / "meta.json"
     if not path.exists():
         return
@@ -81,11 +88,24 @@ def _check_meta(out: Path, meta: dict[str, Any]) -> None:
     except (OSError, json.JSONDecodeError) as exc:
         raise SareError(f"{path} is unreadable ({exc}); delete it or use a new --out") from None
     diff = [k for k in meta if k not in _IGNORED_FOR_RESUME and old.get(k) != meta[k]]
-    if diff:
+    if isinstance(old.get("fractures"), int) and meta.get("fractures", old["fractures"]) < old["fractures"]:
+        diff.append("fractures")  # the readers would still find the extra fracture folders
+    if diff and any(out.glob("*/*/*/fractured_*")):
         raise SareError(
-            f"{out} was generated with other settings ({', '.join(f'{k}={old.get(k)!r}' for k in diff)}); "
+            f"{out} was generated with other settings ({', '.join(f'{k}={old.get(k)!r}, now {meta.get(k)!r}' for k in diff)}); "
             "rerun with the same settings to resume, or use a new --out"
         )
+
+
+def _remove_temporaries(out: Path) -> None:
+    """Remove the ``.<name>.tmp<pid>`` files and folders that interrupted runs left (the caller
+    holds the root's lock, so none belongs to a live writer)."""
+    for pattern in (".*.tmp*", "data_split/.*.tmp*", "*/*/*/.*.tmp*"):
+        for stale in out.glob(pattern):
+            if stale.is_dir():
+                shutil.rmtree(stale, ignore_errors=True)
+            else:
+                stale.unlink(missing_ok=True)
 
 
 def _write_fracture(folder: Path, pieces: list[Any]) -> None:
@@ -118,6 +138,8 @@ def generate_dataset(
     ``meshes``: fracture these mesh files / folders instead of ``objects`` procedural shapes
     (:func:`generate_from_meshes`).
     """
+    if seed < 0:
+        raise SareError(f"seed must be >= 0, got {seed}")
     if meshes:
         return generate_from_meshes(out, meshes, pieces, fractures, seed, subset, fracturer, val_fraction, progress, plugins_dir)
     lo, hi = int(pieces[0]), int(pieces[1])
@@ -127,8 +149,8 @@ def generate_dataset(
         raise SareError(f"pieces range must satisfy 2 <= A <= B, got {lo}-{hi}")
     if not 0 <= val_fraction < 1:
         raise SareError(f"val_fraction must be in [0, 1), got {val_fraction}")
-    if not subset or "/" in subset:
-        raise SareError(f"subset must be a plain folder name, got {subset!r}")
+    if folder_name_problem(subset):
+        raise SareError(f"subset {folder_name_problem(subset)}, got {subset!r}")
     from sare.plugins import registry
 
     node = dict(fracturer or {"name": "voronoi"})
@@ -147,6 +169,7 @@ def generate_dataset(
     }
     _check_meta(out, meta)
     out.mkdir(parents=True, exist_ok=True)
+    _remove_temporaries(out)
     _write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
 
     written = skipped = 0
@@ -207,8 +230,8 @@ def generate_from_meshes(
         raise SareError(f"need fractures >= 1 and a pieces range 2 <= A <= B, got {fractures} and {lo}-{hi}")
     if not 0 <= val_fraction <= 1:
         raise SareError(f"val_fraction must be in [0, 1], got {val_fraction}")
-    if not subset or "/" in subset:
-        raise SareError(f"subset must be a plain folder name, got {subset!r}")
+    if folder_name_problem(subset):
+        raise SareError(f"subset {folder_name_problem(subset)}, got {subset!r}")
     sources, refused = find_meshes(meshes)
     node = dict(fracturer or {"name": "voronoi"})
     breaker = registry(plugins_dir).build("fracturer", node, key="data.fracturer")
@@ -225,6 +248,7 @@ def generate_from_meshes(
     }
     _check_meta(out, meta)
     out.mkdir(parents=True, exist_ok=True)
+    _remove_temporaries(out)
     _write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
     written = skipped = 0
     names: list[str] = []

@@ -5,8 +5,10 @@ OBJ files are written with 17 significant digits, so a save/load round trip is b
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -15,6 +17,8 @@ from sare.data.fragments import Fragment
 from sare.errors import SareError
 
 SUFFIXES: tuple[str, ...] = (".obj", ".ply", ".stl")
+#: extents (and areas, relative to extent**2) at or below this fraction of the coordinates count as zero
+RELATIVE_EPS = 1e-12
 
 
 class MeshFileError(SareError):
@@ -22,10 +26,25 @@ class MeshFileError(SareError):
 
 
 def _ply_normals(cloud: trimesh.PointCloud) -> np.ndarray | None:
+    """Per-vertex ``nx, ny, nz`` of a PLY point cloud, from either layout trimesh reads: binary
+    (a structured array) or ASCII (a dict of ``(n, 1)`` columns)."""
     raw = cloud.metadata.get("_ply_raw", {}).get("vertex", {}).get("data")
-    if raw is None or not all(k in raw.dtype.names for k in ("nx", "ny", "nz")):
+    if raw is None:
         return None
-    return np.column_stack([raw["nx"], raw["ny"], raw["nz"]]).astype(np.float64)
+    names = (raw.dtype.names or ()) if hasattr(raw, "dtype") else tuple(raw)
+    if not all(k in names for k in ("nx", "ny", "nz")):
+        return None
+    return np.column_stack([np.asarray(raw[k], dtype=np.float64).reshape(-1) for k in ("nx", "ny", "nz")])
+
+
+def _load(path: Path) -> Any:
+    """``trimesh.load``, with OBJ text decoded here: trimesh guesses a non-UTF-8 file's encoding
+    with ``charset_normalizer`` when that happens to be installed and fails when it is not. Only
+    comments and names can hold non-ASCII bytes, so undecodable bytes are replaced."""
+    if path.suffix.lower() == ".obj":
+        text = path.read_bytes().decode("utf-8", errors="replace")
+        return trimesh.load(io.StringIO(text), file_type="obj", process=False)
+    return trimesh.load(path, process=False)
 
 
 def load_fragment(path: str | os.PathLike[str], name: str | None = None) -> Fragment:
@@ -36,7 +55,9 @@ def load_fragment(path: str | os.PathLike[str], name: str | None = None) -> Frag
     if path.suffix.lower() not in SUFFIXES:
         raise MeshFileError(f"cannot read fragment {path}: unsupported format (use {', '.join(SUFFIXES)})")
     try:
-        loaded = trimesh.load(path, process=False)
+        loaded = _load(path)
+    except ImportError:  # an optional decoder trimesh reaches for on garbage bytes
+        raise MeshFileError(f"cannot read fragment {path}: not a valid {path.suffix.lower()} file") from None
     except Exception as exc:  # trimesh raises many types on corrupt files
         first = (str(exc).splitlines() or [type(exc).__name__])[0]
         raise MeshFileError(f"cannot read fragment {path}: {first}") from None
@@ -52,12 +73,14 @@ def load_fragment(path: str | os.PathLike[str], name: str | None = None) -> Frag
     else:
         raise MeshFileError(f"cannot read fragment {path}: not a mesh or point cloud ({type(loaded).__name__})")
     if len(vertices) == 0:
-        raise MeshFileError(f"fragment {path} is empty (no vertices)")
+        raise MeshFileError(f"fragment {path} has no vertices (empty, or not a valid {path.suffix.lower()} file)")
     if not np.all(np.isfinite(vertices)):
         raise MeshFileError(f"fragment {path} has NaN or infinite coordinates")
-    if float(np.ptp(vertices, axis=0).max()) < 1e-9:
+    # degeneracy relative to the coordinates' magnitude: any unit (1e-10 or 1e6) is fine
+    extent = float(np.ptp(vertices, axis=0).max())
+    if extent <= RELATIVE_EPS * float(np.abs(vertices).max()):
         raise MeshFileError(f"fragment {path} is degenerate (all points coincide)")
-    if faces is not None and float(trimesh.triangles.area(vertices[faces]).sum()) < 1e-18:
+    if faces is not None and float(trimesh.triangles.area(vertices[faces]).sum()) <= RELATIVE_EPS * extent**2:
         raise MeshFileError(f"fragment {path} is degenerate (zero surface area)")
     return Fragment(name=name or path.stem, vertices=vertices, faces=faces, normals=normals)
 

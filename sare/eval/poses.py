@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from sare.errors import SareError
+from sare.paths import honour_umask
 
 RIGID_TOL = 1e-4
 
@@ -62,6 +63,8 @@ def read_poses(path: str | os.PathLike) -> dict[str, np.ndarray]:
     entries = data.get("fragments") if isinstance(data, dict) else None
     if not isinstance(entries, list):
         raise PoseFileError(f'{path}: expected {{"fragments": [{{"name": ..., "transform": 4x4}}, ...]}}')
+    if not entries:
+        raise PoseFileError(f"{path}: the 'fragments' list is empty; it needs one pose per piece")
     poses: dict[str, np.ndarray] = {}
     for idx, entry in enumerate(entries):
         if not isinstance(entry, dict) or not isinstance(entry.get("name"), str) or "transform" not in entry:
@@ -102,6 +105,7 @@ def write_poses(path: str | os.PathLike, poses: Mapping[str, np.ndarray], **extr
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        honour_umask(tmp)  # readable like any other file, not mkstemp's 0600
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             json.dump(body, f, indent=1)
             f.write("\n")

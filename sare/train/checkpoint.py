@@ -1,5 +1,8 @@
 """Checkpoints: safetensors weights (+ optimizer moments) and a small JSON of training state,
 written atomically (temporary directory, then rename) so an interruption never leaves a torn one.
+Written files and folders get the permissions the umask gives any other (not ``mkstemp``'s 0600),
+so labmates can read results on a shared machine. Temporaries end in ``.tmp``;
+:func:`recover_training` finishes or discards what an interrupted save left behind.
 
 ``model.safetensors`` carries the model recipe in its metadata (key ``sare.model``), so
 ``sare assemble --checkpoint model.safetensors`` can rebuild the architecture.
@@ -20,25 +23,35 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from sare.errors import SareError
+from sare.paths import honour_umask
 
 META_KEY = "sare.model"
+#: metadata every model checkpoint carries (what ``sare assemble`` and the eval stage read)
+REQUIRED_META = {"model": ("max_parts",), "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"), "sampler": ()}
+TMP_SUFFIX = ".tmp"
+
+
+def _temp_file(path: Path) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
+    os.close(fd)
+    honour_umask(tmp)
+    return tmp
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as fh:
+    tmp = _temp_file(path)
+    with open(tmp, "w") as fh:
         fh.write(text)
     os.replace(tmp, path)
 
 
 def save_weights(path: Path, model: nn.Module, meta: dict[str, Any]) -> None:
     """Write model weights with the model recipe in the metadata (atomically)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    os.close(fd)
+    tmp = _temp_file(path)
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
     save_file(state, tmp, metadata={META_KEY: json.dumps(meta)})
+    honour_umask(tmp)  # safetensors creates its file 0600
     os.replace(tmp, path)
 
 
@@ -55,22 +68,58 @@ def read_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
         raise SareError(f"{path}: not a safetensors checkpoint ({exc})") from None
     if META_KEY not in meta:
         raise SareError(f"{path}: no '{META_KEY}' metadata; was it written by `sare run`?")
-    return state, json.loads(meta[META_KEY])
+    return state, _parse_meta(path, meta[META_KEY])
+
+
+def _parse_meta(path: Path, text: str) -> dict[str, Any]:
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SareError(f"{path}: '{META_KEY}' metadata is not valid JSON ({exc}); retrain or re-export it with `sare run`") from None
+    if not isinstance(meta, dict):
+        raise SareError(f"{path}: '{META_KEY}' metadata must be a JSON object; retrain or re-export it with `sare run`")
+    missing = [k for k in REQUIRED_META if not isinstance(meta.get(k), dict)]
+    missing += [f"{k}.{sub}" for k, subs in REQUIRED_META.items() if k not in missing for sub in subs if sub not in meta[k]]
+    if missing:
+        raise SareError(f"{path}: '{META_KEY}' metadata lacks {', '.join(missing)}; was it written by `sare run`?")
+    return meta
 
 
 def save_training(directory: Path, model: nn.Module, optimizer: torch.optim.Optimizer, state: dict[str, Any], meta: dict[str, Any]) -> None:
     """Write ``directory/{model.safetensors, optimizer.safetensors, state.json}`` atomically."""
     directory.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}."))
+    tmp = Path(tempfile.mkdtemp(dir=directory.parent, prefix=f".{directory.name}.", suffix=TMP_SUFFIX))
+    honour_umask(tmp, directory=True)
     save_weights(tmp / "model.safetensors", model, meta)
     opt_tensors, opt_meta = _flatten_optimizer(optimizer.state_dict())
     save_file(opt_tensors, str(tmp / "optimizer.safetensors"))
-    (tmp / "state.json").write_text(json.dumps({**state, "optimizer": opt_meta}, indent=1))
-    old = directory.with_name(f".{directory.name}.old")
+    honour_umask(tmp / "optimizer.safetensors")
+    atomic_write_text(tmp / "state.json", json.dumps({**state, "optimizer": opt_meta}, indent=1))
+    old = _old(directory)
+    shutil.rmtree(old, ignore_errors=True)  # left by a kill after the last save's second rename
     if directory.exists():
         os.replace(directory, old)
-    os.replace(tmp, directory)
+    os.replace(tmp, directory)  # a kill before this leaves only `old`: recover_training restores it
     shutil.rmtree(old, ignore_errors=True)
+
+
+def _old(directory: Path) -> Path:
+    return directory.with_name(f".{directory.name}.old")
+
+
+def recover_training(directory: Path) -> None:
+    """Undo what an interrupted :func:`save_training` (or atomic write) left in ``directory``'s parent:
+    restore ``.<name>.old`` when the kill fell between the two renames, drop it otherwise, and remove
+    temporaries. Call it with the training directory locked (no concurrent writer)."""
+    old = _old(directory)
+    if old.is_dir() and not directory.is_dir():
+        os.replace(old, directory)
+    shutil.rmtree(old, ignore_errors=True)
+    for tmp in directory.parent.glob(f".*{TMP_SUFFIX}"):
+        if tmp.is_dir():
+            shutil.rmtree(tmp, ignore_errors=True)
+        else:
+            tmp.unlink(missing_ok=True)
 
 
 def load_training(directory: Path, model: nn.Module, optimizer: torch.optim.Optimizer) -> dict[str, Any]:
