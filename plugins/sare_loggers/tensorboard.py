@@ -24,7 +24,7 @@ class TensorBoardLogger(Logger):
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:
             raise SareError("train.loggers: 'tensorboard' needs the tensorboard package: pip install 'sare[tensorboard]'") from None
-        self.writer = SummaryWriter(str(Path(directory) / self.subdir), purge_step=start or None, flush_secs=self.flush_secs)
+        self.writer = SummaryWriter(str(Path(directory) / self.subdir), purge_step=start + 1 if start else None, flush_secs=self.flush_secs)
 
     def log(self, step: int, metrics: Mapping[str, float], split: str = "train") -> None:
         for key, value in metrics.items():

@@ -45,4 +45,7 @@ class WandbLogger(Logger):
         self.run.log({f"{split}/{k}": v for k, v in metrics.items()}, step=step)
 
     def close(self) -> None:
+        import wandb
+
         self.run.finish()
+        wandb.teardown()  # finish() returns before the service has written the run file; this waits for it
