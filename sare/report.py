@@ -51,10 +51,15 @@ class PointResult:
         return [r for r in self.rows if bounds is None or bounds[0] <= int(r["K"]) <= bounds[1]]
 
     def interval(self, name: str, metric: str = "PA") -> tuple[float, float] | None:
-        """Bootstrap 95 % interval of the group's mean ``metric`` (display units); None without rows."""
+        """Bootstrap 95 % interval of the group's mean ``metric`` (display units): from the objects'
+        rows, else from the summary's ``<metric>_lo`` / ``_hi``; None when neither is there."""
         members = self.members(name)
         if not members:
-            return None
+            group = self.group(name) or {}
+            low, high = group.get(f"{metric}_lo"), group.get(f"{metric}_hi")
+            if low is None or high is None or math.isnan(float(low)):
+                return None
+            return float(low) * DISPLAY[metric][1], float(high) * DISPLAY[metric][1]
         low, high = bootstrap_ci([float(r[metric]) for r in members if r.get(metric) is not None])
         scale = DISPLAY[metric][1]
         return None if math.isnan(low) else (low * scale, high * scale)

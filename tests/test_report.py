@@ -91,5 +91,14 @@ def test_a_summary_without_per_object_rows_shows_the_mean_alone(tmp_path):
 
     synthetic_point(tmp_path / "s", "a", 64, [(3, 1.0), (3, 0.0)])
     (tmp_path / "s" / "a" / "results.jsonl").unlink()
+    path = tmp_path / "s" / "a" / "summary.json"
+    summary = json.loads(path.read_text())
+    for group in [summary["overall"], *summary["buckets"].values()]:
+        group.pop("PA_lo", None), group.pop("PA_hi", None)
+    path.write_text(json.dumps(summary))
     md, _, _ = build_report(tmp_path / "s")
     assert "| a | 2 | 50.00 |" in md.read_text() and "bootstrap" not in md.read_text()
+    summary["overall"].update(PA_lo=0.25, PA_hi=0.75)  # an evaluator that stores the interval itself
+    path.write_text(json.dumps(summary))
+    md, _, _ = build_report(tmp_path / "s")
+    assert "| a | 2 | 50.00 [25.0, 75.0] |" in md.read_text()
