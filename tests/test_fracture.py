@@ -7,6 +7,7 @@ from sare.data.shapes import make_shape
 from sare.errors import ConfigError, SareError
 from sare.interfaces import Fracturer
 from sare.plugins import registry
+from sare_fracture.roughness import patch_roughness
 
 
 def build(**params):
@@ -77,6 +78,72 @@ def test_fracture_surfaces_are_not_planar():
     assert np.median(rms) > 5e-3  # vertex sampling noise is 0: a planar cut gives < 1e-9 (next test)
 
 
+@pytest.fixture(scope="module")
+def blob():
+    return make_shape("blob", np.random.default_rng(0))
+
+
+@pytest.fixture(scope="module")
+def rough_pieces(blob):
+    return registry().build("fracturer", {"name": "rough"}, key="f").fracture(blob, 4, seed=3)
+
+
+def test_rough_pieces_are_watertight_connected_and_tile_the_object(blob, rough_pieces):
+    assert len(rough_pieces) == 4
+    assert all(p.is_watertight and p.volume > 0 and len(p.split(only_watertight=False)) == 1 for p in rough_pieces)
+    assert sum(p.volume for p in rough_pieces) == pytest.approx(blob.volume, rel=1e-6)
+    outer = sum(float(trimesh.triangles.area(p.vertices[patch(p, -1)]).sum()) for p in rough_pieces)
+    assert outer == pytest.approx(blob.area, rel=1e-9)
+
+
+def test_rough_fracture_surfaces_mate_exactly(rough_pieces):
+    checked = 0
+    for i, a in enumerate(rough_pieces):
+        for j in range(i + 1, len(rough_pieces)):
+            fa, fb = patch(a, j), patch(rough_pieces[j], i)
+            if len(fa) == 0:
+                assert len(fb) == 0
+                continue
+            area_a = trimesh.triangles.area(a.vertices[fa]).sum()
+            assert area_a == pytest.approx(trimesh.triangles.area(rough_pieces[j].vertices[fb]).sum(), rel=1e-9)
+            pa, pb = a.vertices[np.unique(fa)], rough_pieces[j].vertices[np.unique(fb)]
+            assert np.median(cKDTree(pb).query(pa)[0]) < 1e-9
+            checked += 1
+    assert checked >= 3
+
+
+def test_rough_surfaces_are_rougher_at_small_scale_than_smooth_bends(blob, rough_pieces):
+    smooth = build().fracture(blob, 4, seed=3)
+    planar = registry().build("fracturer", {"name": "planar"}, key="f").fracture(blob, 4, seed=3)
+    (r_small, r_large), n = patch_roughness(rough_pieces, [0.02, 0.1])
+    (s_small, s_large), _ = patch_roughness(smooth, [0.02, 0.1])
+    (p_small, p_large), _ = patch_roughness(planar, [0.02, 0.1])
+    assert n >= 3 and max(p_small, p_large) < 1e-12  # the statistic is 0 on planes
+    assert s_small < s_large and r_small < r_large  # residuals grow with the neighbourhood
+    assert r_small > 5 * s_small  # facets and ridges at 1/50 of the object: a bend is flat there
+
+
+def test_roughness_of_a_known_corrugation():
+    """A triangle-wave roof of slope 1 and period P: points within r << P of a ridge deviate
+    from their plane; far from ridges (a flat facet) by 0. At r >> P the RMS is amplitude/sqrt(3)."""
+    x, y = np.meshgrid(np.linspace(0, 1, 201), np.linspace(0, 1, 201))
+    amp = 0.01
+    z = amp * (2 / np.pi) * np.arcsin(np.sin(2 * np.pi * x / 0.04))  # period 0.04, amplitude 0.01
+    grid = trimesh.Trimesh(np.column_stack([x.ravel(), y.ravel(), z.ravel()]), _grid_faces(201), process=False)
+    grid.face_attributes["neighbour"] = np.ones(len(grid.faces), dtype=np.int64)
+    other = grid.copy()
+    other.face_attributes["neighbour"] = np.zeros(len(grid.faces), dtype=np.int64)
+    (large,), n = patch_roughness([grid, other], [0.2], density=20000, centres=16)
+    assert n == 1
+    assert large == pytest.approx(amp / np.sqrt(3), rel=0.1)
+
+
+def _grid_faces(n):
+    i = np.arange(n - 1)
+    a = (i[:, None] * n + i[None, :]).ravel()
+    return np.vstack([np.column_stack([a, a + 1, a + n]), np.column_stack([a + 1, a + n + 1, a + n])])
+
+
 def test_planar_fracturer_gives_flat_cuts(mug):
     pieces = registry().build("fracturer", {"name": "planar"}, key="f").fracture(mug, 4, seed=1)
     assert abs(sum(p.volume for p in pieces) - mug.volume) <= 1e-6 * mug.volume
@@ -126,3 +193,5 @@ def test_bad_input_is_one_line(case, pieces, message):
 def test_too_rough_warp_is_a_config_error():
     with pytest.raises(ConfigError, match="could fold space"):
         build(roughness=0.3, frequency=3.0)
+    with pytest.raises(ConfigError, match="could fold space"):
+        registry().build("fracturer", {"name": "rough", "bend": 0.2}, key="f")

@@ -55,6 +55,11 @@ class _Points:
         return ids[:-1] if a == key[0] else ids[::-1][:-1]
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` for 3-vectors without its per-call overhead (hot in the facet loop)."""
+    return a[..., [1, 2, 0]] * b[..., [2, 0, 1]] - a[..., [2, 0, 1]] * b[..., [1, 2, 0]]
+
+
 def _merge_vertices(vertices: np.ndarray, tol: float) -> np.ndarray:
     """Canonical id per Voronoi vertex, merging those closer than ``tol`` (degenerate circumcentres)."""
     parent = np.arange(len(vertices))
@@ -103,6 +108,13 @@ def _zip(outer: np.ndarray, inner: np.ndarray, angle_o: np.ndarray, angle_i: np.
 def _triangulate_facet(store: _Points, loop: list[int], normal: np.ndarray, edge: float) -> np.ndarray:
     """Triangles (global ids, counter-clockwise about ``normal``) of a convex facet: the boundary
     (edges split to ``edge``) and shrunken copies of it, zipped ring to ring, fanned to the centre."""
+    if not np.isfinite(edge):  # no refinement: the fan alone
+        ids = np.asarray(loop)
+        pts = np.asarray([store.rows[i] for i in loop])
+        centre = pts.mean(axis=0)
+        if (_cross(pts - centre, np.roll(pts, -1, axis=0) - centre) @ normal).min() <= 2e-14:
+            raise DegenerateCells("facet triangulation folded")
+        return np.column_stack([ids, np.roll(ids, -1), np.full(len(ids), store.add(centre[None])[0])])
     boundary: list[int] = []
     for a, b in zip(loop, loop[1:] + loop[:1], strict=False):
         boundary += store.split(a, b)
@@ -111,7 +123,7 @@ def _triangulate_facet(store: _Points, loop: list[int], normal: np.ndarray, edge
     e1 = bpts[0] - centre
     e1 -= normal * (e1 @ normal)
     e1 /= np.linalg.norm(e1)
-    e2 = np.cross(normal, e1)
+    e2 = _cross(normal, e1)
     b2 = np.column_stack([(bpts - centre) @ e1, (bpts - centre) @ e2])
     perimeter = float(np.linalg.norm(b2 - np.roll(b2, 1, axis=0), axis=1).sum())
     rings = max(1, int(np.ceil(np.linalg.norm(b2, axis=1).max() / edge))) if np.isfinite(edge) else 1
@@ -136,28 +148,45 @@ def _triangulate_facet(store: _Points, loop: list[int], normal: np.ndarray, edge
     return tri
 
 
-def build_cells(seeds: np.ndarray, lo: np.ndarray, hi: np.ndarray, edge: float) -> CellComplex:
-    """Refined Voronoi cells of ``seeds`` (k, 3) inside the box [lo, hi]; ``edge=inf``: no refinement."""
+def build_cells(
+    seeds: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    edge: float,
+    labels: np.ndarray | None = None,
+    mirror_band: float | None = None,
+) -> CellComplex:
+    """Refined Voronoi cells of ``seeds`` (k, 3) inside the box [lo, hi]; ``edge=inf``: no refinement.
+
+    ``labels`` (k,) in [0, g): merge the cells of equal label into g cells (the facets between
+    them are dropped; neighbours are labels). ``mirror_band``: mirror only the seeds this close to
+    a box face (enough when seeds are dense; default all).
+    """
     k = len(seeds)
+    group = np.arange(k) if labels is None else np.asarray(labels, dtype=np.int64)
+    g = int(group.max()) + 1
     mirrors = [seeds]
     for axis in range(3):
         for bound in (lo[axis], hi[axis]):
             m = seeds.copy()
+            if mirror_band is not None:
+                m = m[np.abs(m[:, axis] - bound) < mirror_band]
             m[:, axis] = 2 * bound - m[:, axis]
             mirrors.append(m)
     sites = np.vstack(mirrors)
     vor = Voronoi(sites)
     canon = _merge_vertices(vor.vertices, 1e-9 * float(np.max(hi - lo)))
     store = _Points(vor.vertices, edge)
-    tris: list[list[np.ndarray]] = [[] for _ in range(k)]
-    nbrs: list[list[np.ndarray]] = [[] for _ in range(k)]
-    for (p, q), ridge in zip(vor.ridge_points, vor.ridge_vertices, strict=False):
-        if p >= k and q >= k:
-            continue
+    tris: list[list[np.ndarray]] = [[] for _ in range(g)]
+    nbrs: list[list[np.ndarray]] = [[] for _ in range(g)]
+    if any(-1 in vor.regions[r] for r in vor.point_region[:k]):
+        raise DegenerateCells("unbounded cell")
+    pq = vor.ridge_points
+    side = np.where(pq < k, group[np.minimum(pq, k - 1)], -1 - pq)  # a mirror site is its own group
+    for r in np.flatnonzero((pq.min(axis=1) < k) & (side[:, 0] != side[:, 1])):
+        (p, q), ridge = pq[r], vor.ridge_vertices[r]
         if p >= k:
             p, q = q, p
-        if -1 in ridge:
-            raise DegenerateCells("unbounded cell")
         ids = list(dict.fromkeys(int(canon[v]) for v in ridge))
         if len(ids) < 3:
             continue  # a facet collapsed to an edge or point by merging: no area
@@ -168,18 +197,18 @@ def build_cells(seeds: np.ndarray, lo: np.ndarray, hi: np.ndarray, edge: float) 
         e1 = pts[0] - centre
         e1 -= normal * (e1 @ normal)
         e1 /= np.linalg.norm(e1)
-        e2 = np.cross(normal, e1)
+        e2 = _cross(normal, e1)
         order = np.argsort(np.arctan2((pts - centre) @ e2, (pts - centre) @ e1))
         facet = _triangulate_facet(store, [ids[i] for i in order], normal, edge)
-        tris[p].append(facet)
-        nbrs[p].append(np.full(len(facet), q if q < k else k, dtype=np.int64))
+        tris[group[p]].append(facet)
+        nbrs[group[p]].append(np.full(len(facet), group[q] if q < k else g, dtype=np.int64))
         if q < k:
-            tris[q].append(facet[:, ::-1])
-            nbrs[q].append(np.full(len(facet), p, dtype=np.int64))
+            tris[group[q]].append(facet[:, ::-1])
+            nbrs[group[q]].append(np.full(len(facet), group[p], dtype=np.int64))
     points = np.asarray(store.rows)
     return CellComplex(
         points=points,
         triangles=[np.vstack(t) for t in tris],
         neighbours=[np.concatenate(n) for n in nbrs],
-        box=k,
+        box=g,
     )

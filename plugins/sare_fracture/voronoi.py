@@ -17,15 +17,20 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 from manifold3d import Manifold, Mesh64
+from scipy.spatial import cKDTree
 
 from sare.data.shapes import trimesh_to_manifold
 from sare.errors import SareError
 from sare.interfaces import Fracturer
 
-from .cells import DegenerateCells, build_cells
+from .cells import CellComplex, DegenerateCells, build_cells
 from .warp import WarpField, lipschitz_bound
 
 VOLUME_RTOL = 1e-6
+#: RoughFracturer: at most this many small cells (memory and time of the Voronoi diagram)
+MAX_SMALL_CELLS = 60000
+#: RoughFracturer's ridged warp: amplitude halves per octave, three wave directions per octave
+RIDGE_PERSISTENCE, RIDGE_WAVES = 0.5, 3
 
 
 class FractureError(SareError):
@@ -102,10 +107,13 @@ class VoronoiFracturer(Fracturer):
                 f"roughness*frequency too large: the warp could fold space (Lipschitz bound {bound:.2f} >= 1); "
                 "lower roughness or frequency"
             )
-        if not 0 <= min_volume_ratio < 1 or max_tries < 1 or max_pieces < 2:
-            raise ValueError("need 0 <= min_volume_ratio < 1, max_tries >= 1, max_pieces >= 2")
         self.roughness, self.frequency, self.octaves = roughness, frequency, octaves
         self.facet_edge = facet_edge if roughness > 0 else float("inf")
+        self._set_limits(min_volume_ratio, max_tries, max_pieces)
+
+    def _set_limits(self, min_volume_ratio: float, max_tries: int, max_pieces: int) -> None:
+        if not 0 <= min_volume_ratio < 1 or max_tries < 1 or max_pieces < 2:
+            raise ValueError("need 0 <= min_volume_ratio < 1, max_tries >= 1, max_pieces >= 2")
         self.min_volume_ratio, self.max_tries, self.max_pieces = min_volume_ratio, max_tries, max_pieces
 
     def _check(self, mesh: trimesh.Trimesh, num_pieces: int) -> None:
@@ -145,13 +153,17 @@ class VoronoiFracturer(Fracturer):
             "use fewer pieces, a lower min_volume_ratio or a larger max_tries"
         )
 
-    def _attempt(self, mesh: trimesh.Trimesh, solid: Manifold, k: int, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+    def _complex(self, mesh: trimesh.Trimesh, k: int, rng: np.random.Generator) -> tuple[CellComplex, np.ndarray]:
+        """K cells tiling a box around ``mesh`` and their (warped) point positions."""
         seeds = _seeds(mesh, k, rng)
         lo, hi = mesh.bounds
         warp = WarpField(rng, self.roughness, self.frequency, self.octaves) if self.roughness > 0 else None
         margin = 0.05 * float(np.max(hi - lo)) + (warp.max_displacement if warp else 0.0)
         cells = build_cells(seeds, lo - margin, hi + margin, self.facet_edge)
-        points = warp(cells.points) if warp else cells.points
+        return cells, warp(cells.points) if warp else cells.points
+
+    def _attempt(self, mesh: trimesh.Trimesh, solid: Manifold, k: int, rng: np.random.Generator) -> list[trimesh.Trimesh]:
+        cells, points = self._complex(mesh, k, rng)
         total = float(mesh.volume)
         pieces: list[trimesh.Trimesh] = []
         for i in range(k):
@@ -187,3 +199,50 @@ class PlanarFracturer(VoronoiFracturer):
 
     def __init__(self, min_volume_ratio: float = 1 / 50, max_tries: int = 20, max_pieces: int = 64):
         super().__init__(roughness=0.0, min_volume_ratio=min_volume_ratio, max_tries=max_tries, max_pieces=max_pieces)
+
+
+class RoughFracturer(VoronoiFracturer):
+    """Clustered Voronoi fracture: jagged, faceted surfaces like simulated brittle fracture.
+
+    The box around the mesh is tiled by small Voronoi cells (mean spacing ``cell_size``); each
+    small cell joins the piece whose seed is nearest after a random ridged warp of space
+    (:class:`.warp.WarpField`, triangle-wave profile: ``bend`` amplitude, ``frequency``,
+    ``octaves``). A fracture surface is then the union of small planar facets (facets and
+    ridges at the cell scale) following bent, ridged boundaries (larger scales). As the warp is
+    a bijection (Lipschitz bound < 1) every piece's region is connected; its facets are shared
+    with the neighbouring piece, so the surfaces mate exactly. Others as :class:`VoronoiFracturer`.
+    """
+
+    def __init__(
+        self,
+        cell_size: float = 0.05,
+        bend: float = 0.07,
+        frequency: float = 4.0,
+        octaves: int = 3,
+        min_volume_ratio: float = 1 / 50,
+        max_tries: int = 20,
+        max_pieces: int = 64,
+    ):
+        if cell_size <= 0 or bend < 0 or frequency <= 0 or octaves < 1:
+            raise ValueError("need cell_size > 0, bend >= 0, frequency > 0, octaves >= 1")
+        bound = lipschitz_bound(bend, frequency, octaves, RIDGE_PERSISTENCE, RIDGE_WAVES, "ridged")
+        if bound >= 1:
+            raise ValueError(f"bend*frequency too large: the warp could fold space (Lipschitz bound {bound:.2f} >= 1); lower bend or frequency")
+        self.cell_size, self.bend, self.frequency, self.octaves = cell_size, bend, frequency, octaves
+        self._set_limits(min_volume_ratio, max_tries, max_pieces)
+
+    def _complex(self, mesh: trimesh.Trimesh, k: int, rng: np.random.Generator) -> tuple[CellComplex, np.ndarray]:
+        seeds = _seeds(mesh, k, rng)
+        lo, hi = mesh.bounds
+        margin = 1.5 * self.cell_size
+        lo, hi = lo - margin, hi + margin
+        count = int(np.ceil(np.prod(hi - lo) / self.cell_size**3))
+        if count > MAX_SMALL_CELLS:
+            raise FractureError(f"{count} small cells of cell_size={self.cell_size} exceed {MAX_SMALL_CELLS}; raise cell_size")
+        small = rng.uniform(lo, hi, size=(count, 3))
+        warp = WarpField(rng, self.bend, self.frequency, self.octaves, RIDGE_PERSISTENCE, RIDGE_WAVES, "ridged")
+        labels = cKDTree(warp(seeds)).query(warp(small))[1]
+        if len(np.unique(labels)) < k:
+            raise _Rejected("a piece got no small cell")
+        cells = build_cells(small, lo, hi, float("inf"), labels=labels, mirror_band=2 * self.cell_size)
+        return cells, cells.points
