@@ -1,0 +1,56 @@
+"""Mixed precision: autocast dtypes per setting, loss scaling only for fp16, bf16 training close to
+fp32 on the same batch, fp16 training resumes bit-identically (its loss scale is checkpointed)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+from safetensors.torch import load_file
+from test_train import data_root, interrupted_then_resumed, read_csv, recipe  # noqa: F401 (data_root is a fixture)
+
+from sare import stages
+from sare.errors import ConfigError
+from sare.precision import autocast, check_precision, grad_scaler
+
+
+@pytest.mark.parametrize(("precision", "dtype"), [("fp32", torch.float32), ("bf16", torch.bfloat16), ("fp16", torch.float16)])
+def test_autocast_runs_matmuls_in_the_chosen_type_and_keeps_weights_fp32(precision, dtype):
+    layer = torch.nn.Linear(8, 4)
+    with autocast(precision, "cpu"):
+        out = layer(torch.randn(3, 8))
+        summed = out.float().sum()
+    assert out.dtype == dtype and layer.weight.dtype == torch.float32 and summed.dtype == torch.float32
+
+
+def test_grad_scaler_only_for_fp16():
+    assert grad_scaler("fp16", "cpu").is_enabled()
+    assert not grad_scaler("bf16", "cpu").is_enabled() and not grad_scaler("fp32", "cpu").is_enabled()
+
+
+def test_unknown_precision_is_one_line_with_a_close_match(data_root, tmp_path):  # noqa: F811
+    with pytest.raises(ConfigError, match="train.precision: 'bf61' is not a precision; Did you mean 'bf16'"):
+        check_precision("bf61", "train.precision")
+    with pytest.raises(ConfigError, match="^train.precision: 'fp8'"):
+        stages.train_stage(recipe(data_root, "train.precision=fp8"), tmp_path / "bad", progress=False)
+
+
+def test_bf16_training_follows_fp32(data_root, tmp_path):  # noqa: F811
+    runs = {p: read_csv(stages.train_stage(recipe(data_root, f"train.precision={p}"), tmp_path / p, progress=False).parent / "metrics.csv")
+            for p in ("fp32", "bf16")}
+    first = [float(runs[p][0]["loss"]) for p in ("fp32", "bf16")]
+    # the same batch, noise and weights at step 1: bf16 (8-bit mantissa) changes the loss by far less than 1 %
+    assert first[1] == pytest.approx(first[0], rel=1e-2) and first[1] != first[0]
+    last = [float(runs[p][-1]["loss"]) for p in ("fp32", "bf16")]
+    assert all(math.isfinite(v) for v in last) and last[1] == pytest.approx(last[0], rel=0.1)
+
+
+def test_fp16_resume_is_bit_identical_with_its_loss_scale(data_root, tmp_path, monkeypatch):  # noqa: F811
+    rec = recipe(data_root, "train.precision=fp16")
+    full = load_file(str(stages.train_stage(rec, tmp_path / "full", progress=False)))
+    resumed = load_file(str(interrupted_then_resumed(rec, tmp_path / "resumed", monkeypatch, at=4)))
+    assert all(torch.equal(full[k], resumed[k]) for k in full)
+    scaler = json.loads((tmp_path / "full" / "checkpoint" / "state.json").read_text())["scaler"]
+    assert scaler["scale"] > 1 and all(torch.isfinite(v).all() for v in full.values())
