@@ -1,10 +1,12 @@
-# CPU quickstart: generate a small fractured dataset (if missing), train a small SARe-Gen,
-# evaluate on held-out objects and print the metrics table. About 13 minutes on 2 cores.
+# CPU quickstart, the paper's task: fragments arrive under random rotations and translations.
+# Generates a small fractured dataset (if missing), trains a small SARe-Gen with both structure
+# heads on the 2-core CPU, then evaluates on held-out objects: the flow places fragments, the
+# `fracture_match` registrar registers the predicted fracture patches of predicted contacts
+# (rotation and translation), and fragments it cannot place keep the flow's pose.
 #
-# The task is CPU-sized: fragments arrive in their true orientation (data.part_rotation: false),
-# only displaced, so the model learns where each fragment goes, not how it is turned. With
-# random fragment rotations this model stays at the leave-in-place baseline within a CPU budget
-# (README, Results); the paper's full task is recipes/sare_gen.yaml (GPU scale).
+# At this budget the flow itself does not learn rotations (README, Results); the heads do the
+# learned part of the rotation path: where the fracture surfaces are and which fragments touch.
+# The previous upright-only task is recipes/quickstart_upright.yaml.
 base: sare_gen.yaml
 run:
   name: quickstart
@@ -19,12 +21,15 @@ data:
   max_parts: 5
   max_eval_objects: 40
   canonical: none
-  part_rotation: false     # fragments keep their orientation; only their positions are unknown
+  part_rotation: true      # the paper's task: every free fragment arrives randomly rotated
   random_rotation: true    # training augmentation: turn the whole object about its vertical axis
   random_rotation_axis: z
 model:
   encoder: {name: shapevae, width: 64, heads: 4, num_layers: 1, embed_dim: 32, num_freqs: 6, frozen: false, checkpoint: null}
   backbone: {name: dit, width: 96, num_layers: 4, heads: 4, ff_mult: 2, time_dim: 64, fourier_freqs: 6}
+  heads:                   # a larger share of the gradient than the paper's 0.01: at CPU scale the heads carry the rotation path
+    - {name: fracture, weight: 0.1}
+    - {name: contact, weight: 0.1}
   head_layer: 2
   max_parts: 8
   fourier_freqs: 6
@@ -37,4 +42,5 @@ train:
   checkpoint_every: 500
 eval:
   sampler: {name: euler, steps: 20, rigid_projection: true}
+  registrar: {name: fracture_match}
   batch_size: 8

@@ -1,0 +1,103 @@
+"""Global assembly over the verified contact graph: a maximum-score spanning tree from the fixed
+fragments, then a joint refinement in which every placed fragment is re-fitted against all its
+placed neighbours at once (so loops in the contact graph pull chained errors back)."""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from sare.interfaces import PairEvidence
+from sare_registrars.pairwise import OPPOSED, PreparedFragment, contact, inside, kabsch_np
+
+
+def spanning_tree(k: int, roots: list[int], edges: list[PairEvidence]) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence]]:
+    """World poses (fragment frame -> assembled frame) reachable from ``roots`` (identity) over
+    kept edges, highest score first (Prim); and the tree edge that placed each fragment."""
+    poses = {r: np.eye(4) for r in roots}
+    via: dict[int, PairEvidence] = {}
+    adjacency: dict[int, list[PairEvidence]] = {i: [] for i in range(k)}
+    for e in edges:
+        if e.kept and e.transform is not None:
+            adjacency[e.i].append(e)
+            adjacency[e.j].append(e)
+    heap: list[tuple[float, int, int]] = []
+    counter = 0
+
+    def push(node: int) -> None:
+        nonlocal counter
+        for e in adjacency[node]:
+            other = e.j if e.i == node else e.i
+            if other not in poses:
+                heapq.heappush(heap, (-e.score, counter, edges.index(e)))
+                counter += 1
+
+    for r in roots:
+        push(r)
+    while heap:
+        _, _, index = heapq.heappop(heap)
+        e = edges[index]
+        if e.i in poses and e.j in poses:
+            continue
+        assert e.transform is not None
+        if e.i in poses:  # transform maps j's frame into i's
+            new, pose = e.j, poses[e.i] @ e.transform
+        else:
+            new, pose = e.i, poses[e.j] @ np.linalg.inv(e.transform)
+        poses[new], via[new] = pose, e
+        push(new)
+    return poses, via
+
+
+def _apply(pose: np.ndarray, frag: PreparedFragment) -> tuple[np.ndarray, np.ndarray]:
+    return frag.points @ pose[:3, :3].T + pose[:3, 3], frag.normals @ pose[:3, :3].T
+
+
+def joint_refine(frags: list[PreparedFragment], poses: dict[int, np.ndarray], roots: list[int], tol: float, sweeps: int) -> dict[int, np.ndarray]:
+    """Re-fit each placed free fragment's fracture samples onto the union of the other placed
+    fragments' samples (opposed normals, within ``tol``), ``sweeps`` times."""
+    poses = dict(poses)
+    for _ in range(sweeps):
+        for f in [i for i in poses if i not in roots]:
+            others = [o for o in poses if o != f]
+            moved = [_apply(poses[o], frags[o]) for o in others]
+            target = np.concatenate([m[0][frags[o].fracture] for m, o in zip(moved, others)])
+            target_n = np.concatenate([m[1][frags[o].fracture] for m, o in zip(moved, others)])
+            if len(target) < 6:
+                continue
+            tree = cKDTree(target)
+            src, src_n = frags[f].points[frags[f].fracture], frags[f].normals[frags[f].fracture]
+            if len(src) < 6:
+                continue
+            rot, t = poses[f][:3, :3], poses[f][:3, 3]
+            for _ in range(5):
+                d, idx = tree.query(src @ rot.T + t)
+                ok = (d < tol) & (np.einsum("ij,ij->i", src_n @ rot.T, target_n[idx]) < OPPOSED)
+                if ok.sum() < 6:
+                    break
+                rot, t = kabsch_np(src[ok], target[idx[ok]])
+            pose = np.eye(4)
+            pose[:3, :3], pose[:3, 3] = rot, t
+            poses[f] = pose
+    return poses
+
+
+def placement_evidence(frags: list[PreparedFragment], poses: dict[int, np.ndarray], f: int, tol: float) -> tuple[float, float]:
+    """(share of f's fracture samples touching another placed fragment, largest share of f's
+    samples inside one other placed fragment) at the final poses."""
+    pf, nf = _apply(poses[f], frags[f])
+    touched = np.zeros(len(pf), bool)
+    worst = 0.0
+    for o in poses:
+        if o == f:
+            continue
+        inv = np.linalg.inv(poses[o])
+        local, local_n = pf @ inv[:3, :3].T + inv[:3, 3], nf @ inv[:3, :3].T
+        hit, _ = contact(local, local_n, frags[o], tol)
+        touched |= hit
+        worst = max(worst, float(inside(local, frags[o], tol).mean()))
+    frac = frags[f].fracture
+    share = float(touched[frac].mean()) if frac.any() else 0.0
+    return share, worst

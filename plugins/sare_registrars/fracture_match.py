@@ -1,0 +1,127 @@
+"""``fracture_match``: poses from registering the predicted fracture patches of predicted contacts.
+
+1. Each fragment's dense samples are split into smooth patches at creases; patches whose mean
+   predicted fracture probability reaches ``fracture_threshold`` are its fracture patches (one per
+   neighbour, roughly), so a pair registers patch to patch rather than region to region.
+2. Every pair whose predicted contact probability reaches ``contact_threshold`` is registered
+   (:func:`sare_registrars.pairwise.register_pair`) and kept when the mating patches cover each
+   other (``min_coverage``) without interpenetration (``max_penetration``).
+3. A maximum-score spanning tree from the anchor (and fixed fragments) chains the pairwise poses;
+   a joint refinement fits each placed fragment to all its placed neighbours; a placed fragment
+   that ends up inside another, or touching none, is given back to the generative pass.
+
+Confidence per fragment is its final contact share, zeroed when it interpenetrates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from sare.interfaces import PairEvidence, Registrar, Registration, SurfacePoints
+from sare_registrars.assembly import joint_refine, placement_evidence, spanning_tree
+from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pair
+
+
+class FractureMatch(Registrar):
+    TEST_CONFIG = {"random_rotations": 64, "twists": 24}
+
+    def __init__(
+        self,
+        fracture_threshold: float = 0.5,
+        contact_threshold: float = 0.3,
+        crease_angle: float = 35.0,
+        min_patch_share: float = 0.03,
+        twists: int = 36,
+        tilt_deg: float = 12.0,
+        random_rotations: int = 64,
+        subsample: int = 48,
+        refine_top: int = 3,
+        patch_pairs: int = 3,
+        icp_iterations: int = 20,
+        tolerance: float = 2.0,
+        penetration_weight: float = 3.0,
+        min_coverage: float = 0.3,
+        max_penetration: float = 0.05,
+        sweeps: int = 2,
+    ):
+        for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
+                            ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share)):
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {value}")
+        if tolerance <= 0 or crease_angle <= 0:
+            raise ValueError("tolerance and crease_angle must be positive")
+        self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
+        self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
+        self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
+        self.pair = PairSettings(twists, tilt_deg, random_rotations, subsample, refine_top, icp_iterations, tolerance,
+                                 penetration_weight, patch_pairs)
+
+    def register(
+        self,
+        surfaces: Sequence[SurfacePoints],
+        frac_prob: Sequence[np.ndarray],
+        contact_prob: np.ndarray,
+        anchor: int,
+        fixed: Sequence[int] = (),
+        seed: int = 0,
+    ) -> Registration:
+        k = len(surfaces)
+        rng = np.random.default_rng(seed)
+        frags = [PreparedFragment.build(s.points, s.normals, np.asarray(p), self.fracture_threshold, self.crease_angle, self.min_patch_share)
+                 for s, p in zip(surfaces, frac_prob)]
+        roots = sorted({anchor, *fixed})
+        contact_sym = 0.5 * (np.asarray(contact_prob) + np.asarray(contact_prob).T)
+        edges: list[PairEvidence] = []
+        for i in range(k):
+            for j in range(i + 1, k):
+                prob = float(contact_sym[i, j])
+                if i in roots and j in roots:
+                    continue
+                if prob < self.contact_threshold:
+                    edges.append(PairEvidence(i, j, False, "no predicted contact", contact_prob=prob))
+                    continue
+                hyp = register_pair(frags[i], frags[j], self.pair, rng)
+                if hyp is None:
+                    edges.append(PairEvidence(i, j, False, "no fracture patch", contact_prob=prob))
+                    continue
+                reason = ("penetrates" if hyp.penetration > self.max_penetration
+                          else "low coverage" if hyp.coverage < self.min_coverage else "registered")
+                edges.append(PairEvidence(i, j, reason == "registered", reason, hyp.fit, hyp.rmse, hyp.penetration, hyp.coverage,
+                                          prob, hyp.score, hyp.transform))
+        tol = self.tolerance * max(f.spacing for f in frags)
+        poses, _ = spanning_tree(k, roots, edges)
+        poses = joint_refine(frags, poses, roots, tol, self.sweeps)
+        confidence = np.zeros(k)
+        for r in roots:
+            confidence[r] = 1.0
+        for f in [i for i in list(poses) if i not in roots]:
+            share, penetration = placement_evidence(frags, poses, f, tol)
+            if penetration > 2 * self.max_penetration or share == 0.0:
+                del poses[f]
+                continue
+            confidence[f] = share
+        rotations, translations = np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3))
+        placed = np.zeros(k, bool)
+        for f, pose in poses.items():
+            rotations[f], translations[f], placed[f] = pose[:3, :3], pose[:3, 3], True
+        return Registration(rotations, translations, placed, confidence, edges, _components(k, poses, edges))
+
+
+def _components(k: int, poses: dict[int, np.ndarray], edges: list[PairEvidence]) -> list[list[int]]:
+    """Connected groups of placed fragments over kept edges."""
+    label = {f: f for f in poses}
+
+    def root(x: int) -> int:
+        while label[x] != x:
+            x = label[x]
+        return x
+
+    for e in edges:
+        if e.kept and e.i in poses and e.j in poses:
+            label[root(e.i)] = root(e.j)
+    groups: dict[int, list[int]] = {}
+    for f in sorted(poses):
+        groups.setdefault(root(f), []).append(f)
+    return sorted(groups.values())

@@ -1,0 +1,257 @@
+"""Pairwise registration of two fragments' fracture patches under the mating convention.
+
+Mating surfaces coincide with opposite outward normals. For a patch pair (P of fragment i, Q of
+fragment j) the coarse search aligns Q's mean normal with -P's (tilted within a cone and twisted
+about it) plus uniformly random rotations, each with the patch centroids aligned, and ranks them
+by the trimmed distance of a subsample of Q to P with a penalty for non-opposed normals. The best
+few are refined by trimmed point-to-point ICP on the patches (Kabsch on correspondences whose
+normals oppose), then judged on the whole fragments: contact coverage of the patches, inlier
+RMSE and interpenetration (the nearest-sample normal sign test).
+
+Hand-written because it needs what the pip-installable registration libraries lack: the
+opposed-normal constraint and a score that sees interpenetration (small_gicp and kiss-matcher
+register overlapping views, not mating surfaces; Open3D is not pip-only here).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from sare_registrars.patches import point_spacing, smooth_patches
+
+#: normals of mating samples must oppose at least this much (cosine)
+OPPOSED = -0.5
+#: smallest smooth patch (samples) that can be a fracture facet
+MIN_PATCH_POINTS = 10
+#: largest fracture patches considered per fragment
+MAX_PATCHES = 4
+#: samples per fragment used for the interpenetration and surface-continuity tests
+PROBES = 1200
+
+
+@dataclass
+class PreparedFragment:
+    """One fragment's samples with its KD-tree, spacing, fracture mask and fracture patches."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    fracture: np.ndarray  # (n,) bool
+    tree: cKDTree
+    region_tree: cKDTree  # over the fracture samples
+    outer_tree: cKDTree  # over the other samples
+    spacing: float
+    patches: list[np.ndarray] = field(default_factory=list)  # indices of fracture patches
+    probe: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # evenly spread samples for volume tests
+
+    @classmethod
+    def build(
+        cls, points: np.ndarray, normals: np.ndarray, prob: np.ndarray, threshold: float, crease_deg: float, min_share: float
+    ) -> PreparedFragment:
+        normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        tree = cKDTree(points)
+        spacing = point_spacing(tree, points)
+        # Crisp fracture surfaces from a soft band: the smooth patches (split at creases) that lie
+        # mostly inside the predicted band. The outer surface extends far beyond the band.
+        patches = [p for p in smooth_patches(points, normals, tree, spacing, crease_deg, 10, MIN_PATCH_POINTS) if prob[p].mean() >= threshold]
+        fracture = np.zeros(len(points), bool)
+        for p in patches:
+            fracture[p] = True
+        region = np.flatnonzero(fracture)
+        region_tree = cKDTree(points[region] if len(region) else np.full((1, 3), np.inf))
+        outer = np.flatnonzero(~fracture)
+        outer_tree = cKDTree(points[outer] if len(outer) else np.full((1, 3), np.inf))
+        probe = np.linspace(0, len(points) - 1, min(PROBES, len(points))).astype(int)
+        return cls(points, normals, fracture, tree, region_tree, outer_tree, spacing, patches[:MAX_PATCHES], probe)
+
+
+@dataclass
+class Hypothesis:
+    """``transform`` (4, 4) maps fragment j's frame into fragment i's; higher score is better."""
+
+    transform: np.ndarray
+    fit: float
+    rmse: float
+    penetration: float
+    coverage: float
+    score: float
+
+
+def _matrix(rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = rot, trans
+    return out
+
+
+def kabsch_np(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rigid (R, t) minimising ``|src @ R.T + t - dst|`` (reflection-safe)."""
+    ms, md = src.mean(0), dst.mean(0)
+    u, _, vt = np.linalg.svd((src - ms).T @ (dst - md))
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return rot, md - rot @ ms
+
+
+def coarse_rotations(source_normal: np.ndarray, target_normal: np.ndarray, twists: int, tilt_deg: float, random: int, rng: np.random.Generator) -> np.ndarray:
+    """(H, 3, 3) rotations taking ``source_normal`` near ``target_normal`` at every twist, plus
+    ``random`` uniform rotations (for curved patches whose mean normal says little)."""
+    out = [Rotation.random(random, random_state=rng).as_matrix()] if random else []
+    a = source_normal / max(np.linalg.norm(source_normal), 1e-12)
+    b = target_normal / max(np.linalg.norm(target_normal), 1e-12)
+    if np.linalg.norm(source_normal) > 0.3 and np.linalg.norm(target_normal) > 0.3 and twists:
+        perp = np.cross(b, [1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0])
+        perp /= np.linalg.norm(perp)
+        targets = [b] + [Rotation.from_rotvec(Rotation.from_rotvec(b * phi).apply(perp) * np.radians(tilt_deg)).apply(b)
+                         for phi in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
+        angles = np.linspace(0, 2 * np.pi, twists, endpoint=False)
+        for tgt in targets:
+            align, _ = Rotation.align_vectors(tgt[None], a[None])
+            out.append((Rotation.from_rotvec(np.outer(angles, tgt)) * align).as_matrix())
+    return np.concatenate(out) if out else np.eye(3)[None]
+
+
+def coarse_costs(rots: np.ndarray, trans: np.ndarray, src: np.ndarray, src_n: np.ndarray, dst: PreparedFragment, cap: float, shifts: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Per hypothesis: translation-only ICP steps from the given translations (patches that are
+    only part of their mate are not centred on it), then the trimmed mean distance of ``src`` to
+    ``dst``'s fracture samples, non-opposed normals counting as ``cap``. Returns (costs (H,),
+    translations (H, 3))."""
+    region = np.flatnonzero(dst.fracture)
+    target, target_n = dst.points[region], dst.normals[region]
+    turned, turned_n = np.einsum("hij,mj->hmi", rots, src), np.einsum("hij,mj->hmi", rots, src_n)
+    trans = trans.copy()
+    keep = max(1, int(0.7 * len(src)))
+    for step in range(shifts + 1):
+        moved = turned + trans[:, None]
+        d, idx = dst.region_tree.query(moved.reshape(-1, 3))
+        d, idx = d.reshape(len(rots), -1), idx.reshape(len(rots), -1)
+        opp = np.einsum("hmi,hmi->hm", turned_n, target_n[idx])
+        d = np.where(opp < OPPOSED, np.minimum(d, cap), cap)
+        if step == shifts:
+            break
+        order = np.argsort(d, axis=1)[:, :keep]
+        delta = np.take_along_axis(target[idx] - moved, order[..., None], axis=1)
+        trans += delta.mean(1)
+    return np.sort(d, axis=1)[:, :keep].mean(1), trans
+
+
+def icp(src: np.ndarray, src_n: np.ndarray, dst: PreparedFragment, dst_mask: np.ndarray, transform: np.ndarray, max_dist: float, iterations: int) -> np.ndarray:
+    """Trimmed point-to-point ICP of ``src`` onto the ``dst_mask`` samples of ``dst``."""
+    target, target_n = dst.points[dst_mask], dst.normals[dst_mask]
+    if len(target) < 3:
+        return transform
+    tree = cKDTree(target)
+    rot, t = transform[:3, :3], transform[:3, 3]
+    radius = max_dist
+    for _ in range(iterations):
+        moved = src @ rot.T + t
+        d, idx = tree.query(moved)
+        ok = (d < radius) & (np.einsum("ij,ij->i", src_n @ rot.T, target_n[idx]) < OPPOSED)
+        if ok.sum() < 6:
+            break
+        keep = np.flatnonzero(ok)
+        keep = keep[d[keep] <= np.quantile(d[keep], 0.9)]
+        new_rot, new_t = kabsch_np(src[keep], target[idx[keep]])
+        step = np.abs(new_rot - rot).max() + np.abs(new_t - t).max()
+        rot, t = new_rot, new_t
+        radius = max(0.7 * radius, 2.0 * dst.spacing)
+        if step < 1e-7:
+            break
+    return _matrix(rot, t)
+
+
+def inside(points: np.ndarray, frag: PreparedFragment, margin: float) -> np.ndarray:
+    """(n,) bool: points lying inside ``frag`` (behind its nearest oriented samples, 3-vote)."""
+    _, idx = frag.tree.query(points, k=3)
+    side = np.einsum("nkj,nkj->nk", points[:, None] - frag.points[idx], frag.normals[idx])
+    return (side < -margin).sum(1) >= 2
+
+
+def contact(points: np.ndarray, normals: np.ndarray, frag: PreparedFragment, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(in contact (n,) bool, distance (n,)): within ``tol`` of one of ``frag``'s fracture samples,
+    with opposed normals."""
+    region = np.flatnonzero(frag.fracture)
+    if len(region) == 0:
+        return np.zeros(len(points), bool), np.full(len(points), np.inf)
+    d, idx = frag.region_tree.query(points)
+    opp = np.einsum("ij,ij->i", normals, frag.normals[region[idx]])
+    return (d < tol) & (opp < OPPOSED), d
+
+
+def continuity(points: np.ndarray, normals: np.ndarray, frag: PreparedFragment, near: float) -> tuple[int, int]:
+    """(outer samples of ``frag`` near ``points`` whose normals agree, all outer samples near):
+    where two correctly mated fragments meet, their outer surfaces continue one another."""
+    d, idx = frag.outer_tree.query(points, distance_upper_bound=near)
+    hit = np.isfinite(d)
+    if not hit.any():
+        return 0, 0
+    outer = np.flatnonzero(~frag.fracture)
+    agree = np.einsum("ij,ij->i", normals[hit], frag.normals[outer[idx[hit]]]) > 0.5
+    return int(agree.sum()), int(hit.sum())
+
+
+def evaluate(fi: PreparedFragment, fj: PreparedFragment, p_idx: np.ndarray, q_idx: np.ndarray, transform: np.ndarray, tol: float, pen_weight: float) -> Hypothesis:
+    """Judge ``transform`` (j -> i) on the whole fragments: fracture samples must meet fracture
+    samples (a fracture strip pressed on an outer wall does not count), the outer surfaces must
+    continue across the junction, and nothing may interpenetrate."""
+    rot, t = transform[:3, :3], transform[:3, 3]
+    pj, nj = fj.points @ rot.T + t, fj.normals @ rot.T
+    inv_rot, inv_t = rot.T, -rot.T @ t
+    pi, ni = fi.points @ inv_rot.T + inv_t, fi.normals @ inv_rot.T
+    fr_j, fr_i = np.flatnonzero(fj.fracture), np.flatnonzero(fi.fracture)
+    touch_j, dist_j = contact(pj[fr_j], nj[fr_j], fi, tol)
+    touch_i, _ = contact(pi[fr_i], ni[fr_i], fj, tol)
+    in_q, in_p = np.isin(fr_j, q_idx), np.isin(fr_i, p_idx)
+    fit = float(touch_j[in_q].mean())
+    coverage = 0.5 * (fit + float(touch_i[in_p].mean()))
+    rmse = float(np.sqrt(np.mean(dist_j[touch_j] ** 2))) if touch_j.any() else float("inf")
+    probe_j, probe_i = fj.probe, fi.probe
+    penetration = max(float(inside(pj[probe_j], fi, tol).mean()), float(inside(pi[probe_i], fj, tol).mean()))
+    outer_j = probe_j[~fj.fracture[probe_j]]
+    agree, near = continuity(pj[outer_j], nj[outer_j], fi, 2 * tol)
+    smooth = (agree + 1) / (near + 2)
+    score = coverage * smooth - pen_weight * penetration
+    return Hypothesis(transform, fit, rmse, penetration, coverage, score)
+
+
+@dataclass(frozen=True)
+class PairSettings:
+    twists: int
+    tilt_deg: float
+    random_rotations: int
+    subsample: int
+    refine_top: int
+    icp_iterations: int
+    tolerance: float  # contact tolerance in units of the coarser sample spacing
+    penetration_weight: float
+    patch_pairs: int  # patch pairs refined per fragment pair, best coarse cost first
+
+
+def register_pair(fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings, rng: np.random.Generator) -> Hypothesis | None:
+    """Best mating pose of fragment j against fragment i over their fracture patch pairs."""
+    if fi.fracture.sum() < 8 or fj.fracture.sum() < 8:
+        return None
+    spacing = max(fi.spacing, fj.spacing)
+    tol, cap = cfg.tolerance * spacing, 6 * cfg.tolerance * spacing
+    coarse = []
+    whole_i, whole_j = np.flatnonzero(fi.fracture), np.flatnonzero(fj.fracture)
+    for p in [whole_i, *fi.patches]:
+        for q in [whole_j, *fj.patches]:
+            rots = coarse_rotations(fj.normals[q].mean(0), -fi.normals[p].mean(0), cfg.twists, cfg.tilt_deg, cfg.random_rotations, rng)
+            centre_p, centre_q = fi.points[p].mean(0), fj.points[q].mean(0)
+            trans = centre_p - rots @ centre_q
+            sub = rng.choice(q, size=min(cfg.subsample, len(q)), replace=False)
+            costs, trans = coarse_costs(rots, trans, fj.points[sub], fj.normals[sub], fi, cap)
+            best = np.argsort(costs)[: cfg.refine_top]
+            coarse.append((float(costs[best[0]]), p, q, [_matrix(rots[h], trans[h]) for h in best]))
+    coarse.sort(key=lambda c: c[0])
+    best_hyp: Hypothesis | None = None
+    for _, p, q, starts in coarse[: cfg.patch_pairs]:
+        for start in starts:
+            refined = icp(fj.points[q], fj.normals[q], fi, fi.fracture, start, cap, cfg.icp_iterations)
+            hyp = evaluate(fi, fj, p, q, refined, tol, cfg.penetration_weight)
+            if best_hyp is None or hyp.score > best_hyp.score:
+                best_hyp = hyp
+    return best_hyp

@@ -1,0 +1,119 @@
+"""What a registrar is given: dense surface samples of each fragment in its input frame, and
+per-sample fracture probabilities (from the fracture head's queries, or from ground truth).
+
+Samples are drawn from the fragments' own meshes (thousands per fragment, independent of the
+model's query budget: narrow fracture strips get too few queries) and mapped into the input
+frames exactly as :func:`sare.data.preprocess.pose_object` maps the queries.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from sare.data.fragments import Fragment, FragmentSet
+from sare.data.preprocess import Sample
+from sare.interfaces import SurfacePoints
+
+#: ``field(fragment, points (n, 3) in its input frame) -> (n,)`` fracture probabilities
+ProbabilityField = Callable[[int, np.ndarray], np.ndarray]
+
+#: RNG stream id of the registration samples (kept apart from training / evaluation streams)
+REGISTRATION_STREAM = 7
+
+
+def own_frame_samples(frag: Fragment, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` area-uniform samples with outward normals (meshes), or a subsample (point clouds)."""
+    if frag.is_mesh:
+        mesh = trimesh.Trimesh(frag.vertices, frag.faces, process=False)
+        points, face = trimesh.sample.sample_surface(mesh, count, seed=rng)
+        return np.asarray(points), mesh.face_normals[face]
+    idx = rng.choice(len(frag.vertices), size=min(count, len(frag.vertices)), replace=False)
+    if frag.normals is None:
+        raise ValueError(f"point-cloud fragment '{frag.name}' has no normals")
+    return frag.vertices[idx], frag.normals[idx]
+
+
+def input_frame_surfaces(fs: FragmentSet, sample: Sample, count: int, rng: np.random.Generator) -> list[SurfacePoints]:
+    """Dense samples of every fragment of ``sample`` (in its fragment order), input frames."""
+    by_name = {f.name: f for f in fs.fragments}
+    out = []
+    for i, name in enumerate(sample.names):
+        points, normals = own_frame_samples(by_name[name], count, rng)
+        rot = sample.input_rot[i]
+        out.append(SurfacePoints((points - sample.input_center[i]) @ rot.T / sample.scale, normals @ rot.T))
+    return out
+
+
+def densify(
+    fs: FragmentSet, sample: Sample, surfaces: list[SurfacePoints], probability: ProbabilityField, count: int, rng: np.random.Generator
+) -> tuple[list[SurfacePoints], list[np.ndarray]]:
+    """Add ``count`` samples per mesh fragment on its likely fracture faces (area x probability of
+    the face centre), so narrow fracture strips carry enough points; returns the surfaces and the
+    probability of every sample."""
+    by_name = {f.name: f for f in fs.fragments}
+    out, probs = [], []
+    for i, (name, surf) in enumerate(zip(sample.names, surfaces)):
+        frag = by_name[name]
+        prob = probability(i, surf.points)
+        if frag.is_mesh and count > 0:
+            rot, centre = sample.input_rot[i], sample.input_center[i]
+            verts = (frag.vertices - centre) @ rot.T / sample.scale
+            tri = verts[frag.faces]
+            cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            weight = np.linalg.norm(cross, axis=1) * probability(i, tri.mean(1))
+            if weight.sum() > 0:
+                face = rng.choice(len(tri), size=count, p=weight / weight.sum())
+                r1, r2 = np.sqrt(rng.random(count)), rng.random(count)
+                bary = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], 1)
+                extra = np.einsum("nk,nkj->nj", bary, tri[face])
+                normal = cross[face] / np.maximum(np.linalg.norm(cross[face], axis=1, keepdims=True), 1e-20)
+                surf = SurfacePoints(np.concatenate([surf.points, extra]), np.concatenate([surf.normals, normal]))
+                prob = np.concatenate([prob, probability(i, extra)])
+        out.append(surf)
+        probs.append(prob)
+    return out, probs
+
+
+def split_queries(sample: Sample, values: np.ndarray) -> list[np.ndarray]:
+    """Per-fragment slices of a per-query array of ``sample``."""
+    ends = np.cumsum(sample.counts)
+    return [values[a:e] for a, e in zip(ends - sample.counts, ends)]
+
+
+def query_probability(sample: Sample, query_prob: np.ndarray) -> ProbabilityField:
+    """A point takes the fracture probability of its fragment's nearest query (input frame)."""
+    coords, probs = split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(query_prob))
+    trees = [cKDTree(c) for c in coords]
+
+    def field(i: int, points: np.ndarray) -> np.ndarray:
+        return probs[i][trees[i].query(points)[1]]
+
+    return field
+
+
+def oracle_probability(sample: Sample, surfaces: list[SurfacePoints], band: float) -> ProbabilityField:
+    """Ground-truth fracture labels: a point is fracture if it lies within ``band`` (normalised
+    units) of another fragment's samples in the assembled frame."""
+    if sample.gt_rel is None:
+        raise ValueError(f"{sample.name}: oracle labels need ground-truth poses")
+    gt = sample.gt_rel
+    trees = [cKDTree(s.points @ gt[i, :3, :3].T + gt[i, :3, 3]) for i, s in enumerate(surfaces)]
+
+    def field(i: int, points: np.ndarray) -> np.ndarray:
+        placed = points @ gt[i, :3, :3].T + gt[i, :3, 3]
+        label = np.zeros(len(points), bool)
+        for j, tree in enumerate(trees):
+            if j != i:
+                label |= tree.query(placed, distance_upper_bound=band)[0] < band
+        return label.astype(np.float64)
+
+    return field
+
+
+def constant_probability(value: float = 1.0) -> ProbabilityField:
+    """No learned structure: every point is equally likely fracture surface."""
+    return lambda i, points: np.full(len(points), value)
