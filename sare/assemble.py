@@ -9,19 +9,19 @@ frame, in which the anchor (and every ``--fixed`` piece) stays where it was give
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from sare.data.fragments import FragmentSet
 from sare.data.mesh_io import SUFFIXES, load_fragment
-from sare.data.preprocess import collate, own_frame_poses, pose_object, sample_object
+from sare.data.preprocess import Sample, collate, own_frame_poses, pose_object, sample_object
 from sare.errors import SareError
-from sare.eval.evaluator import Refiner, object_noise, rigidity_residual, split_objects
 from sare.eval.poses import check_names, read_poses, write_poses
+from sare.inference import Outcome, Pipeline, Refiner, infer
 from sare.registry import Registry
 from sare.stages import load_checkpoint
 from sare.train.checkpoint import atomic_write_text
@@ -66,9 +66,14 @@ def assemble(
     seed: int = 0,
     steps: int | None = None,
     gt: Path | None = None,
+    registrar: str | None = None,
+    no_registrar: bool = False,
 ) -> AssembleResult:
     """Assemble ``inputs`` and write ``poses.json``, ``report.json``, ``assembled.ply`` and the
-    views of :func:`sare.viz.write_views` into ``out``; ``gt``: a ``gt_poses.json`` drawn in the preview."""
+    views of :func:`sare.viz.write_views` into ``out``; ``gt``: a ``gt_poses.json`` drawn in the preview.
+
+    The registrar is the one the checkpoint was evaluated with (``eval.registrar``), unless
+    ``registrar`` names another or ``no_registrar`` turns it off."""
     paths = piece_paths(inputs)
     fragments = [load_fragment(p, name=p.name) for p in paths]
     names = [f.name for f in fragments]
@@ -90,38 +95,30 @@ def assemble(
         obj = replace(obj, anchor=max(pinned, key=lambda i: len(obj.query_idx[i])))
     sample = pose_object(obj, np.random.default_rng(seed), rotate_parts=False, fixed=pinned, canonical=d.get("canonical", "none"))
     batch = collate([sample])
-    sampler_node = dict(meta["sampler"], **({"steps": steps} if steps else {}))
-    sampler = registry.build("sampler", sampler_node, key="eval.sampler")
-    refiner = None
-    if refine:
-        refiner = Refiner(registry.build("verifier", {"name": "voxel"}, key="eval.verifier"),
-                          registry.build("sampler", {"name": "refine", "steps": sampler_node.get("steps", 50)}, key="eval.refine_sampler"))
-    best, verification = None, None
-    for draw in range(samples):
-        pred = model.predict(batch, sampler, object_noise([sample], [0], seed, draw, torch.device("cpu")))
-        report = None
-        if refiner is not None:
-            pred, reports = refiner(model, batch, pred, object_noise([sample], [0], seed, 1000 + draw, torch.device("cpu")))
-            report = reports[0].to_dict()
-        score = float(rigidity_residual(pred, batch)[0])
-        if best is None or score < best[0]:
-            best, verification = (score, pred), report
-    assert best is not None
-    rot, trans = split_objects(batch, best[1])[0]
-    poses_own = own_frame_poses(sample, rot, trans)
+    registrar_node = None if no_registrar else ({"name": registrar} if registrar else meta.get("registrar"))
+    pipeline = assembly_pipeline(meta, registry, refine=refine, samples=samples, steps=steps, registrar=registrar_node)
+    outcome = infer(model, batch, [sample], pipeline, seed=seed, indices=[0], fragment_sets=[fs])[0][0]
+    poses_own = own_frame_poses(sample, outcome.rotations, outcome.translations)
     poses = {sample.names[i]: poses_own[i] for i in range(len(sample.names))}
     anchor = sample.names[sample.anchor]
-    structure = {k: v.cpu().numpy() for k, v in best[1].structure.items()}
+    structure = {"fracture": outcome.frac_prob} if outcome.frac_prob is not None else {}
+    trained_upright = not bool(d.get("part_rotation", True))
+    if trained_upright:
+        warnings.warn(f"{checkpoint} was trained only on fragments in their true orientation (data.part_rotation: false): "
+                      "rotated pieces will not be turned; use a checkpoint trained on the rotated task", stacklevel=2)
     report = {
         "anchor": anchor,
         "fixed": list(fixed or []),
         "checkpoint": str(checkpoint),
-        "selection_score": best[0],
+        "task": "upright fragments (translations only)" if trained_upright else "rotated fragments",
+        "selection_score": outcome.selection_score,
         "samples": samples,
         "refine": refine,
-        "contact_probability": structure["contact"][0].round(4).tolist() if "contact" in structure else None,
+        "registrar": registrar_node["name"] if registrar_node else None,
+        "confidence": fragment_confidence(sample, outcome),
+        "contact_probability": outcome.contact_prob.round(4).tolist() if outcome.contact_prob is not None else None,
         "fragment_order": sample.names,
-        "verification": verification,
+        **outcome.record(),
     }
     out.mkdir(parents=True, exist_ok=True)
     write_poses(out / "poses.json", poses, anchor=anchor)
@@ -131,3 +128,27 @@ def assemble(
     write_views(out, fragments, poses, report, queries=queries, fracture=fracture, gt=gt_poses, title=out.name)
     return AssembleResult(poses, anchor, report)
 
+
+
+def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool, samples: int, steps: int | None, registrar: dict[str, Any] | None) -> Pipeline:
+    """The inference settings a checkpoint was evaluated with, overridden by the command line."""
+    sampler_node = dict(meta["sampler"], **({"steps": steps} if steps else {}))
+    sampler = registry.build("sampler", sampler_node, key="eval.sampler")
+    refiner = None
+    if refine:
+        refine_node = dict(meta.get("refine_sampler") or {"name": "refine"})
+        refine_node.setdefault("steps", sampler_node.get("steps", 50))
+        refiner = Refiner(registry.build("verifier", meta.get("verifier") or {"name": "voxel"}, key="eval.verifier"),
+                          registry.build("sampler", refine_node, key="eval.refine_sampler"))
+    reg = registry.build("registrar", registrar, key="--registrar") if registrar else None
+    return Pipeline(sampler, samples, refiner, reg)
+
+
+def fragment_confidence(sample: Sample, outcome: Outcome) -> dict[str, float]:
+    """Per fragment, how sure the pose is: 1 for the anchor and pinned pieces, the registration
+    evidence for registered ones, 0 for poses from the flow alone."""
+    conf = np.zeros(len(sample.names))
+    if outcome.registration is not None:
+        conf = np.where(outcome.registration.placed, outcome.registration.confidence, 0.0)
+    conf[sample.hard] = 1.0
+    return {name: round(float(c), 4) for name, c in zip(sample.names, conf)}

@@ -75,6 +75,7 @@ class GenerateSection:
     subset: str = folder_name("everyday")
     fracturer: Any = field(default_factory=lambda: {"name": "voronoi"})
     meshes: list[str] | None = None  # mesh files / folders to fracture instead of `objects` procedural shapes
+    shapes: Any = None  # {families: classic | all | [names], stretch: S, random_up: B} (sare.data.shapes.ShapeSpace)
 
 
 @dataclass
@@ -122,6 +123,7 @@ class EvalSection:
     queries: int | None = bounded(None, ge=1)  # test-time budget; None = data.queries
     allocator: Any = None  # test-time allocator; None = data.allocator
     registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
+    registrar_labels: str = "predicted"  # predicted (the heads) | oracle (ground truth, an upper bound) | none (all points, all pairs)
     batch_size: int = bounded(8, ge=1)
     gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder
     precision: str = "fp32"  # fp32 | bf16 | fp16: autocast of the inference forward passes (sare.precision)

@@ -113,6 +113,8 @@ def component_nodes(recipe: DictConfig) -> dict[str, tuple[str, Any]]:
         nodes["eval.verifier"] = ("verifier", recipe.eval.verifier)
     if recipe.eval.allocator is not None:
         nodes["eval.allocator"] = ("allocator", recipe.eval.allocator)
+    if recipe.eval.registrar is not None:
+        nodes["eval.registrar"] = ("registrar", recipe.eval.registrar)
     for i, node in enumerate(recipe.train.loggers):
         nodes[f"train.loggers.{i}"] = ("logger", node)
     return nodes
@@ -152,7 +154,7 @@ def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
     with hold(root, "data root"):
         generate_dataset(
             root, objects=int(gen.objects), pieces=(lo, hi), fractures=int(gen.fractures), seed=int(gen.seed),
-            subset=str(gen.subset), fracturer=container(gen.fracturer), meshes=[str(m) for m in gen.meshes or ()],
+            subset=str(gen.subset), fracturer=container(gen.fracturer), meshes=[str(m) for m in gen.meshes or ()], shapes=container(gen.shapes),
             plugins_dir=plugins.plugins_dir if plugins else None,
         )
     return root
@@ -189,6 +191,10 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
                  "contact_min_queries": int(d.contact_min_queries), "canonical": str(d.canonical),
                  "part_rotation": bool(d.part_rotation)},
         "sampler": container(recipe.eval.sampler),
+        # how the checkpoint is evaluated, so `sare assemble` infers the same way by default
+        "registrar": container(recipe.eval.registrar),
+        "verifier": container(recipe.eval.verifier),
+        "refine_sampler": container(recipe.eval.refine_sampler),
         "sare_version": __version__,
     }
 
@@ -299,10 +305,12 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     refiner = None
     if e.refine:
         refiner = Refiner(registry.build("verifier", e.verifier, key="eval.verifier"), registry.build("sampler", e.refine_sampler, key="eval.refine_sampler"))
+    registrar = registry.build("registrar", e.registrar, key="eval.registrar") if e.registrar is not None else None
     subset = container(recipe.data.reader).get("subset")
     summary = evaluate(model, dataset, sampler, out_dir, protocol=str(e.protocol), buckets=[tuple(b) for b in container(e.buckets)],
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
-                       device=device, subset=subset, progress=progress, gallery=int(e.gallery))
+                       device=device, subset=subset, progress=progress, gallery=int(e.gallery), registrar=registrar,
+                       registrar_labels=str(e.registrar_labels), precision=str(e.precision))
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe)}) + "\n")
     return summary

@@ -18,7 +18,7 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "--out")  # before the model runs, not after
     result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), registry(args.plugins_dir), refine=args.refine,
                       samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
-                      gt=Path(args.gt) if args.gt else None)
+                      gt=Path(args.gt) if args.gt else None, registrar=args.registrar, no_registrar=args.no_registrar)
     print(f"anchor: {result.anchor}; wrote {args.out}/poses.json, report.json, assembled.ply, assembled.glb, preview.png")
     return 0
 
@@ -34,4 +34,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--steps", type=positive_int, default=None, help="override the checkpoint's sampling steps")
     p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--gt", default=None, help="gt_poses.json of the pieces: also draw the ground truth in preview.png (and gt.glb)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--registrar", default=None, help="registrar to use (default: the one the checkpoint was evaluated with; see `sare plugins`)")
+    which.add_argument("--no-registrar", action="store_true", help="poses from the flow alone")
     p.set_defaults(func=run)

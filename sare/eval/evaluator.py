@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -15,47 +14,21 @@ import numpy as np
 import torch
 
 from sare.batch import QueryBatch
-from sare.data.dataset import FragmentDataset, object_rng
-from sare.data.preprocess import Sample, collate, own_frame_points, own_frame_poses
-from sare.eval.metrics import aggregate, markdown_table, score_object
-from sare.geometry.kabsch import apply_segments
-from sare.interfaces import Guide, ObjectVerification, Sampler, Verifier, stable_mask
+from sare.data.dataset import FragmentDataset
+from sare.data.preprocess import Sample, collate, own_frame_poses
+from sare.eval.metrics import (
+    VARIANT,
+    aggregate,
+    json_safe,
+    markdown_table,
+    score_object,
+    structure_metrics,
+    structure_record,
+)
+from sare.inference import Pipeline, Refiner, infer
+from sare.interfaces import Registrar, Sampler
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.train.checkpoint import atomic_write_text
-
-
-@dataclass
-class Refiner:
-    """SARe-Refine: verify the first pass, then resample guided by the stable subassemblies."""
-
-    verifier: Verifier
-    sampler: Sampler
-
-    def __call__(self, model: SAReGen, batch: QueryBatch, first: Prediction, noise: torch.Tensor) -> tuple[Prediction, list[ObjectVerification]]:
-        if "contact" not in first.structure or "fracture" not in first.structure:
-            from sare.errors import SareError
-
-            raise SareError("eval.refine needs a model trained with both the fracture and the contact heads (model.heads)")
-        reports = self.verifier.verify(first.coords, first.structure["fracture"], first.structure["contact"], batch)
-        stable = stable_mask(reports, batch)
-        second = replace(batch, known=batch.known | stable)
-        guide = Guide(mask=batch.query_mask(stable & ~batch.hard), reference=first.coords)
-        return model.predict(second, self.sampler, noise, guide), reports
-
-
-def rigidity_residual(pred: Prediction, batch: QueryBatch) -> torch.Tensor:
-    """(B,) mean distance between predicted queries and their best rigid fit: a model-side score."""
-    fitted = apply_segments(pred.rotations, pred.translations, batch.coord_in, batch.offset_part)
-    err = (fitted - pred.coords).norm(dim=-1)
-    return err.new_zeros(batch.num_objects).index_add_(0, batch.query_obj(), err) / batch.obj_counts()
-
-
-def object_noise(samples: list[Sample], indices: list[int], seed: int, draw: int, device: torch.device) -> torch.Tensor:
-    parts = []
-    for s, index in zip(samples, indices):
-        g = torch.Generator().manual_seed(int(object_rng(seed, 5, draw, index).integers(2**62)))
-        parts.append(torch.randn(int(s.counts.sum()), 3, generator=g))
-    return torch.cat(parts).to(device)
 
 
 def _chunks(n: int, size: int) -> Iterator[list[int]]:
@@ -63,12 +36,39 @@ def _chunks(n: int, size: int) -> Iterator[list[int]]:
         yield list(range(start, min(n, start + size)))
 
 
-def split_objects(batch: QueryBatch, pred: Prediction) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per object: (rotations (K,3,3), translations (K,3)) as numpy."""
-    out, start = [], 0
-    for k in batch.num_parts.tolist():
-        out.append((pred.rotations[start : start + k].cpu().double().numpy(), pred.translations[start : start + k].cpu().double().numpy()))
-        start += k
+def score_sample(s: Sample, rot: np.ndarray, trans: np.ndarray, protocol: str) -> tuple[dict[str, Any], np.ndarray, np.ndarray]:
+    """Score one object's predicted normalised input->assembled poses on its fixed evaluation
+    points, exactly as ``sare score`` scores the returned own-frame poses: ``(metrics (with
+    baseline_PA, fragments left where they are), pred own-frame poses, GT own-frame poses)``."""
+    if s.eval_points is None:
+        raise ValueError(f"{s.name}: the dataset drew no evaluation points (PrepConfig.eval_points must be > 0)")
+    pred_T = own_frame_poses(s, rot, trans)
+    gt_T = own_frame_poses(s, s.gt_rel[:, :3, :3], s.gt_rel[:, :3, 3])
+    metrics = score_object(s.eval_points, pred_T, gt_T, protocol=protocol, anchor=s.anchor)
+    k = len(s.counts)
+    stay = own_frame_poses(s, np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)))
+    metrics["baseline_PA"] = score_object(s.eval_points, stay, gt_T, protocol=protocol, anchor=s.anchor)["PA"]
+    return metrics, pred_T, gt_T
+
+
+def object_structure(pred: Prediction, batch: QueryBatch, samples: list[Sample]) -> list[dict[str, Any]]:
+    """Per object, the structure heads' outputs next to their labels (:func:`structure_record`)."""
+    frac = pred.structure.get("fracture")
+    contact = pred.structure.get("contact")
+    frac_np = frac.detach().cpu().double().numpy() if frac is not None else None
+    contact_np = contact.detach().cpu().double().numpy() if contact is not None else None
+    ends = batch.offset_obj.cpu().numpy()
+    out = []
+    for b, s in enumerate(samples):
+        k = len(s.counts)
+        start = 0 if b == 0 else int(ends[b - 1])
+        rec = structure_record(k, frac_np[start : int(ends[b])] if frac_np is not None else np.zeros(0), s.frac_label,
+                               contact_np[b] if contact_np is not None else np.zeros((k, k)), s.contact)
+        if frac_np is None:
+            rec["frac_prob"] = None
+        if contact_np is None:
+            rec["contact_prob"] = None
+        out.append(rec)
     return out
 
 
@@ -88,59 +88,54 @@ def evaluate(
     subset: str | None = None,
     progress: bool = True,
     gallery: int = 0,
+    registrar: Registrar | None = None,
+    registrar_labels: str = "predicted",
+    precision: str = "fp32",
 ) -> dict[str, Any]:
     """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
     and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`)."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
+    pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision)
     rows: list[dict[str, Any]] = []
+    structure: list[dict[str, Any]] = []
     elapsed = 0.0
     for indices in _track(list(_chunks(len(dataset), batch_size)), progress):
         batch_samples = [dataset.get(i) for i in indices]
         batch = collate(batch_samples).to(device)
+        fragment_sets = [dataset.reader.read(dataset.items[i]) for i in indices] if registrar is not None else None
         begun = time.perf_counter()
-        best: list[tuple[float, tuple[np.ndarray, np.ndarray], dict[str, Any]]] = [(float("inf"), None, {}) for _ in indices]  # type: ignore[misc]
-        for draw in range(samples):
-            noise = object_noise(batch_samples, indices, seed, draw, device)
-            pred = model.predict(batch, sampler, noise)
-            extra: list[dict[str, Any]] = [{} for _ in indices]
-            if refiner is not None:
-                pred, reports = refiner(model, batch, pred, object_noise(batch_samples, indices, seed, 1000 + draw, device))
-                extra = [{"verification": r.to_dict()} for r in reports]
-            score = rigidity_residual(pred, batch).tolist()
-            for b, (pose, sc) in enumerate(zip(split_objects(batch, pred), score)):
-                if sc < best[b][0]:
-                    best[b] = (sc, pose, {**extra[b], "selection_score": sc, "draw": draw})
+        outcomes, pred = infer(model, batch, batch_samples, pipeline, seed=seed, indices=indices, fragment_sets=fragment_sets)
         elapsed += time.perf_counter() - begun
-        for s, (_, (rot, trans), extra) in zip(batch_samples, best):
-            pred_T = own_frame_poses(s, rot, trans)
-            gt_T = own_frame_poses(s, s.gt_rel[:, :3, :3], s.gt_rel[:, :3, 3])
-            points = own_frame_points(s)
-            metrics = score_object(points, pred_T, gt_T, protocol=protocol, anchor=s.anchor)
-            k = len(s.counts)
-            stay = own_frame_poses(s, np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)))  # fragments left where they are
-            metrics["baseline_PA"] = score_object(points, stay, gt_T, protocol=protocol, anchor=s.anchor)["PA"]
-            rows.append({"name": s.name, "K": k, "subset": subset, "names": s.names, **metrics,
-                         "pred_poses": pred_T.tolist(), "gt_poses": gt_T.tolist(), **extra})
+        structure.extend(object_structure(pred, batch, batch_samples))
+        for s, outcome in zip(batch_samples, outcomes):
+            metrics, pred_T, gt_T = score_sample(s, outcome.rotations, outcome.translations, protocol)
+            rows.append({"name": s.name, "K": len(s.counts), "subset": subset, "names": s.names, **metrics,
+                         "pred_poses": pred_T.tolist(), "gt_poses": gt_T.tolist(), **outcome.record()})
     agg = aggregate(rows, buckets)
+    heads = structure_metrics(structure, buckets) if any(r["frac_prob"] is not None or r["contact_prob"] is not None for r in structure) else {}
     summary = {
         "protocol": protocol,
+        "variant": VARIANT[protocol],
         "overall": agg["groups"]["all"],
         "buckets": {k: v for k, v in agg["groups"].items() if k != "all"},
+        "structure": heads,
         "baseline_PA": float(np.mean([r["baseline_PA"] for r in rows])),
         "time_per_object": elapsed / max(1, len(rows)),
         "parameters": sum(p.numel() for p in model.parameters()),
         "samples": samples,
         "refine": refiner is not None,
+        "registrar": type(registrar).__name__ if registrar is not None else None,
+        "registrar_labels": registrar_labels if registrar is not None else None,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
-    atomic_write_text(out_dir / "metrics.md", markdown_table(agg))
+    atomic_write_text(out_dir / "metrics.md", markdown_table(agg, heads))
     from sare.eval.metrics import write_csv
 
     write_csv(agg, out_dir / "metrics.csv")
-    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=1))
+    atomic_write_text(out_dir / "summary.json", json.dumps(json_safe(summary), indent=1))
     if gallery > 0:
         from sare.viz.gallery import write_gallery
 

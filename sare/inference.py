@@ -1,0 +1,231 @@
+"""The one inference path, shared by the evaluator and ``sare assemble``: SARe-Gen's first pass
+(best of N draws by a model-side score), the registrar on the structure heads, SARe-Refine's
+second pass, and the poses that come out.
+
+With a registrar, the fragments it places take its poses; SARe-Refine (when on) then resamples
+with those fragments known (s_i = 1) and guided towards their registered positions, so the flow
+fills in what geometry could not place. Without one, SARe-Refine verifies the first pass itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from sare.batch import QueryBatch
+from sare.data.dataset import object_rng
+from sare.data.fragments import FragmentSet
+from sare.data.preprocess import Sample
+from sare.errors import SareError
+from sare.geometry.kabsch import apply_segments
+from sare.interfaces import (
+    Guide,
+    ObjectVerification,
+    Registrar,
+    Registration,
+    Sampler,
+    SurfacePoints,
+    Verifier,
+    stable_mask,
+)
+from sare.model.sare_gen import Prediction, SAReGen
+from sare.precision import autocast
+from sare.registration import (
+    REGISTRATION_STREAM,
+    constant_probability,
+    densify,
+    input_frame_surfaces,
+    oracle_probability,
+    query_probability,
+)
+
+#: what the registrar is told about fracture surfaces and contacts
+LABELS = ("predicted", "oracle", "none")
+#: RNG stream of the sampling noise
+NOISE_STREAM = 5
+#: draw offset of the second pass's noise
+SECOND_PASS_DRAW = 1000
+#: oracle fracture band (normalised units): a sample within it of another fragment is fracture
+ORACLE_BAND = 0.03
+
+
+@dataclass
+class Refiner:
+    """SARe-Refine: verify the first pass, then resample guided by the stable subassemblies."""
+
+    verifier: Verifier
+    sampler: Sampler
+
+    def __call__(self, model: SAReGen, batch: QueryBatch, first: Prediction, noise: torch.Tensor) -> tuple[Prediction, list[ObjectVerification]]:
+        require_heads(first, "eval.refine")
+        reports = self.verifier.verify(first.coords, first.structure["fracture"], first.structure["contact"], batch)
+        stable = stable_mask(reports, batch)
+        return self.resample(model, batch, stable, first.coords, noise), reports
+
+    def resample(self, model: SAReGen, batch: QueryBatch, stable: torch.Tensor, reference: torch.Tensor, noise: torch.Tensor) -> Prediction:
+        """Second pass: ``stable`` fragments known and pulled towards ``reference``."""
+        second = replace(batch, known=batch.known | stable)
+        guide = Guide(mask=batch.query_mask(stable & ~batch.hard), reference=reference)
+        return model.predict(second, self.sampler, noise, guide)
+
+
+def require_heads(pred: Prediction, key: str) -> None:
+    if "contact" not in pred.structure or "fracture" not in pred.structure:
+        raise SareError(f"{key} needs a model trained with both the fracture and the contact heads (model.heads)")
+
+
+@dataclass
+class Pipeline:
+    """How to turn a model into poses: sampler, draws, registrar, refine, precision."""
+
+    sampler: Sampler
+    samples: int = 1
+    refiner: Refiner | None = None
+    registrar: Registrar | None = None
+    labels: str = "predicted"
+    points: int = 3000  # registration samples per fragment, plus ``extra`` on likely fracture faces
+    extra: int = 2000
+    precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        if self.labels not in LABELS:
+            raise SareError(f"eval.registrar_labels: '{self.labels}' is not one of {', '.join(LABELS)}")
+
+
+@dataclass
+class Outcome:
+    """One object's result: normalised input -> assembled poses and what produced them."""
+
+    rotations: np.ndarray  # (K, 3, 3)
+    translations: np.ndarray  # (K, 3)
+    selection_score: float
+    draw: int
+    frac_prob: np.ndarray | None = None  # (M,) fracture probability per query
+    contact_prob: np.ndarray | None = None  # (K, K)
+    registration: Registration | None = None
+    verification: ObjectVerification | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def record(self) -> dict[str, Any]:
+        """JSON-able summary for results rows and ``report.json``."""
+        out: dict[str, Any] = {"selection_score": self.selection_score, "draw": self.draw}
+        if self.verification is not None:
+            out["verification"] = self.verification.to_dict()
+        if self.registration is not None:
+            out["registration"] = self.registration.to_dict()
+        return out
+
+
+def rigidity_residual(pred: Prediction, batch: QueryBatch) -> torch.Tensor:
+    """(B,) mean distance between predicted queries and their best rigid fit: a model-side score."""
+    fitted = apply_segments(pred.rotations, pred.translations, batch.coord_in, batch.offset_part)
+    err = (fitted - pred.coords).norm(dim=-1)
+    return err.new_zeros(batch.num_objects).index_add_(0, batch.query_obj(), err) / batch.obj_counts()
+
+
+def object_noise(samples: list[Sample], indices: list[int], seed: int, draw: int, device: torch.device) -> torch.Tensor:
+    parts = []
+    for s, index in zip(samples, indices):
+        g = torch.Generator().manual_seed(int(object_rng(seed, NOISE_STREAM, draw, index).integers(2**62)))
+        parts.append(torch.randn(int(s.counts.sum()), 3, generator=g))
+    return torch.cat(parts).to(device)
+
+
+def _split(batch: QueryBatch, pred: Prediction) -> list[tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]]:
+    """Per object: rotations, translations, fracture probabilities, contact probabilities."""
+    out, start = [], 0
+    ends = batch.offset_obj.tolist()
+    frac, contact = pred.structure.get("fracture"), pred.structure.get("contact")
+    for b, k in enumerate(batch.num_parts.tolist()):
+        q0 = 0 if b == 0 else ends[b - 1]
+        out.append((pred.rotations[start : start + k].cpu().double().numpy(), pred.translations[start : start + k].cpu().double().numpy(),
+                    frac[q0 : ends[b]].float().cpu().numpy() if frac is not None else None,
+                    contact[b, :k, :k].float().cpu().numpy() if contact is not None else None))
+        start += k
+    return out
+
+
+def model_surfaces(sample: Sample) -> list[SurfacePoints]:
+    """The model's own dense samples, when the meshes are not at hand."""
+    ends = np.cumsum(sample.dense_counts)
+    return [SurfacePoints(sample.dense_coord[a:e].astype(np.float64), sample.dense_normal[a:e].astype(np.float64))
+            for a, e in zip(ends - sample.dense_counts, ends)]
+
+
+def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, outcome: Outcome, seed: int, index: int) -> Registration:
+    """Run the registrar on one object with the labels ``pipeline.labels`` asks for."""
+    assert pipeline.registrar is not None
+    rng = object_rng(seed, REGISTRATION_STREAM, index)
+    surfaces = input_frame_surfaces(fs, sample, pipeline.points, rng) if fs is not None else model_surfaces(sample)
+    k = len(surfaces)
+    if pipeline.labels == "oracle":
+        field_, contact = oracle_probability(sample, surfaces, ORACLE_BAND), sample.contact
+    elif pipeline.labels == "none":
+        field_, contact = constant_probability(), np.ones((k, k))
+    else:
+        if outcome.frac_prob is None or outcome.contact_prob is None:
+            raise SareError("eval.registrar with predicted labels needs a model trained with the fracture and contact heads (model.heads)")
+        field_, contact = query_probability(sample, outcome.frac_prob), outcome.contact_prob
+    if fs is not None:
+        surfaces, probs = densify(fs, sample, surfaces, field_, pipeline.extra, rng)
+    else:
+        probs = [field_(i, s.points) for i, s in enumerate(surfaces)]
+    fixed = [i for i in range(k) if sample.hard[i] and i != sample.anchor]
+    return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index)
+
+
+def infer(
+    model: SAReGen,
+    batch: QueryBatch,
+    samples: list[Sample],
+    pipeline: Pipeline,
+    *,
+    seed: int,
+    indices: list[int],
+    fragment_sets: list[FragmentSet | None] | None = None,
+) -> tuple[list[Outcome], Prediction]:
+    """Poses for every object of ``batch``; also returns the last first-pass prediction (for the
+    structure-head metrics)."""
+    device = batch.device
+    best: list[Outcome | None] = [None] * len(samples)
+    with autocast(pipeline.precision, device):
+        for draw in range(pipeline.samples):
+            pred = model.predict(batch, pipeline.sampler, object_noise(samples, indices, seed, draw, device))
+            verification: list[ObjectVerification | None] = [None] * len(samples)
+            if pipeline.refiner is not None and pipeline.registrar is None:
+                pred, reports = pipeline.refiner(model, batch, pred, object_noise(samples, indices, seed, SECOND_PASS_DRAW + draw, device))
+                verification = list(reports)
+            scores = rigidity_residual(pred, batch).tolist()
+            for b, ((rot, trans, frac, contact), sc) in enumerate(zip(_split(batch, pred), scores)):
+                current = best[b]
+                if current is None or sc < current.selection_score:
+                    best[b] = Outcome(rot, trans, sc, draw, frac, contact, verification=verification[b])
+        outcomes = [o for o in best if o is not None]
+        if pipeline.registrar is not None:
+            sets = fragment_sets or [None] * len(samples)
+            for b, (sample, outcome) in enumerate(zip(samples, outcomes)):
+                reg = register_object(pipeline, sample, sets[b], outcome, seed, indices[b])
+                outcome.registration = reg
+                outcome.rotations = np.where(reg.placed[:, None, None], reg.rotations, outcome.rotations)
+                outcome.translations = np.where(reg.placed[:, None], reg.translations, outcome.translations)
+            if pipeline.refiner is not None:
+                _second_pass(model, batch, samples, outcomes, pipeline.refiner, seed, indices)
+    return outcomes, pred
+
+
+def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outcomes: list[Outcome], refiner: Refiner, seed: int, indices: list[int]) -> None:
+    """SARe-Refine after registration: registered fragments known and guided, the rest resampled."""
+    dev = batch.device
+    placed = torch.from_numpy(np.concatenate([o.registration.placed for o in outcomes if o.registration is not None])).to(dev)
+    rot = torch.from_numpy(np.concatenate([o.rotations for o in outcomes])).float().to(dev)
+    trans = torch.from_numpy(np.concatenate([o.translations for o in outcomes])).float().to(dev)
+    reference = apply_segments(rot, trans, batch.coord_in, batch.offset_part)
+    second = refiner.resample(model, batch, placed, reference, object_noise(samples, indices, seed, SECOND_PASS_DRAW, dev))
+    for outcome, (r2, t2, _, _) in zip(outcomes, _split(batch, second)):
+        assert outcome.registration is not None
+        keep = outcome.registration.placed
+        outcome.rotations = np.where(keep[:, None, None], outcome.rotations, r2)
+        outcome.translations = np.where(keep[:, None], outcome.translations, t2)
