@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from sare.data.shapes import FAMILIES, category, make_shape
+from sare.data.shapes import ALL_FAMILIES, FAMILIES, ShapeSpace, category, make_shape
 from sare.errors import SareError
 
 
-@pytest.mark.parametrize("family", FAMILIES)
+@pytest.mark.parametrize("family", ALL_FAMILIES)
 def test_every_family_is_a_watertight_unit_box_object(family):
     mesh = make_shape(family, np.random.default_rng(3))
     assert mesh.is_watertight and mesh.is_winding_consistent
@@ -17,9 +17,56 @@ def test_every_family_is_a_watertight_unit_box_object(family):
     assert len(mesh.split(only_watertight=False)) == 1  # one connected solid (the mug's handle is unioned)
 
 
-def test_at_least_six_families_with_camelcase_categories():
-    assert len(FAMILIES) >= 6
-    assert category("wineglass") == "WineGlass" and category("vase") == "Vase"
+def test_at_least_sixteen_families_with_camelcase_categories():
+    assert len(ALL_FAMILIES) >= 16 and FAMILIES == ALL_FAMILIES[:8]  # the classic eight stay the default
+    assert category("wineglass") == "WineGlass" and category("figure") == "ToyFigure"
+    assert all(category(f)[0].isupper() for f in ALL_FAMILIES)
+
+
+@pytest.mark.parametrize("family, kind", [("rock", "organic"), ("branch", "elongated"), ("bone", "elongated"), ("pipe", "elongated"),
+                                          ("cookie", "flat"), ("tile", "flat"), ("shell", "shell")])
+def test_new_families_have_their_kind_of_proportions(family, kind):
+    mesh = make_shape(family, np.random.default_rng(1))
+    extents = np.sort(mesh.extents)
+    if kind == "elongated":
+        assert extents[1] < 0.7  # one long axis
+    elif kind == "flat":
+        assert extents[0] < 0.2 and extents[1] > 0.5  # one thin axis
+    elif kind == "shell":
+        assert mesh.volume < 0.2 * mesh.convex_hull.volume  # hollow
+    else:
+        assert mesh.volume > 0.5 * mesh.convex_hull.volume  # a lump, not a revolved vessel
+        hull = np.linalg.eigvalsh(np.cov(mesh.vertices.T))
+        assert hull.max() / hull.min() > 1.2  # squashed along random axes, not a sphere
+
+
+def test_default_space_draws_the_classic_shapes_unchanged():
+    space = ShapeSpace()
+    for i in range(len(FAMILIES)):
+        a, b = space.draw(i, np.random.default_rng([0, i])), make_shape(FAMILIES[i], np.random.default_rng([0, i]))
+        np.testing.assert_array_equal(a.vertices, b.vertices)
+
+
+def test_stretch_and_random_up_change_proportions_and_orientation():
+    plain = ShapeSpace(families=("bottle",))
+    turned = ShapeSpace(families=("bottle",), stretch=0.5, random_up=True)
+    a, b = plain.draw(0, np.random.default_rng(2)), turned.draw(0, np.random.default_rng(2))
+    assert b.is_watertight and np.max(b.extents) == pytest.approx(1.0)
+    # the bottle's long axis is z; turned, it points elsewhere
+    long_axis = np.linalg.eigh(np.cov(b.vertices.T))[1][:, -1]
+    assert abs(long_axis[2]) < 0.99 and np.argmax(a.extents) == 2
+    ratios = [np.sort(turned.draw(0, np.random.default_rng(s)).extents)[1] for s in range(6)]
+    assert np.ptp(ratios) > 0.05  # proportions vary between draws
+
+
+def test_shape_space_nodes():
+    assert ShapeSpace.from_node({"families": "all"}).families == ALL_FAMILIES
+    assert ShapeSpace.from_node(None) == ShapeSpace()
+    assert ShapeSpace.from_node({"families": "rock,tile", "stretch": 0.2}).families == ("rock", "tile")
+    with pytest.raises(SareError, match="Did you mean 'rock'"):
+        ShapeSpace.from_node({"families": ["rokc"]})
+    with pytest.raises(SareError, match="unknown key"):
+        ShapeSpace.from_node({"famlies": "all"})
 
 
 def test_proportions_are_random_but_reproducible():

@@ -14,6 +14,7 @@ from typing import Any
 
 from sare.bounds import folder_name_problem, parse_pieces
 from sare.cli.argtypes import fraction, non_negative_float, positive_int, seed
+from sare.data.shapes import ALL_FAMILIES, FAMILIES
 from sare.errors import SareError
 from sare.paths import check_out_dir, check_out_file
 
@@ -56,6 +57,7 @@ def _generate(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             plugins_dir=getattr(args, "plugins_dir", None),
             meshes=args.mesh,
+            shapes={"families": args.families, "stretch": args.stretch, "random_up": args.random_up},
         )
     for reason in summary.refused:
         print(f"refused {reason}")
@@ -104,7 +106,12 @@ def add_parser(subparsers: Any) -> None:
     g.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     g.add_argument("--subset", type=_folder_name, default="everyday", help="subset folder name (default everyday)")
     g.add_argument("--format", choices=("bb", "hdf5"), default="bb", help="hdf5 also writes DIR/<subset>.hdf5 (RPF layout)")
-    g.add_argument("--fracturer", default="voronoi", help="registered fracturer (default voronoi; see `sare plugins`)")
+    g.add_argument("--families", default="classic", help=f"shape families: classic (default: {', '.join(FAMILIES)}), all "
+                   f"(adds {', '.join(ALL_FAMILIES[len(FAMILIES):])}) or a comma list")
+    g.add_argument("--stretch", type=non_negative_float, default=0.0, help="random non-uniform scaling: per-axis log-scale in [-S, S] (default 0)")
+    g.add_argument("--random-up", action="store_true", help="turn each object by a random rotation (its up axis points anywhere)")
+    g.add_argument("--fracturer", default="voronoi", help="registered fracturer: voronoi (default, smooth bends), rough (faceted, "
+                   "jagged), planar; see `sare plugins`")
     g.add_argument("--roughness", type=non_negative_float, default=None, help="fracture surface roughness (voronoi; 0 = planar)")
     g.add_argument("--val-fraction", type=fraction, default=0.2, help="fraction of objects in val (default 0.2)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")

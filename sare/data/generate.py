@@ -4,7 +4,8 @@
     out/data_split/<subset>.train.txt, <subset>.val.txt   (object paths relative to out)
     out/meta.json                                          (generator settings)
 
-Object ``i`` is family ``FAMILIES[i % len(FAMILIES)]`` drawn from ``rng([seed, i])``; its
+Object ``i`` is family ``families[i % len(families)]`` (:class:`~sare.data.shapes.ShapeSpace`;
+default the eight classic :data:`~sare.data.shapes.FAMILIES`) drawn from ``rng([seed, i])``; its
 fracture ``k`` draws K in ``pieces`` and a fracture seed from ``[seed, i, k]``, so any object
 is reproducible on its own. Each fracture folder is written to a temporary folder and renamed,
 so an interrupted run never leaves a complete-looking partial folder; a rerun skips the
@@ -29,7 +30,7 @@ import numpy as np
 
 from sare.bounds import folder_name_problem
 from sare.data.mesh_io import save_mesh
-from sare.data.shapes import FAMILIES, category, make_shape
+from sare.data.shapes import FAMILIES, ShapeSpace, category
 from sare.errors import SareError
 
 #: redraws of K for one fracture when the fracturer cannot meet its constraints
@@ -47,9 +48,9 @@ class GenerateSummary:
     refused: tuple[str, ...] = ()  # --mesh inputs left out, one line each
 
 
-def object_path(subset: str, index: int) -> str:
+def object_path(subset: str, index: int, families: Sequence[str] = FAMILIES) -> str:
     """Path of object ``index`` relative to the dataset root, e.g. ``everyday/Vase/vase_003``."""
-    family = FAMILIES[index % len(FAMILIES)]
+    family = families[index % len(families)]
     return f"{subset}/{category(family)}/{family}_{index:03d}"
 
 
@@ -131,12 +132,14 @@ def generate_dataset(
     progress: bool = True,
     plugins_dir: str | None = None,
     meshes: Sequence[str | os.PathLike[str]] | None = None,
+    shapes: Mapping[str, Any] | None = None,
 ) -> GenerateSummary:
     """Write (or complete) a Breaking-Bad-layout dataset under ``out``; see the module docstring.
 
     ``fracturer`` is a recipe node (default ``{"name": "voronoi"}``) built through the registry.
     ``meshes``: fracture these mesh files / folders instead of ``objects`` procedural shapes
-    (:func:`generate_from_meshes`).
+    (:func:`generate_from_meshes`). ``shapes``: a :meth:`ShapeSpace.from_node` node (families,
+    stretch, random_up) for the procedural objects.
     """
     if seed < 0:
         raise SareError(f"seed must be >= 0, got {seed}")
@@ -155,6 +158,7 @@ def generate_dataset(
 
     node = dict(fracturer or {"name": "voronoi"})
     breaker = registry(plugins_dir).build("fracturer", node, key="data.fracturer")
+    space = ShapeSpace.from_node(shapes)
     out = Path(out)
     meta = {
         "generator": "sare.data.generate",
@@ -165,7 +169,9 @@ def generate_dataset(
         "subset": subset,
         "fracturer": node,
         "val_fraction": val_fraction,
-        "families": list(FAMILIES),
+        "families": list(space.families),
+        **({"stretch": space.stretch} if space.stretch else {}),
+        **({"random_up": True} if space.random_up else {}),
     }
     _check_meta(out, meta)
     out.mkdir(parents=True, exist_ok=True)
@@ -173,7 +179,7 @@ def generate_dataset(
     _write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
 
     written = skipped = 0
-    names = [object_path(subset, i) for i in range(objects)]
+    names = [object_path(subset, i, space.families) for i in range(objects)]
     todo = [(i, k) for i in range(objects) for k in range(fractures)]
     with _progress(progress) as bar:
         task = bar.add_task("fracturing", total=len(todo)) if bar else None
@@ -185,7 +191,7 @@ def generate_dataset(
             else:
                 if i not in mesh_cache:
                     mesh_cache.clear()
-                    mesh_cache[i] = make_shape(FAMILIES[i % len(FAMILIES)], np.random.default_rng([seed, i]))
+                    mesh_cache[i] = space.draw(i, np.random.default_rng([seed, i]))
                 _write_fracture(folder, _fracture(breaker, mesh_cache[i], names[i], seed, i, k, lo, hi))
                 written += 1
             if bar:
