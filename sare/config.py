@@ -67,6 +67,15 @@ class RunSection:
 
 
 @dataclass
+class ShapesSection:
+    """The procedural objects (sare.data.shapes.ShapeSpace)."""
+
+    families: Any = "classic"  # classic (8) | all (18) | a list of family names
+    stretch: float = 0.0  # random non-uniform scaling: per-axis log-scale in [-stretch, stretch]
+    random_up: bool = False  # each object turned by a random rotation (its up axis points anywhere)
+
+
+@dataclass
 class GenerateSection:
     objects: int = bounded(40, ge=1)
     pieces: str = pieces_range("2-5")
@@ -75,7 +84,7 @@ class GenerateSection:
     subset: str = folder_name("everyday")
     fracturer: Any = field(default_factory=lambda: {"name": "voronoi"})
     meshes: list[str] | None = None  # mesh files / folders to fracture instead of `objects` procedural shapes
-    shapes: Any = None  # {families: classic | all | [names], stretch: S, random_up: B} (sare.data.shapes.ShapeSpace)
+    shapes: ShapesSection = field(default_factory=lambda: ShapesSection())
 
 
 @dataclass
@@ -113,6 +122,7 @@ class ModelSection:
 @dataclass
 class EvalSection:
     split: str = "val"
+    root: str | None = None  # evaluate on this Breaking Bad root (e.g. a real-object set); None = data.root
     sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
     samples: int = bounded(1, ge=1)
     refine: bool = False

@@ -161,13 +161,13 @@ def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
 
 
 def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool, queries: int | None = None, allocator: Any = None,
-                 limit: int | None = None) -> FragmentDataset:
+                 limit: int | None = None, root: str | None = None) -> FragmentDataset:
     d = recipe.data
     if str(d.canonical) not in CANONICAL:
         raise ConfigError(f"data.canonical: '{d.canonical}' is not one of {', '.join(CANONICAL)}")
     if d.random_rotation_axis not in (None, *AXES):
         raise ConfigError(f"data.random_rotation_axis: '{d.random_rotation_axis}' is not one of {', '.join(AXES)} (or null for any rotation)")
-    reader_node = {**container(d.reader), "root": str(d.root), "split": split}
+    reader_node = {**container(d.reader), "root": str(root or d.root), "split": split}
     reader = registry.build("reader", reader_node, key="data.reader")
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
     prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts),
@@ -300,7 +300,7 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     device = pick_device(str(recipe.run.device))
     model, _ = load_checkpoint(checkpoint, registry, device)
     e = recipe.eval
-    dataset = make_dataset(recipe, registry, str(e.split), train=False, queries=e.queries, allocator=e.allocator)
+    dataset = make_dataset(recipe, registry, str(e.split), train=False, queries=e.queries, allocator=e.allocator, root=e.root)
     sampler = registry.build("sampler", e.sampler, key="eval.sampler")
     refiner = None
     if e.refine:

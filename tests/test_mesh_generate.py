@@ -53,6 +53,8 @@ def test_watertight_and_holed_meshes_are_fractured_and_a_text_file_is_refused(ge
     printed = capsys.readouterr().out.splitlines()
     refused = [line for line in printed if line.startswith("refused")]
     assert len(refused) == 1 and "notes.txt: not a mesh file" in refused[0]
+    repaired = [line for line in printed if line.startswith("repaired")]
+    assert len(repaired) == 1 and repaired[0].endswith("holed.obj: closed 1 holes")
     objects = sorted((out / "data_split/everyday.train.txt").read_text().split() + (out / "data_split/everyday.val.txt").read_text().split())
     assert objects == ["everyday/Ball/holed", "everyday/Rock/pebble"]  # category = folder name
     meta = json.loads((out / "meta.json").read_text())

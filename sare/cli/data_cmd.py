@@ -59,6 +59,8 @@ def _generate(args: argparse.Namespace) -> int:
             meshes=args.mesh,
             shapes={"families": args.families, "stretch": args.stretch, "random_up": args.random_up},
         )
+    for note in summary.repaired:
+        print(f"repaired {note}")
     for reason in summary.refused:
         print(f"refused {reason}")
     print(

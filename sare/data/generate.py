@@ -46,6 +46,7 @@ class GenerateSummary:
     train: int
     val: int
     refused: tuple[str, ...] = ()  # --mesh inputs left out, one line each
+    repaired: tuple[str, ...] = ()  # --mesh inputs made watertight: "path: what was done"
 
 
 def object_path(subset: str, index: int, families: Sequence[str] = FAMILIES) -> str:
@@ -258,6 +259,7 @@ def generate_from_meshes(
     _write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
     written = skipped = 0
     names: list[str] = []
+    repaired: list[str] = []
     with _progress(progress) as bar:
         task = bar.add_task("fracturing", total=len(sources) * fractures) if bar else None
         for src in sources:
@@ -267,7 +269,10 @@ def generate_from_meshes(
             todo = [k for k in range(fractures) if not (folder / f"fractured_{k}").is_dir()]
             try:
                 if todo or not (folder / ORIGINAL_FILE).is_file():
-                    mesh = prepare_mesh(src.path).mesh
+                    prepared = prepare_mesh(src.path)
+                    mesh = prepared.mesh
+                    if prepared.repairs:
+                        repaired.append(f"{src.path}: {', '.join(prepared.repairs)}")
                     _write_mesh(folder / ORIGINAL_FILE, mesh)
                 for k in todo:
                     _write_fracture(folder / f"fractured_{k}", _fracture(breaker, mesh, name, seed, index, k, lo, hi))
@@ -295,7 +300,7 @@ def generate_from_meshes(
     split_dir.mkdir(exist_ok=True)
     _write_text(split_dir / f"{subset}.train.txt", "".join(f"{n}\n" for n in train))
     _write_text(split_dir / f"{subset}.val.txt", "".join(f"{n}\n" for n in val))
-    return GenerateSummary(len(names), written, skipped, len(train), len(val), tuple(refused))
+    return GenerateSummary(len(names), written, skipped, len(train), len(val), tuple(refused), tuple(repaired))
 
 
 def _write_mesh(path: Path, mesh: Any) -> None:
