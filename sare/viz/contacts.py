@@ -76,7 +76,8 @@ def _draw(ax: Any, names: Sequence[str], edges: list[Edge], title: str, stable: 
         if e.kept is False and e.reason:
             text = "\n".join([*textwrap.wrap(e.reason, 26), text]).strip()
         if text:
-            ax.text((x0 + x1) / 2, (y0 + y1) / 2, text, fontsize=7, ha="center", va="center", zorder=3,
+            # 40 % along the edge, not at its middle: the labels of crossing diagonals stay apart
+            ax.text(x0 + 0.4 * (x1 - x0), y0 + 0.4 * (y1 - y0), text, fontsize=7, ha="center", va="center", zorder=3,
                     color=color,
                     bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "none", "alpha": 0.85})
     for n, (x, y) in enumerate(xy):
@@ -128,8 +129,9 @@ def contact_figure(
                              label="verified subassembly"))
     if any(p[3] for p in panels):
         legend.append(Line2D([], [], marker="o", color="white", markerfacecolor="lightgrey", markersize=12, label="not placed"))
-    fig.legend(handles=legend, loc="lower center", ncol=len(legend), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    columns = len(legend) if len(panels) > 1 else min(len(legend), 3)
+    fig.legend(handles=legend, loc="lower center", ncol=columns, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.04 * -(-len(legend) // columns) + 0.02, 1, 1))
     return fig
 
 
