@@ -26,7 +26,6 @@ from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.scramble import scramble_fracture
 from sare.errors import ConfigError, SareError
 from sare.eval.poses import read_poses, write_poses
-from sare.locking import hold, lock_path
 from sare.train.checkpoint import atomic_write_text, read_weights, save_training, save_weights
 from sare.train.settings import TrainSettings
 from sare.train.trainer import Trainer
@@ -106,6 +105,8 @@ def test_scramble_reads_ascii_ply_pieces(tmp_path):
 
 # -- 2. concurrent writers: locks, stale temporaries ----------------------------------------
 def test_a_held_lock_makes_the_second_process_wait_and_say_who_holds_it(tmp_path, capsys):
+    from sare.locking import hold, lock_path
+
     folder = tmp_path / "root"
     holder = subprocess.Popen(
         [sys.executable, "-c", "import sys, time\nfrom sare.locking import hold\n"

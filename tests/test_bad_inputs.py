@@ -1,0 +1,132 @@
+"""Every command against a table of bad inputs: exit code 2, one stderr line naming the file, flag
+or key, no traceback, and nothing written (the workspace is unchanged, byte for byte).
+
+A new bad input is one row of ``CASES``: (command line, text the error must contain). Placeholders:
+``{ws}`` the workspace, ``{frac}`` a generated fracture folder, ``{inst}`` a scrambled instance
+(pieces + gt_poses.json), ``{Q}`` the quickstart recipe, ``{runs}`` overrides that point a run into
+the workspace.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from safetensors.torch import save_file
+
+from sare.cli.main import main
+
+ROOT = Path(__file__).resolve().parents[1]
+RUNS = "run.out={ws}/runs data.root={ws}/data"
+
+CASES: list[tuple[str, str]] = [
+    # sare plugins
+    ("--plugins-dir {ws}/missing plugins", "--plugins-dir {ws}/missing: not a directory"),
+    ("--plugins-dir {ws}/badplugins plugins", "plugin file {ws}/badplugins/broken.py failed to load (RuntimeError: boom)"),
+    ("plugins --bogus", "unrecognized arguments: --bogus"),
+    # sare run / sare config
+    ("run {ws}/missing.yaml", "recipe not found: {ws}/missing.yaml"),
+    ("run {Q} {runs} train.max_steps=-5", "'train.max_steps' must be >= 1, got -5"),
+    ("run {Q} {runs} train.batch_size=0", "'train.batch_size' must be >= 1, got 0"),
+    ("run {Q} {runs} train.checkpoint_every=0", "'train.checkpoint_every' must be >= 1, got 0"),
+    ("run {Q} {runs} train.log_every=0", "'train.log_every' must be >= 1, got 0"),
+    ("run {Q} {runs} data.queries=0", "'data.queries' must be >= 1, got 0"),
+    ("run {Q} {runs} run.name=../..", "'run.name' must be a plain folder name"),
+    ("run {Q} {runs} data.generate.subset=..", "'data.generate.subset' must be a plain folder name"),
+    ("run {Q} {runs} data.generate.seed=-1", "'data.generate.seed' must be >= 0, got -1"),
+    ("run {Q} {runs} data.generate.pieces=1-3", "'data.generate.pieces' must satisfy 2 <= A <= B"),
+    ("run {Q} {runs} -m train.batch_size=4,0", "'train.batch_size' must be >= 1, got 0"),
+    ("run {Q} run.out={ws}/afile data.root={ws}/data", "run.out/run.name {ws}/afile/quickstart lies under the file {ws}/afile"),
+    ("run {Q} {runs} run.name=${{nope}}", "invalid value at 'run.name': Interpolation key 'nope' not found"),
+    ("run {Q} --jobs 0", "--jobs must be >= 1"),
+    ("config {Q} run.name=${{nope}}", "invalid value at 'run.name': Interpolation key 'nope' not found"),
+    ("config {Q} train.lrr=1", "unknown key 'train.lrr'"),
+    ("config {Q} eval.samples=0", "'eval.samples' must be >= 1, got 0"),
+    # sare report
+    ("report {ws}/missing", "run directory not found: {ws}/missing"),
+    # sare data generate (a new root under the workspace)
+    ("data generate --out {ws}/gen --objects 2 --seed -1", "argument --seed: must be >= 0, got -1"),
+    ("data generate --out {ws}/gen --objects 0", "argument --objects: must be >= 1, got 0"),
+    ("data generate --out {ws}/gen --objects 2 --fractures 0", "argument --fractures: must be >= 1, got 0"),
+    ("data generate --out {ws}/gen --objects 2 --roughness nan", "argument --roughness: must be a finite number >= 0, got nan"),
+    ("data generate --out {ws}/gen --objects 2 --subset ..", "argument --subset: must be a plain folder name"),
+    ("data generate --out {ws}/gen --objects 2 --pieces 1-3", "argument --pieces: must satisfy 2 <= A <= B, got '1-3'"),
+    ("data generate --out {ws}/gen --objects 2 --val-fraction 1.5", "argument --val-fraction: must be in [0, 1], got 1.5"),
+    ("data generate --out {ws}/gen --objects 2 --fracturer voronoj", "unknown fracturer 'voronoj'"),
+    ("data generate --out {ws}/afile --objects 2", "--out {ws}/afile is a file, not a folder"),
+    ("data generate --out {ws}/afile/sub --objects 2", "--out {ws}/afile/sub lies under the file {ws}/afile"),
+    # sare data scramble
+    ("data scramble {frac} --out {ws}/scr --seed -1", "argument --seed: must be >= 0, got -1"),
+    ("data scramble {frac} --out {ws}/nonempty", "--out {ws}/nonempty is not empty"),
+    ("data scramble {frac} --out {frac}", "overlaps the source fracture"),
+    ("data scramble {frac} --out {frac}/sub --force", "overlaps the source fracture"),
+    ("data scramble {frac} --out {ws}/afile", "--out {ws}/afile is a file, not a folder"),
+    ("data scramble {ws}/missing --out {ws}/scr", "no piece files (.obj/.ply) in {ws}/missing"),
+    ("data scramble {ws}/junkfrac --out {ws}/scr", "junkfrac/piece_0.obj has no vertices"),
+    # sare data convert
+    ("data convert {ws}/missing --out {ws}/x.hdf5", "Breaking Bad root not found: {ws}/missing"),
+    ("data convert {ws}/ds --out {ws}/afile/x.hdf5", "folder {ws}/afile is a file, not a folder"),
+    ("data convert {ws}/ds --out {ws}/ds", "--out {ws}/ds is a folder; give a file path"),
+    # sare score
+    ("score --fragments {ws}/emptygt --pred {ws}/emptygt", "{ws}/emptygt/gt_poses.json: the 'fragments' list is empty"),
+    ("score --fragments {inst} --pred {inst}/gt_poses.json --points 0", "--points must be positive, got 0"),
+    ("score --fragments {ws}/missing --pred {inst}", "--fragments {ws}/missing is not a folder"),
+    ("score --fragments {inst} --pred {ws}/missing.json", "--pred: poses file not found: {ws}/missing.json"),
+    # sare assemble
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --samples 0", "argument --samples: must be >= 1, got 0"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --steps 0", "argument --steps: must be >= 1, got 0"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --seed -2", "argument --seed: must be >= 0, got -2"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/badjson.safetensors --out {ws}/afile", "--out {ws}/afile is a file"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "badjson.safetensors: 'sare.model' metadata is not valid JSON"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/nokeys.safetensors --out {ws}/asm", "nokeys.safetensors: 'sare.model' metadata lacks data, sampler"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/missing.safetensors --out {ws}/asm", "checkpoint not found: {ws}/missing.safetensors"),
+    ("assemble {inst}/piece_1.obj {ws}/junkfrac/piece_0.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "junkfrac/piece_0.obj has no vertices"),
+    ("assemble {inst}/piece_0.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "need at least 2 fragment files"),
+]
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory) -> dict[str, str]:
+    ws = tmp_path_factory.mktemp("bad_inputs")
+    assert main(["data", "generate", "--out", str(ws / "ds"), "--objects", "2", "--pieces", "2-3", "--fracturer", "planar", "--quiet"]) == 0
+    frac = next((ws / "ds").glob("everyday/*/*/fractured_0"))
+    inst = ws / "inst"
+    assert main(["data", "scramble", str(frac), "--out", str(inst)]) == 0
+    (ws / "afile").write_text("not a folder\n")
+    (ws / "nonempty").mkdir()
+    (ws / "nonempty" / "piece_7.obj").write_text("v 0 0 0\n")
+    (ws / "badplugins").mkdir()
+    (ws / "badplugins" / "broken.py").write_text("raise RuntimeError('boom')\n")
+    (ws / "junkfrac").mkdir()
+    (ws / "junkfrac" / "piece_0.obj").write_bytes(bytes(range(256)) * 4)
+    (ws / "emptygt").mkdir()
+    for name in ("piece_0.obj", "piece_1.obj"):
+        shutil.copy(inst / name, ws / "emptygt" / name)
+    (ws / "emptygt" / "gt_poses.json").write_text('{"fragments": []}\n')
+    (ws / "emptygt" / "poses.json").write_text('{"fragments": []}\n')
+    weights = {"w": torch.zeros(1)}
+    save_file(weights, str(ws / "badjson.safetensors"), metadata={"sare.model": "{not json"})
+    save_file(weights, str(ws / "nokeys.safetensors"), metadata={"sare.model": json.dumps({"model": {"max_parts": 8}})})
+    save_file(weights, str(ws / "c.safetensors"), metadata={"sare.model": "{}"})
+    return {"ws": str(ws), "frac": str(frac), "inst": str(inst), "Q": str(ROOT / "recipes" / "quickstart.yaml")}
+
+
+def snapshot(root: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size if p.is_file() else -1, p.stat().st_mtime_ns) for p in root.rglob("*")}
+
+
+@pytest.mark.parametrize("command, expected", CASES, ids=[c[0].split(" --")[0][:40] + f" [{i}]" for i, c in enumerate(CASES)])
+def test_bad_input_is_one_line_exit_2_and_writes_nothing(workspace, command, expected, capsys, monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)  # nothing may land in the working directory either
+    places = {**workspace, "runs": RUNS.format(**workspace)}
+    argv = command.format(**places).split()
+    before = snapshot(Path(workspace["ws"]))
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "Traceback" not in err and len(err.splitlines()) == 1, err
+    assert err.startswith("sare: error: ") and expected.format(**places) in err, err
+    assert snapshot(Path(workspace["ws"])) == before
+    assert not list(tmp_path.iterdir())
