@@ -245,7 +245,7 @@ def generate_from_meshes(
     out = Path(out)
     meta = {
         "generator": "sare.data.generate",
-        "meshes": [str(Path(m).resolve()) for m in meshes],
+        "meshes": [str(m) for m in meshes],  # as given: a rerun from the same place resumes
         "pieces": [lo, hi],
         "fractures": fractures,
         "seed": seed,
