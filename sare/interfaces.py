@@ -183,10 +183,11 @@ class PairEvidence:
     coverage: float = 0.0
     contact_prob: float = 0.0
     score: float = 0.0
+    margin: float = 0.0  # score lead over the best clearly different pose: near 0 means ambiguous
     transform: np.ndarray | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        keys = ("fit", "rmse", "penetration", "coverage", "contact_prob", "score")
+        keys = ("fit", "rmse", "penetration", "coverage", "contact_prob", "score", "margin")
         finite = {k: (round(float(getattr(self, k)), 5) if np.isfinite(getattr(self, k)) else None) for k in keys}
         return {"edge": [self.i, self.j], "kept": self.kept, "reason": self.reason, **finite}
 
@@ -264,6 +265,8 @@ class Launcher(abc.ABC):
     report their own failures in their results. ``jobs`` is the requested parallelism."""
 
     jobs: int
+    #: each job writes its own log (a Slurm job's stdout), so jobs print training progress even in parallel
+    own_output: bool = False
 
     @abc.abstractmethod
     def launch(self, jobs: Sequence[Callable[[], Any]]) -> list[Any]: ...

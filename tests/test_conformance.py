@@ -173,3 +173,32 @@ def test_logger_contract(name, tmp_path):
         logger.log(steps[-1], {"PA": 0.5}, split="val")
         logger.close()
     assert [p.name for p in tmp_path.iterdir()] == ["train"] and any(run.iterdir())
+
+
+@pytest.mark.parametrize("name", names("registrar"))
+def test_registrar_contract(name, batch_and_samples):
+    """Shapes, the anchor kept at its input pose, proper rotations, confidences in [0, 1], edge
+    indices in range, and the same result for the same seed."""
+    from sare.inference import model_surfaces
+
+    samples, _ = batch_and_samples
+    sample = samples[0]
+    surfaces = model_surfaces(sample)
+    k = len(surfaces)
+    rng = np.random.default_rng(0)
+    probs = [rng.random(len(s.points)) for s in surfaces]
+    contact = np.full((k, k), 0.9)
+    registrar = build("registrar", name)
+    reg = registrar.register(surfaces, probs, contact, sample.anchor, seed=3)
+    assert reg.rotations.shape == (k, 3, 3) and reg.translations.shape == (k, 3)
+    assert reg.placed.shape == (k,) and reg.placed.dtype == bool and reg.placed[sample.anchor]
+    np.testing.assert_allclose(reg.rotations[sample.anchor], np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(reg.translations[sample.anchor], 0.0, atol=1e-9)
+    np.testing.assert_allclose(reg.rotations @ reg.rotations.transpose(0, 2, 1), np.tile(np.eye(3), (k, 1, 1)), atol=1e-6)
+    assert np.all(np.linalg.det(reg.rotations) > 0)
+    assert np.all((reg.confidence >= 0) & (reg.confidence <= 1))
+    assert all(0 <= e.i < k and 0 <= e.j < k and e.i != e.j for e in reg.edges)
+    assert sorted(f for group in reg.subassemblies for f in group) == sorted(np.flatnonzero(reg.placed).tolist())
+    again = registrar.register(surfaces, probs, contact, sample.anchor, seed=3)
+    np.testing.assert_array_equal(again.rotations, reg.rotations)
+    np.testing.assert_array_equal(again.translations, reg.translations)

@@ -7,10 +7,9 @@ from __future__ import annotations
 import heapq
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from sare.interfaces import PairEvidence
-from sare_registrars.pairwise import OPPOSED, PreparedFragment, contact, inside, kabsch_np
+from sare_registrars.pairwise import PreparedFragment, contact, inside, mating_icp
 
 
 def spanning_tree(k: int, roots: list[int], edges: list[PairEvidence]) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence]]:
@@ -67,20 +66,8 @@ def joint_refine(frags: list[PreparedFragment], poses: dict[int, np.ndarray], ro
             target_n = np.concatenate([m[1][frags[o].fracture] for m, o in zip(moved, others)])
             if len(target) < 6:
                 continue
-            tree = cKDTree(target)
             src, src_n = frags[f].points[frags[f].fracture], frags[f].normals[frags[f].fracture]
-            if len(src) < 6:
-                continue
-            rot, t = poses[f][:3, :3], poses[f][:3, 3]
-            for _ in range(5):
-                d, idx = tree.query(src @ rot.T + t)
-                ok = (d < tol) & (np.einsum("ij,ij->i", src_n @ rot.T, target_n[idx]) < OPPOSED)
-                if ok.sum() < 6:
-                    break
-                rot, t = kabsch_np(src[ok], target[idx[ok]])
-            pose = np.eye(4)
-            pose[:3, :3], pose[:3, 3] = rot, t
-            poses[f] = pose
+            poses[f] = mating_icp(src, src_n, target, target_n, poses[f], tol, tol, 10)
     return poses
 
 

@@ -10,7 +10,8 @@
    a joint refinement fits each placed fragment to all its placed neighbours; a placed fragment
    that ends up inside another, or touching none, is given back to the generative pass.
 
-Confidence per fragment is its final contact share, zeroed when it interpenetrates.
+Confidence per fragment is its final contact share, scaled down when the pair registration that
+placed it had a rival pose of nearly the same score (``clear_margin``: planar or symmetric cuts).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ class FractureMatch(Registrar):
         min_coverage: float = 0.3,
         max_penetration: float = 0.05,
         sweeps: int = 2,
+        clear_margin: float = 0.1,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share)):
@@ -55,6 +57,7 @@ class FractureMatch(Registrar):
         self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
+        self.clear_margin = clear_margin
         self.pair = PairSettings(twists, tilt_deg, random_rotations, subsample, refine_top, icp_iterations, tolerance,
                                  penetration_weight, patch_pairs)
 
@@ -89,9 +92,9 @@ class FractureMatch(Registrar):
                 reason = ("penetrates" if hyp.penetration > self.max_penetration
                           else "low coverage" if hyp.coverage < self.min_coverage else "registered")
                 edges.append(PairEvidence(i, j, reason == "registered", reason, hyp.fit, hyp.rmse, hyp.penetration, hyp.coverage,
-                                          prob, hyp.score, hyp.transform))
+                                          prob, hyp.score, hyp.margin, hyp.transform))
         tol = self.tolerance * max(f.spacing for f in frags)
-        poses, _ = spanning_tree(k, roots, edges)
+        poses, via = spanning_tree(k, roots, edges)
         poses = joint_refine(frags, poses, roots, tol, self.sweeps)
         confidence = np.zeros(k)
         for r in roots:
@@ -101,7 +104,7 @@ class FractureMatch(Registrar):
             if penetration > 2 * self.max_penetration or share == 0.0:
                 del poses[f]
                 continue
-            confidence[f] = share
+            confidence[f] = share * min(1.0, max(0.0, via[f].margin) / self.clear_margin)
         rotations, translations = np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3))
         placed = np.zeros(k, bool)
         for f, pose in poses.items():

@@ -78,6 +78,7 @@ class Hypothesis:
     penetration: float
     coverage: float
     score: float
+    margin: float = 0.0  # score lead over the best clearly different pose (small: ambiguous)
 
 
 def _matrix(rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
@@ -137,27 +138,50 @@ def coarse_costs(rots: np.ndarray, trans: np.ndarray, src: np.ndarray, src_n: np
     return np.sort(d, axis=1)[:, :keep].mean(1), trans
 
 
-def icp(src: np.ndarray, src_n: np.ndarray, dst: PreparedFragment, dst_mask: np.ndarray, transform: np.ndarray, max_dist: float, iterations: int) -> np.ndarray:
-    """Trimmed point-to-point ICP of ``src`` onto the ``dst_mask`` samples of ``dst``."""
-    target, target_n = dst.points[dst_mask], dst.normals[dst_mask]
-    if len(target) < 3:
+def _plane_step(moved: np.ndarray, dst: np.ndarray, dst_n: np.ndarray, rot: np.ndarray, t: np.ndarray, point_weight: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """One linearised Gauss-Newton step of point-to-plane ICP with a small point-to-point term
+    (the plane term removes the sampling noise along the surface, the point term keeps outlines
+    from sliding); returns the updated (R, t)."""
+    cross = np.cross(moved, dst_n)
+    plane_j = np.concatenate([cross, dst_n], 1)  # d/d(omega, t) of (x' - p) . n
+    plane_r = np.einsum("ij,ij->i", moved - dst, dst_n)
+    skew = np.zeros((len(moved), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = moved[:, 2], -moved[:, 1], moved[:, 0]
+    skew -= skew.transpose(0, 2, 1)  # rows of -[x']x: d(omega x x')/d(omega)
+    point_j = np.concatenate([skew, np.broadcast_to(np.eye(3), skew.shape)], 2).reshape(-1, 6)
+    point_r = (moved - dst).reshape(-1)
+    lhs = plane_j.T @ plane_j + point_weight * point_j.T @ point_j
+    rhs = plane_j.T @ plane_r + point_weight * point_j.T @ point_r
+    delta = -np.linalg.solve(lhs + 1e-9 * np.eye(6), rhs)
+    step = Rotation.from_rotvec(delta[:3]).as_matrix()
+    return step @ rot, step @ t + delta[3:]
+
+
+def mating_icp(src: np.ndarray, src_n: np.ndarray, dst: np.ndarray, dst_n: np.ndarray, transform: np.ndarray, radius: float, min_radius: float, iterations: int) -> np.ndarray:
+    """Symmetric point-to-point ICP of two mating surfaces (``transform`` maps src into dst's
+    frame): correspondences both ways, within ``radius`` (shrinking to ``min_radius``) and with
+    opposed normals. Matching both ways keeps the outlines aligned, so smooth, nearly planar
+    patches do not slide along each other."""
+    if len(dst) < 3 or len(src) < 3:
         return transform
-    tree = cKDTree(target)
+    dst_tree = cKDTree(dst)
     rot, t = transform[:3, :3], transform[:3, 3]
-    radius = max_dist
     for _ in range(iterations):
-        moved = src @ rot.T + t
-        d, idx = tree.query(moved)
-        ok = (d < radius) & (np.einsum("ij,ij->i", src_n @ rot.T, target_n[idx]) < OPPOSED)
-        if ok.sum() < 6:
+        moved, moved_n = src @ rot.T + t, src_n @ rot.T
+        d1, i1 = dst_tree.query(moved)
+        d2, i2 = cKDTree(moved).query(dst)
+        ok1 = (d1 < radius) & (np.einsum("ij,ij->i", moved_n, dst_n[i1]) < OPPOSED)
+        ok2 = (d2 < radius) & (np.einsum("ij,ij->i", moved_n[i2], dst_n) < OPPOSED)
+        if ok1.sum() + ok2.sum() < 6:
             break
-        keep = np.flatnonzero(ok)
-        keep = keep[d[keep] <= np.quantile(d[keep], 0.9)]
-        new_rot, new_t = kabsch_np(src[keep], target[idx[keep]])
+        a = np.concatenate([src[ok1], src[i2[ok2]]])
+        b = np.concatenate([dst[i1[ok1]], dst[ok2]])
+        nb = np.concatenate([dst_n[i1[ok1]], dst_n[ok2]])
+        new_rot, new_t = kabsch_np(a, b) if radius > min_radius else _plane_step(a @ rot.T + t, b, nb, rot, t)
         step = np.abs(new_rot - rot).max() + np.abs(new_t - t).max()
         rot, t = new_rot, new_t
-        radius = max(0.7 * radius, 2.0 * dst.spacing)
-        if step < 1e-7:
+        radius = max(0.8 * radius, min_radius)
+        if step < 1e-8:
             break
     return _matrix(rot, t)
 
@@ -247,11 +271,21 @@ def register_pair(fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings,
             best = np.argsort(costs)[: cfg.refine_top]
             coarse.append((float(costs[best[0]]), p, q, [_matrix(rots[h], trans[h]) for h in best]))
     coarse.sort(key=lambda c: c[0])
-    best_hyp: Hypothesis | None = None
+    tried: list[Hypothesis] = []
     for _, p, q, starts in coarse[: cfg.patch_pairs]:
         for start in starts:
-            refined = icp(fj.points[q], fj.normals[q], fi, fi.fracture, start, cap, cfg.icp_iterations)
-            hyp = evaluate(fi, fj, p, q, refined, tol, cfg.penetration_weight)
-            if best_hyp is None or hyp.score > best_hyp.score:
-                best_hyp = hyp
-    return best_hyp
+            refined = mating_icp(fj.points[q], fj.normals[q], fi.points[fi.fracture], fi.normals[fi.fracture], start, cap, 3 * spacing, cfg.icp_iterations)
+            refined = mating_icp(fj.points[fj.fracture], fj.normals[fj.fracture], fi.points[fi.fracture], fi.normals[fi.fracture], refined, 3 * spacing, 1.5 * spacing, cfg.icp_iterations)
+            tried.append(evaluate(fi, fj, p, q, refined, tol, cfg.penetration_weight))
+    if not tried:
+        return None
+    best = max(tried, key=lambda h: h.score)
+    rivals = [h.score for h in tried if not same_pose(h.transform, best.transform, 10.0, 5 * tol)]
+    best.margin = best.score - max(rivals) if rivals else best.score
+    return best
+
+
+def same_pose(a: np.ndarray, b: np.ndarray, degrees: float, distance: float) -> bool:
+    """Whether two rigid transforms differ by less than ``degrees`` and ``distance``."""
+    angle = np.degrees(Rotation.from_matrix(a[:3, :3] @ b[:3, :3].T).magnitude())
+    return bool(angle < degrees and np.linalg.norm(a[:3, 3] - b[:3, 3]) < distance)

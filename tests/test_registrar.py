@@ -1,0 +1,113 @@
+"""The ``fracture_match`` registrar: known relative poses recovered from mating fracture surfaces,
+planar ambiguity flagged, determinism, and unplaced fragments left to the generative pass."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from sare.data.preprocess import collate, pose_object, sample_object
+from sare.inference import Pipeline, infer
+from sare.interfaces import SurfacePoints
+from sare.registration import densify, input_frame_surfaces, oracle_probability
+from tests.conftest import fractured
+
+
+def _instance(registry, family: str, pieces: int, seed: int, fracturer: str = "voronoi"):
+    """A fractured object posed as the task poses it (free fragments randomly rotated), with
+    registration samples and their ground-truth fracture probabilities."""
+    fs = fractured(registry, family, pieces, seed, fracturer=fracturer)
+    alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="test")
+    obj = sample_object(fs, alloc, 96, np.random.default_rng(seed), dense_per_query=3)
+    sample = pose_object(obj, np.random.default_rng([seed, 1]), rotate_parts=True)
+    rng = np.random.default_rng([seed, 2])
+    surfaces = input_frame_surfaces(fs, sample, 2500, rng)
+    surfaces, probs = densify(fs, sample, surfaces, oracle_probability(sample, surfaces, 0.03), 1500, rng)
+    return fs, sample, surfaces, probs
+
+
+def _errors(sample, reg, i: int) -> tuple[float, float]:
+    """(rotation error in degrees, translation error) of fragment i against ground truth."""
+    gt = sample.gt_rel[i]
+    angle = np.degrees(Rotation.from_matrix(reg.rotations[i] @ gt[:3, :3].T).magnitude())
+    return float(angle), float(np.linalg.norm(reg.translations[i] - gt[:3, 3]))
+
+
+@pytest.mark.parametrize("family,seed", [("blob", 0), ("blob", 2)])
+def test_two_mating_fragments_recover_a_random_relative_pose(registry, family, seed):
+    _, sample, surfaces, probs = _instance(registry, family, 2, seed)
+    registrar = registry.build("registrar", {"name": "fracture_match"}, key="test")
+    reg = registrar.register(surfaces, probs, np.ones((2, 2)), sample.anchor, seed=0)
+    free = 1 - sample.anchor
+    extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
+    angle, shift = _errors(sample, reg, free)
+    assert reg.placed.all()
+    assert angle < 1.0
+    assert shift < 1e-3 * extent
+    assert reg.confidence[free] > 0.5
+
+
+def test_planar_cut_is_resolved_or_flagged(registry):
+    """Planar fracture faces fit under many poses: either interpenetration and coverage pick the
+    right one, or the pose is reported with low confidence."""
+    _, sample, surfaces, probs = _instance(registry, "box", 2, 0, fracturer="planar")
+    reg = registry.build("registrar", {"name": "fracture_match"}, key="test").register(surfaces, probs, np.ones((2, 2)), sample.anchor)
+    free = 1 - sample.anchor
+    angle, _ = _errors(sample, reg, free)
+    assert angle < 2.0 or reg.confidence[free] < 0.5
+
+
+def test_registration_is_deterministic_under_a_seed(registry):
+    _, sample, surfaces, probs = _instance(registry, "blob", 3, 5)
+    registrar = registry.build("registrar", {"name": "fracture_match", "random_rotations": 32}, key="test")
+    a = registrar.register(surfaces, probs, np.ones((3, 3)), sample.anchor, seed=7)
+    b = registrar.register(surfaces, probs, np.ones((3, 3)), sample.anchor, seed=7)
+    np.testing.assert_array_equal(a.rotations, b.rotations)
+    np.testing.assert_array_equal(a.translations, b.translations)
+    assert a.to_dict() == b.to_dict()
+
+
+def test_fragment_without_predicted_contact_is_left_unplaced(registry):
+    _, sample, surfaces, probs = _instance(registry, "blob", 3, 5)
+    lonely = next(i for i in range(3) if i != sample.anchor)
+    contact = np.ones((3, 3))
+    contact[lonely, :] = contact[:, lonely] = 0.0
+    reg = registry.build("registrar", {"name": "fracture_match"}, key="test").register(surfaces, probs, contact, sample.anchor)
+    assert not reg.placed[lonely]
+    assert reg.placed[sample.anchor]
+    assert all(e.reason == "no predicted contact" for e in reg.edges if lonely in (e.i, e.j))
+
+
+class _PlaceAnchorOnly:
+    """A registrar that places nothing but the anchor (fixed input) with a marker pose."""
+
+    def register(self, surfaces: list[SurfacePoints], frac_prob, contact_prob, anchor, fixed=(), seed=0):
+        from sare.interfaces import Registration
+
+        k = len(surfaces)
+        placed = np.zeros(k, bool)
+        placed[anchor] = True
+        return Registration(np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)), placed, placed.astype(float), [], [[anchor]])
+
+
+def test_unplaced_fragments_take_the_generative_pose(registry, batch_and_samples):
+    """The inference path keeps the flow's pose for every fragment the registrar did not place."""
+    from sare.model.build import build_model
+
+    samples, batch = batch_and_samples
+    node = {"encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "checkpoint": None},
+            "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2}, "heads": ["fracture", "contact"],
+            "head_layer": 1, "max_parts": 8, "fourier_freqs": 4}
+    torch.manual_seed(0)
+    model = build_model(node, registry).eval()
+    sampler = registry.build("sampler", {"name": "euler", "steps": 3}, key="test")
+    flow, _ = infer(model, batch, samples, Pipeline(sampler), seed=0, indices=list(range(len(samples))))
+    with_reg, _ = infer(model, batch, samples, Pipeline(sampler, registrar=_PlaceAnchorOnly()), seed=0, indices=list(range(len(samples))))
+    for s, a, b in zip(samples, flow, with_reg):
+        free = [i for i in range(len(s.counts)) if i != s.anchor]
+        np.testing.assert_allclose(b.rotations[free], a.rotations[free])
+        np.testing.assert_allclose(b.translations[free], a.translations[free])
+        np.testing.assert_allclose(b.rotations[s.anchor], np.eye(3))
+        assert b.registration is not None and b.registration.placed.sum() == 1
