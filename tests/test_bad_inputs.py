@@ -18,6 +18,8 @@ import torch
 from safetensors.torch import save_file
 
 from sare.cli.main import main
+from sare.data.fragments import Fragment
+from sare.data.mesh_io import load_fragment, save_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = "run.out={ws}/runs data.root={ws}/data"
@@ -70,6 +72,7 @@ CASES: list[tuple[str, str]] = [
     ("data convert {ws}/missing --out {ws}/x.hdf5", "Breaking Bad root not found: {ws}/missing"),
     ("data convert {ws}/ds --out {ws}/afile/x.hdf5", "folder {ws}/afile is a file, not a folder"),
     ("data convert {ws}/ds --out {ws}/ds", "--out {ws}/ds is a folder; give a file path"),
+    ("data convert {ws}/pcroot --out {ws}/pc.hdf5 --layout garf", "GARF layout needs meshes, found a point cloud"),
     # sare score
     ("score --fragments {ws}/emptygt --pred {ws}/emptygt", "{ws}/emptygt/gt_poses.json: the 'fragments' list is empty"),
     ("score --fragments {inst} --pred {inst}/gt_poses.json --points 0", "--points must be positive, got 0"),
@@ -107,6 +110,13 @@ def workspace(tmp_path_factory) -> dict[str, str]:
         shutil.copy(inst / name, ws / "emptygt" / name)
     (ws / "emptygt" / "gt_poses.json").write_text('{"fragments": []}\n')
     (ws / "emptygt" / "poses.json").write_text('{"fragments": []}\n')
+    frac_pc = ws / "pcroot" / "everyday" / "Thing" / "thing_000" / "fractured_0"  # point-cloud pieces
+    for i in range(2):
+        cloud = load_fragment(inst / f"piece_{i}.obj")
+        save_mesh(Fragment(f"piece_{i}", cloud.vertices, None), frac_pc / f"piece_{i}.ply")
+    (ws / "pcroot" / "data_split").mkdir()
+    (ws / "pcroot" / "data_split" / "everyday.train.txt").write_text("everyday/Thing/thing_000\n")
+    (ws / "pcroot" / "data_split" / "everyday.val.txt").write_text("")
     weights = {"w": torch.zeros(1)}
     save_file(weights, str(ws / "badjson.safetensors"), metadata={"sare.model": "{not json"})
     save_file(weights, str(ws / "nokeys.safetensors"), metadata={"sare.model": json.dumps({"model": {"max_parts": 8}})})

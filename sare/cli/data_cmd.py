@@ -69,7 +69,8 @@ def _generate(args: argparse.Namespace) -> int:
     )
     if args.format == "hdf5":
         out_file = Path(args.out) / f"{args.subset}.hdf5"
-        count = write_rpf_hdf5(args.out, out_file, subset=args.subset)
+        with hold(out, "data root"):
+            count = write_rpf_hdf5(args.out, out_file, subset=args.subset)
         print(f"{out_file}: {count} fractures (RPF layout)")
     return 0
 

@@ -107,12 +107,18 @@ def _write_hdf5(bb_root: str | os.PathLike[str], out_file: str | os.PathLike[str
     root = Path(bb_root)
     splits = _bb_fractures(root, subset, patterns)
     count = 0
-    with h5py.File(out_file, "w") as h5:
-        for split, keys in splits.items():
-            h5.create_dataset(f"data_split/{subset}/{split}", data=np.array([k.encode() for k in keys], dtype="S"))
-        for key in dict.fromkeys(splits["train"] + splits["val"]):
-            write_fracture(h5, key, _load_pieces(root / key))
-            count += 1
+    out_file = Path(out_file)
+    tmp = out_file.with_name(f".{out_file.name}.tmp{os.getpid()}")  # a failure leaves no partial file
+    try:
+        with h5py.File(tmp, "w") as h5:
+            for split, keys in splits.items():
+                h5.create_dataset(f"data_split/{subset}/{split}", data=np.array([k.encode() for k in keys], dtype="S"))
+            for key in dict.fromkeys(splits["train"] + splits["val"]):
+                write_fracture(h5, key, _load_pieces(root / key))
+                count += 1
+        os.replace(tmp, out_file)
+    finally:
+        tmp.unlink(missing_ok=True)
     return count
 
 
