@@ -147,16 +147,20 @@ def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
         return root
     if gen is None:
         raise SareError(f"data.root {root} has no data_split/ folder; point data.root at a Breaking Bad layout or set data.generate")
-    from sare.data.generate import generate_dataset
+    from sare.data.generate import OtherSettingsError, generate_dataset
 
     check_out_dir(root, "data.root")
     lo, hi = parse_pieces(str(gen.pieces))  # checked by the recipe schema
     with hold(root, "data root"):
-        generate_dataset(
-            root, objects=int(gen.objects), pieces=(lo, hi), fractures=int(gen.fractures), seed=int(gen.seed),
-            subset=str(gen.subset), fracturer=container(gen.fracturer), meshes=[str(m) for m in gen.meshes or ()], shapes=container(gen.shapes),
-            plugins_dir=plugins.plugins_dir if plugins else None,
-        )
+        try:
+            generate_dataset(
+                root, objects=int(gen.objects), pieces=(lo, hi), fractures=int(gen.fractures), seed=int(gen.seed),
+                subset=str(gen.subset), fracturer=container(gen.fracturer), meshes=[str(m) for m in gen.meshes or ()], shapes=container(gen.shapes),
+                plugins_dir=plugins.plugins_dir if plugins else None,
+            )
+        except OtherSettingsError as exc:
+            raise SareError(f"data.root {root} was generated with other settings than data.generate ({exc.differences}); set data.generate "
+                            "to them, use a new data.root, or set data.generate: null to use the data as it is") from None
     return root
 
 

@@ -142,7 +142,7 @@ def test_data_stage_extends_or_refuses_a_root_generated_with_other_settings(tmp_
     assert len(split_names(root)) == 3
     stages.data_stage(tiny(root, "data.generate.objects=5"))  # more objects extend the root
     assert len(split_names(root)) == 5 and json.loads((root / "meta.json").read_text())["objects"] == 5
-    with pytest.raises(SareError, match=r"other settings \(seed=0, now 1\)"):
+    with pytest.raises(SareError, match=r"other settings than data.generate \(seed=0, now 1\); set data.generate to them"):
         stages.data_stage(tiny(root, "data.generate.objects=5", "data.generate.seed=1"))
     stages.data_stage(tiny(root, "data.generate.objects=5", "data.generate.fractures=2"))
     with pytest.raises(SareError, match=r"fractures=2, now 1"):  # the readers would still see fractured_1

@@ -93,10 +93,15 @@ def _check_meta(out: Path, meta: dict[str, Any]) -> None:
     if isinstance(old.get("fractures"), int) and meta.get("fractures", old["fractures"]) < old["fractures"]:
         diff.append("fractures")  # the readers would still find the extra fracture folders
     if diff and any(out.glob("*/*/*/fractured_*")):
-        raise SareError(
-            f"{out} was generated with other settings ({', '.join(f'{k}={old.get(k)!r}, now {meta.get(k)!r}' for k in diff)}); "
-            "rerun with the same settings to resume, or use a new --out"
-        )
+        raise OtherSettingsError(out, ", ".join(f"{k}={old.get(k)!r}, now {meta.get(k)!r}" for k in diff))
+
+
+class OtherSettingsError(SareError):
+    """``out`` holds fractures generated with other settings (``differences`` names them)."""
+
+    def __init__(self, out: Path, differences: str):
+        self.out, self.differences = out, differences
+        super().__init__(f"{out} was generated with other settings ({differences}); rerun with the same settings to resume, or use a new --out")
 
 
 def _remove_temporaries(out: Path) -> None:
