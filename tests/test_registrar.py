@@ -35,7 +35,7 @@ def _errors(sample, reg, i: int) -> tuple[float, float]:
     return float(angle), float(np.linalg.norm(reg.translations[i] - gt[:3, 3]))
 
 
-@pytest.mark.parametrize("family,seed", [("blob", 0), ("blob", 2)])
+@pytest.mark.parametrize("family,seed", [("blob", 0), ("blob", 3), ("box", 2)])
 def test_two_mating_fragments_recover_a_random_relative_pose(registry, family, seed):
     _, sample, surfaces, probs = _instance(registry, family, 2, seed)
     registrar = registry.build("registrar", {"name": "fracture_match"}, key="test")
