@@ -23,10 +23,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
+from sare_fracture.roughness import patch_roughness  # noqa: E402
 
 from sare.data.shapes import ALL_FAMILIES, FAMILIES, category, make_shape  # noqa: E402
 from sare.plugins import registry  # noqa: E402
-from sare_fracture.roughness import patch_roughness  # noqa: E402
 
 EXPLODED = ("vase", "bowl", "mug", "bottle", "box")
 FRACTURERS = ("planar", "voronoi", "rough")

@@ -1,13 +1,13 @@
 import numpy as np
 import pytest
 import trimesh
+from sare_fracture.roughness import patch_roughness
 from scipy.spatial import cKDTree
 
 from sare.data.shapes import make_shape
 from sare.errors import ConfigError, SareError
 from sare.interfaces import Fracturer
 from sare.plugins import registry
-from sare_fracture.roughness import patch_roughness
 
 
 def build(**params):

@@ -139,3 +139,28 @@ def test_names_are_unique_within_a_category(tmp_path):
         trimesh.creation.box().export(tmp_path / f"cube{suffix}")
     found, refused = find_meshes([tmp_path])
     assert [(s.category, s.name) for s in found] == [(tmp_path.name, "cube"), (tmp_path.name, "cube_2")] and refused == []
+
+
+def test_transfer_recipe_trains_four_variants_and_evaluates_each_on_the_real_set_and_its_own():
+    from sare.config import RECIPES_DIR, expand, load_recipe
+
+    points = expand(load_recipe(RECIPES_DIR / "transfer.yaml"))
+    roots = {(str(p.recipe.data.root), p.recipe.eval.root) for p in points}
+    trained = sorted({r for r, _ in roots})
+    assert trained == [f"data/transfer/{f}_{s}" for f in ("rough", "voronoi") for s in ("all", "classic")]
+    assert roots == {(r, e) for r in trained for e in ("data/transfer_real", None)}
+    rough_all = next(p.recipe for p in points if str(p.recipe.data.root) == "data/transfer/rough_all")
+    assert rough_all.data.generate.shapes.stretch == 0.3 and rough_all.data.generate.shapes.random_up
+    assert rough_all.data.part_rotation  # the quickstart's rotated task
+
+
+def test_eval_root_points_the_evaluation_at_another_dataset(generated):
+    from sare.config import RECIPES_DIR, load_recipe
+    from sare.plugins import registry
+    from sare.stages import make_dataset
+
+    out, args = generated
+    main(args)
+    recipe = load_recipe(RECIPES_DIR / "quickstart.yaml", ["data.root=/nonexistent", "data.reader.max_parts=4"])
+    dataset = make_dataset(recipe, registry(), "train", train=False, root=str(out))
+    assert len(dataset) >= 1  # read from the --mesh dataset, not data.root

@@ -87,3 +87,18 @@ def test_unknown_family_is_one_line_with_a_suggestion():
     with pytest.raises(SareError, match="Did you mean 'bowl'") as err:
         make_shape("bowll", np.random.default_rng(0))
     assert "\n" not in str(err.value)
+
+
+def test_generate_draws_from_the_chosen_families_with_stretch_and_random_up(tmp_path):
+    import json
+
+    from sare.cli.main import main
+
+    out = tmp_path / "data"
+    args = ["data", "generate", "--out", str(out), "--objects", "2", "--pieces", "2", "--families", "rock,tile", "--quiet"]
+    assert main([*args, "--stretch", "0.3", "--random-up"]) == 0
+    names = sorted((out / "data_split/everyday.train.txt").read_text().split() + (out / "data_split/everyday.val.txt").read_text().split())
+    assert names == ["everyday/Rock/rock_000", "everyday/Tile/tile_001"]
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["families"] == ["rock", "tile"] and meta["stretch"] == 0.3 and meta["random_up"] is True
+    assert main(args) == 2  # the same root without stretch and random up: other settings, refused

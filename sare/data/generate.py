@@ -89,7 +89,7 @@ def _check_meta(out: Path, meta: dict[str, Any]) -> None:
         old = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise SareError(f"{path} is unreadable ({exc}); delete it or use a new --out") from None
-    diff = [k for k in meta if k not in _IGNORED_FOR_RESUME and old.get(k) != meta[k]]
+    diff = [k for k in dict.fromkeys([*meta, *old]) if k not in _IGNORED_FOR_RESUME and old.get(k) != meta.get(k)]  # optional keys too
     if isinstance(old.get("fractures"), int) and meta.get("fractures", old["fractures"]) < old["fractures"]:
         diff.append("fractures")  # the readers would still find the extra fracture folders
     if diff and any(out.glob("*/*/*/fractured_*")):
