@@ -77,6 +77,7 @@ CASES: list[tuple[str, str]] = [
     ("score --fragments {ws}/emptygt --pred {ws}/emptygt", "{ws}/emptygt/gt_poses.json: the 'fragments' list is empty"),
     ("score --fragments {inst} --pred {inst}/gt_poses.json --points 0", "--points must be positive, got 0"),
     ("score --fragments {ws}/missing --pred {inst}", "--fragments {ws}/missing is not a folder"),
+    ("score --fragments {inst} --pred {inst}/gt_poses.json --seed -1", "argument --seed: must be >= 0, got -1"),
     ("score --fragments {inst} --pred {ws}/missing.json", "--pred: poses file not found: {ws}/missing.json"),
     # sare assemble
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --samples 0", "argument --samples: must be >= 1, got 0"),

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from sare.cli import argtypes
 from sare.errors import SareError
 from sare.eval.foreign import (
     FORMATS,
@@ -188,6 +189,6 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--gt", default=None, help=f"GT poses (default: <fragments>/{GT_FILE}, per instance)")
     p.add_argument("--protocol", choices=PROTOCOLS, default="garf", help="metric protocol (default: garf)")
     p.add_argument("--points", type=int, default=5000, help="surface samples per object (default 5000)")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
+    p.add_argument("--seed", type=argtypes.seed, default=0, help="sampling seed (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object per instance")
     p.set_defaults(func=run)
