@@ -1,11 +1,12 @@
 """Training step time and samples/s, against the data pipeline's objects/s.
 
     python benchmarks/bench_train.py [--recipe recipes/quickstart.yaml] [--steps 10] [--objects 16]
-        [--synthetic] [--parts 8] [--threads T] [--device cpu|cuda] [--json FILE] [key=value ...]
+        [--synthetic] [--parts 8] [--threads T] [--device cpu|cuda] [--precision fp32|bf16|fp16] [--json FILE] [key=value ...]
 
 Model: built from the recipe's ``model`` section (random weights), AdamW, one step = forward,
 backward, gradient clipping and the optimiser update on a batch of ``train.batch_size`` objects
-collated beforehand (best and median of ``--steps`` after a warm-up step).
+collated beforehand (best and median of ``--steps`` after a warm-up step), the forward pass under
+``--precision`` autocast as ``train.precision`` runs it.
 Data (skipped with ``--synthetic``): over the first ``--objects`` training objects of
 ``data.root``, (a) first-epoch preprocessing (read + surface sampling + query allocation and FPS,
 cached afterwards) and (b) the per-epoch work (random poses + collation), each as objects/s; the
@@ -32,6 +33,7 @@ from sare.config import load_recipe  # noqa: E402
 from sare.data.preprocess import collate  # noqa: E402
 from sare.model.build import build_model  # noqa: E402
 from sare.plugins import default_plugins  # noqa: E402
+from sare.precision import autocast, grad_scaler  # noqa: E402
 from sare.stages import make_dataset  # noqa: E402
 
 
@@ -50,22 +52,26 @@ def data_throughput(recipe, registry, objects: int, batch_size: int) -> tuple[di
     return {"objects": n, "preprocess_obj_s": first, "pose_collate_obj_s": posing}, samples
 
 
-def train_steps(model: torch.nn.Module, batch, steps: int, device: torch.device) -> list[float]:
+def train_steps(model: torch.nn.Module, batch, steps: int, device: torch.device, precision: str = "fp32") -> list[float]:
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
     batch = batch.to(device)
     g = torch.Generator().manual_seed(0)
     noise = torch.randn(batch.coord_in.shape, generator=g).to(device)
     t = torch.rand(batch.num_objects, generator=g).to(device)
     model.train()
+    scaler = grad_scaler(precision, device)
     times = []
     for _ in range(steps + 1):
         sync(device)
         begun = time.perf_counter()
-        loss = model(batch, noise, t)["loss"]
+        with autocast(precision, device):
+            loss = model(batch, noise, t)["loss"]
         optimizer.zero_grad(set_to_none=True)
-        loss.backward()
+        scaler.scale(loss).backward()
+        scaler.unscale_(optimizer)
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        optimizer.step()
+        scaler.step(optimizer)
+        scaler.update()
         sync(device)
         times.append(time.perf_counter() - begun)
     return times[1:]
@@ -80,6 +86,7 @@ def main() -> None:
     parser.add_argument("--parts", type=int, default=8)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "fp16"])
     parser.add_argument("--json", default=None)
     parser.add_argument("overrides", nargs="*", help="recipe overrides, e.g. train.batch_size=4")
     args = parser.parse_args()
@@ -89,7 +96,7 @@ def main() -> None:
     recipe = load_recipe(args.recipe, args.overrides)
     registry = default_plugins().registry
     bs = int(recipe.train.batch_size)
-    row: dict[str, object] = {"recipe": Path(args.recipe).stem, "device": str(device), "threads": torch.get_num_threads(), "batch_size": bs}
+    row: dict[str, object] = {"recipe": Path(args.recipe).stem, "device": str(device), "threads": torch.get_num_threads(), "batch_size": bs, "precision": args.precision}
     if args.synthetic:
         d = recipe.data
         batch = random_batch(bs, args.parts, int(d.queries), int(d.dense_per_query), int(d.min_dense))
@@ -99,7 +106,7 @@ def main() -> None:
         batch = collate(samples[:bs])
     torch.manual_seed(0)
     model = build_model(recipe.model, registry, timestep=str(recipe.train.timestep)).to(device)
-    times = train_steps(model, batch, args.steps, device)
+    times = train_steps(model, batch, args.steps, device, args.precision)
     step = statistics.median(times)
     row.update(queries_per_obj=int(batch.coord_in.shape[0]) // bs, step_s_best=min(times), step_s_median=step, samples_s=bs / step,
                params=sum(p.numel() for p in model.parameters()), trainable=sum(p.numel() for p in model.parameters() if p.requires_grad))

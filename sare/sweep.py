@@ -243,7 +243,7 @@ def run(
     for i, point in enumerate(points):
         p.point_dir(i).mkdir(parents=True, exist_ok=True)
         stages.write_resolved(point.recipe, p.point_dir(i), plugins.registry)
-    progress = workers == 1
+    progress = workers == 1 or launcher.own_output
     failures: list[JobResult] = []
     _ACTIVE = plugins
     try:

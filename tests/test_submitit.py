@@ -20,8 +20,8 @@ from test_train import ROOT, TINY  # noqa: E402
 def test_two_point_sweep_through_the_local_executor(tmp_path):
     data = tmp_path / "data"
     logs = tmp_path / "submitit"
-    overrides = [*TINY, f"data.root={data}", f"run.out={tmp_path / 'runs'}", "run.name=lr", "eval.sampler={name: euler, steps: 2}",
-                 f"run.launcher={{name: submitit, cluster: local, folder: '{logs}/%j', timeout_min: 10}}"]
+    overrides = [*TINY, f"data.root={data}", f"run.out={tmp_path / 'runs'}", "run.name=lr", "eval.sampler={name: euler, steps: 2}", "eval.registrar=null",
+                 f"run.launcher={{name: submitit, cluster: local, folder: '{logs}/%j', timeout_min: 10}}", "run.jobs=2"]
     sweep_dir = run(ROOT / "recipes" / "quickstart.yaml", overrides, multi=["train.lr=0.001,0.002"])
     points = json.loads((sweep_dir / "sweep.json").read_text())["points"]
     assert [p["overrides"] for p in points] == [{"train.lr": 0.001}, {"train.lr": 0.002}]
@@ -32,7 +32,7 @@ def test_two_point_sweep_through_the_local_executor(tmp_path):
     # two training jobs, then two evaluation jobs, each with its submitit pickle and log
     assert len(list(logs.glob("*/*_result.pkl"))) == 4
     outputs = [p.read_text() for p in logs.glob("*/*_log.out")]
-    assert sum("step 6/6" in out and "ETA 0:00:00" in out for out in outputs) == 2, "each training job logs its progress"
+    assert sum("step 6/6" in out and "ETA 0:00:00" in out for out in outputs) == 2, "each training job logs its progress (jobs=2)"
     assert "results.md" in {f.name for f in sweep_dir.iterdir()}
 
 
@@ -55,3 +55,17 @@ def test_slurm_parameters_reach_the_sbatch_script(tmp_path, monkeypatch):
     for line in ("#SBATCH --partition=gpu", "#SBATCH --gpus-per-node=4", "#SBATCH --cpus-per-task=32", "#SBATCH --ntasks-per-node=1",
                  "#SBATCH --nodes=1", "#SBATCH --time=600", "#SBATCH --account=lab", "source .venv/bin/activate"):
         assert line in script, line
+
+
+def test_readme_slurm_example_is_a_valid_six_point_sweep(tmp_path):
+    from sare.config import expand
+
+    text = (ROOT / "README.md").read_text()
+    block = text.split("**Slurm sweeps**", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
+    path = tmp_path / "ablation_layer_slurm.yaml"
+    path.write_text(block)
+    recipe = load_recipe(path)
+    assert [int(p.recipe.model.head_layer) for p in expand(recipe, [])] == [1, 2, 3, 4, 5, 6]
+    assert int(recipe.run.train_processes) == 4 and int(recipe.train.batch_size) % 4 == 0
+    launcher = default_plugins().registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=int(recipe.run.jobs))
+    assert launcher.parameters["gpus_per_node"] == recipe.run.train_processes and launcher.parameters["slurm_array_parallelism"] == 6

@@ -25,6 +25,8 @@ class SubmititLauncher(Launcher):
     ``sbatch`` is on the PATH, else local. ``setup``: shell lines run before each job (e.g.
     ``source .venv/bin/activate``); ``slurm``: further sbatch options (``{account: x, qos: y}``)."""
 
+    own_output = True
+
     def __init__(self, jobs: int = 1, folder: str = "runs/_submitit/%j", cluster: str | None = None, partition: str | None = None,
                  timeout_min: int = 1440, gpus_per_node: int = 0, cpus_per_task: int | None = None, mem_gb: float | None = None,
                  setup: tuple[str, ...] = (), slurm: dict[str, Any] = {}):  # noqa: B006 (recipe schema; the registry copies the default)
