@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import inspect
+import math
 import typing
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -189,6 +190,9 @@ def validate_params(
         where = f"{key}.{bad}" if bad else key
         raise ConfigError(f"invalid value at '{where}': {msg}") from None
     assert isinstance(out, dict)
+    nan = [n for n, v in out.items() if isinstance(v, float) and math.isnan(v)]
+    if nan:  # passes every `x < 0` check a constructor makes, then poisons what it computes
+        raise ConfigError(f"invalid value at '{key}.{nan[0]}': NaN is not a number; give a finite value")
     # tuples were listified by to_container; restore declared tuple types
     for f in dataclasses.fields(schema):
         origin = typing.get_origin(f.type)

@@ -193,6 +193,13 @@ def test_sweep_points_and_python_settings_are_range_checked_too():
         TrainSettings(max_steps=-5)
 
 
+def test_nan_component_parameters_are_refused_with_the_key(registry, capsys):
+    with pytest.raises(ConfigError, match="'data.generate.fracturer.roughness': NaN is not a number"):
+        registry.build("fracturer", {"name": "voronoi", "roughness": float("nan")}, key="data.generate.fracturer")
+    assert main(["run", str(QUICKSTART), "data.generate.fracturer={name: voronoi, roughness: .nan}", "--dry-run"]) == 2
+    assert "data.generate.fracturer.roughness" in one_line(capsys)
+
+
 def test_a_nonsense_max_steps_never_marks_a_checkpoint_finished(data_root, tmp_path, capsys):
     assert main(["run", str(QUICKSTART), *TINY, f"data.root={data_root}", f"run.out={tmp_path}", "train.max_steps=-5"]) == 2
     assert "'train.max_steps' must be >= 1, got -5" in one_line(capsys)
