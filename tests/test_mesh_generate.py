@@ -134,6 +134,14 @@ def test_neither_or_both_sources_is_a_one_line_error(tmp_path, mesh_folder, caps
     assert len(err) == 3 and "either --objects" in err[0] and "no such file" in err[2]
 
 
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".glb"])
+def test_every_mesh_format_gives_the_same_normalised_solid(tmp_path, suffix):
+    box = trimesh.creation.box((2.0, 1.0, 0.5))
+    box.export(tmp_path / f"box{suffix}")  # STL: a triangle soup, merged on load
+    mesh = prepare_mesh(tmp_path / f"box{suffix}").mesh
+    assert mesh.is_watertight and mesh.volume == pytest.approx(0.5 * 0.25, rel=1e-6)  # 1 x 0.5 x 0.25 after normalising
+
+
 def test_names_are_unique_within_a_category(tmp_path):
     for suffix in (".obj", ".stl"):
         trimesh.creation.box().export(tmp_path / f"cube{suffix}")
