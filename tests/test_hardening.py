@@ -121,6 +121,20 @@ def test_a_held_lock_makes_the_second_process_wait_and_say_who_holds_it(tmp_path
     assert lock_path(folder).parent == tmp_path
 
 
+def test_a_second_training_of_one_train_key_waits_and_reuses_the_first(data_root, tmp_path, monkeypatch):
+    run_dir = tmp_path / "_train" / "key"
+    script = (  # another run holding the training's lock, finishing it while this one waits
+        "import time\nfrom pathlib import Path\nfrom sare.locking import hold\n"
+        f"d = Path({str(run_dir)!r})\n"
+        "with hold(d, 'training'):\n    print('held', flush=True)\n    time.sleep(1)\n"
+        "    d.mkdir(parents=True)\n    (d / 'model.safetensors').write_text('w')\n    (d / 'train_done.json').write_text('{}')\n")
+    holder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    monkeypatch.setattr(Trainer, "run", lambda *a, **k: pytest.fail("trained a second time"))
+    assert stages.train_stage(tiny(data_root), run_dir, progress=False) == run_dir / "model.safetensors"
+    assert holder.wait() == 0
+
+
 def test_generate_removes_stale_temporaries_of_finished_fractures(tmp_path, capsys):
     out = tmp_path / "ds"
     assert main(["data", "generate", "--out", str(out), *GEN]) == 0
