@@ -99,13 +99,19 @@ def test_known_rotation_and_translation_errors():
     dt = np.array([0.01, 0.02, -0.02])
     pred[1] = gt[1] @ pose(axis_angle_matrix([0, 0, 1], 30.0))
     pred[1, :3, 3] += dt
-    garf = score_object(pts, pred, gt, protocol="garf")
+    identity_frames = np.tile(np.eye(3), (2, 1, 1))  # GARF input frames not rotated: GT rotation = I
+    garf = score_object(pts, pred, gt, protocol="garf", input_rotations=identity_frames)
     # Euler XYZ of Rz(30) is (0, 0, 30): part RMS = sqrt(30^2 / 3); the anchor adds a 0 to the mean
     assert garf["RMSE_R"] == pytest.approx(np.sqrt(900 / 3) / 2)
-    assert garf["RMSE_T"] == pytest.approx(np.sqrt(np.mean(dt**2)) / 2)
+    # RMSE(T) is the displacement of the part's centroid c (here at the origin of its own frame
+    # plus its mean point): Rz(30) turns the mean point about the own-frame origin
+    c_own = pts[1].mean(0)
+    moved = pred[1, :3, :3] @ c_own + pred[1, :3, 3] - (gt[1, :3, :3] @ c_own + gt[1, :3, 3])
+    assert garf["RMSE_T"] == pytest.approx(np.sqrt(np.mean(moved**2)) / 2)
     rpf = score_object(pts, pred, gt, protocol="rpf")
     assert rpf["RE"] == pytest.approx(30.0 / 2)  # non-anchor sum over all K parts
-    assert rpf["TE"] == pytest.approx(np.linalg.norm(dt) / 2)
+    residual = pred[1] @ np.linalg.inv(gt[1])  # RPF's residual, about the assembled-frame origin
+    assert rpf["TE"] == pytest.approx(np.linalg.norm(residual[:3, 3]) / 2)
     # a generic axis: geodesic angle is exact, whatever the Euler angles are
     pred[1] = gt[1] @ pose(axis_angle_matrix([1, -2, 0.5], 50.0))
     assert score_object(pts, pred, gt, protocol="rpf")["RE"] == pytest.approx(25.0)
@@ -116,7 +122,8 @@ def test_euler_difference_wraps_around():
     gt[1] = pose(axis_angle_matrix([1, 0, 0], 179.0), (0.5, 0, 0))
     pred = gt.copy()
     pred[1] = pose(axis_angle_matrix([1, 0, 0], -179.0), (0.5, 0, 0))
-    assert score_object(pts, pred, gt)["RMSE_R"] == pytest.approx(np.sqrt(4 / 3) / 2)
+    frames = np.stack([np.eye(3), axis_angle_matrix([1, 0, 0], 179.0).T])  # GARF GT rotation (R_in^T) = Rx(179)
+    assert score_object(pts, pred, gt, input_rotations=frames)["RMSE_R"] == pytest.approx(np.sqrt(4 / 3) / 2)
 
 
 @pytest.mark.parametrize("protocol", ["garf", "rpf"])
@@ -131,7 +138,10 @@ def test_part_accuracy_flips_at_threshold(protocol):
         assert s["part_cd"][1] == pytest.approx(2 * d * d)
         assert s["part_correct"] == [True, correct]
         assert s["PA"] == (1.0 if correct else 0.5)
-        assert s["CD"] == pytest.approx(2 * 64 * d * d / (125 + 64))
+        if protocol == "garf":  # GARF's shape_cd: per-part means (anchor 0, part 2 d^2), averaged over parts
+            assert s["CD"] == pytest.approx(d * d)
+        else:  # RPF's object Chamfer of the pooled assemblies
+            assert s["CD"] == pytest.approx(2 * 64 * d * d / (125 + 64))
 
 
 def test_rpf_matching_accepts_swapped_interchangeable_parts():
@@ -186,7 +196,7 @@ def test_aggregate_buckets_and_subsets(tmp_path):
     assert g["all"]["n"] == 4 and g["all"]["PA"] == pytest.approx(0.425)
     table = markdown_table(agg)
     assert table.startswith("Protocol: garf")
-    assert "| K 2-20 | 2 | 75.00 | 2.00 | 7.50 | 1.00 |" in table
+    assert "| K 2-20 | 2 | 75.00 | 50.0–100.0 | 2.00 | 7.50 | 1.00 |" in table  # PA, its 95 % interval, CD, RMSEs
     write_csv(agg, tmp_path / "t.csv")
     with open(tmp_path / "t.csv") as f:
         lines = list(csv.DictReader(f))

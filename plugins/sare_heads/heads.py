@@ -35,7 +35,8 @@ class FractureHead(Head):
 class ContactHead(Head):
     """Mean-pool tokens per fragment, score every pair symmetrically -> (B, K, K) logits.
 
-    Loss: BCE over the off-diagonal pairs of real fragments against ``contact``.
+    Loss: BCE over the off-diagonal pairs of real fragments against ``contact``; the
+    probabilities' diagonal is 0 (the logits' diagonal is untrained and meaningless).
     """
 
     target = "contact"
@@ -53,6 +54,11 @@ class ContactHead(Head):
         dense[batch.part_obj, batch.part_local] = nodes
         a, b = dense[:, :, None], dense[:, None, :]
         return self.pair(torch.cat([a + b, a * b], -1))[..., 0]  # symmetric by construction
+
+    def probabilities(self, logits: Tensor) -> Tensor:
+        """Contact probabilities with a zero diagonal: a fragment is not a pair with itself."""
+        eye = torch.eye(logits.shape[-1], dtype=torch.bool, device=logits.device)
+        return torch.sigmoid(logits).masked_fill(eye, 0.0)
 
     def loss(self, logits: Tensor, batch: QueryBatch) -> Tensor:
         mask = pair_mask(batch).to(logits.dtype)

@@ -2,10 +2,16 @@
 
 One instance is a folder of pieces plus ``gt_poses.json`` (what ``sare data scramble`` writes); a
 folder of such folders scores every instance, with predictions in matching sub-folders of
-``--pred``. Each fragment is represented by a fixed-seed, area-proportional sample of its surface
-(point-cloud pieces by their vertices). A prediction may sit in a different global frame than the
-ground truth: it is aligned through the anchor (the fragment of largest surface area) before
-scoring, in the files' own units.
+``--pred``. Each object is scored on its fixed evaluation points (``--points`` area-weighted
+surface samples, :func:`sare.data.preprocess.evaluation_points`, point-cloud pieces drawn from
+their points) with :func:`sare.eval.metrics.score_object`, the function the evaluator uses, so
+the two agree exactly on the same poses. A prediction may sit in a different global frame than
+the ground truth: it is aligned through the anchor (the fragment of largest surface area, a point
+cloud's estimated from its density) before scoring, in the files' own units.
+
+``--json`` prints one JSON object per instance. JSON has no NaN or infinity: a non-finite number
+is printed as ``null`` and named, with its value, in a ``"non_finite"`` field (e.g.
+``{"TE": null, ..., "non_finite": {"TE": "inf"}}``).
 """
 
 from __future__ import annotations
@@ -27,50 +33,37 @@ from sare.eval.foreign import (
     read_prediction,
     read_rpf_results,
 )
-from sare.eval.metrics import DISPLAY, METRICS, PROTOCOLS, aggregate, score_object
+from sare.eval.metrics import DISPLAY, METRICS, PROTOCOLS, aggregate, json_safe, score_object
 from sare.eval.poses import check_names, read_poses
 
 GT_FILE = "gt_poses.json"
 PRED_FILE = "poses.json"
-MIN_POINTS_PER_PIECE = 100
 
 
 @dataclass
 class Piece:
     name: str
-    points: np.ndarray  # (n, 3) own frame
-    area: float | None  # None for point clouds
+    points: np.ndarray  # (n, 3) evaluation points, own frame
+    area: float  # surface area (estimated for point clouds)
 
 
 def load_pieces(folder: Path, names: list[str], total_points: int, seed: int) -> list[Piece]:
-    """Surface samples per piece, ``total_points`` split by area (at least 100 per piece, piece i
-    sampled with seed ``seed + i``); point-cloud pieces keep their vertices."""
-    import trimesh
-
+    """The pieces' evaluation points (``total_points`` per object, split by area) and areas."""
     from sare.data.mesh_io import load_fragment
+    from sare.data.preprocess import evaluation_points, fragment_area
 
     missing = [n for n in names if not (folder / n).is_file()]
     if missing:
         raise SareError(f"{folder}: piece files listed in {GT_FILE} not found: {', '.join(missing)}")
     frags = [load_fragment(folder / n, name=n) for n in names]
-    meshes = [trimesh.Trimesh(f.vertices, f.faces, process=False) if f.is_mesh else None for f in frags]
-    total_area = sum(m.area for m in meshes if m is not None)
-    pieces = []
-    for i, (frag, mesh) in enumerate(zip(frags, meshes, strict=True)):
-        if mesh is None:
-            pieces.append(Piece(frag.name, frag.vertices, None))
-            continue
-        count = max(MIN_POINTS_PER_PIECE, round(total_points * mesh.area / total_area))
-        points, _ = trimesh.sample.sample_surface(mesh, count, seed=seed + i)
-        pieces.append(Piece(frag.name, np.asarray(points, dtype=np.float64), float(mesh.area)))
-    return pieces
+    areas = np.array([fragment_area(f) for f in frags])
+    points = evaluation_points(frags, areas, total_points, seed)
+    return [Piece(f.name, p, float(a)) for f, p, a in zip(frags, points, areas, strict=True)]
 
 
 def anchor_index(pieces: list[Piece]) -> int:
-    """Largest surface area; by point count when any piece is a point cloud."""
-    if all(p.area is not None for p in pieces):
-        return int(np.argmax([p.area for p in pieces]))
-    return int(np.argmax([len(p.points) for p in pieces]))
+    """The largest surface area (meshes and point clouds alike)."""
+    return int(np.argmax([p.area for p in pieces]))
 
 
 def score_instance(
@@ -84,8 +77,7 @@ def score_instance(
     a = anchor_index(pieces)
     gt_arr = np.stack([gt[n] for n in names])
     pred_arr = np.stack([pred[n] for n in names])
-    align = gt_arr[a] @ np.linalg.inv(pred_arr[a])
-    result = score_object([p.points for p in pieces], align @ pred_arr, gt_arr, protocol=protocol, anchor=a)
+    result = score_object([p.points for p in pieces], pred_arr, gt_arr, protocol=protocol, anchor=a)
     return {"name": folder.name, **result, "anchor": names[a], "parts": names}
 
 
@@ -162,11 +154,11 @@ def run(args: argparse.Namespace) -> int:
         instances = _instances(Path(args.fragments), Path(args.pred), Path(args.gt) if args.gt else None, fmt)
         rows = []
     for row in rows if args.json else []:
-        print(json.dumps(row), flush=True)
+        print(json.dumps(json_safe(row)), flush=True)
     for folder, pred_file, gt_file in instances:
         rows.append(score_instance(folder, pred_file, gt_file, args.protocol, args.points, args.seed, fmt))
         if args.json:
-            print(json.dumps(rows[-1]), flush=True)
+            print(json.dumps(json_safe(rows[-1])), flush=True)
     if not args.json:
         _print_table(rows, args.protocol)
     return 0

@@ -24,7 +24,7 @@ class PrepConfig:
     frac_tau: float | None = None
     contact_min_queries: int = 3
     max_parts: int = 20
-    eval_points: int = 0  # fixed evaluation samples per object (0: none, e.g. for training)
+    eval_points: int = 5000  # fixed evaluation samples per object (evaluation datasets only; 0: none)
 
 
 def object_rng(seed: int, *keys: int) -> np.random.Generator:
@@ -93,7 +93,8 @@ class FragmentDataset:
             rng = object_rng(self.seed, 0, index)
             p = self.prep
             self._cache[index] = sample_object(
-                fs, self.allocator, p.queries, rng, p.dense_per_query, p.min_dense, p.frac_tau, p.contact_min_queries, p.max_parts
+                fs, self.allocator, p.queries, rng, p.dense_per_query, p.min_dense, p.frac_tau, p.contact_min_queries, p.max_parts,
+                eval_points=0 if self.train else p.eval_points, eval_seed=self.seed,
             )
         return self._cache[index]
 

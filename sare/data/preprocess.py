@@ -9,6 +9,11 @@ Two stages so later epochs are cheap:
    with the fragments' total area), optional global rotation, a random rigid pose per
    non-anchor fragment, optional fragment-order shuffling.
 
+Areas are surface areas for meshes and point clouds alike (a point cloud's is estimated from its
+point density, :func:`fragment_area`), never point counts, so one rule picks the anchor (the
+largest area) and the scale for meshes, point clouds and mixed sets. The *evaluation points*
+(:func:`evaluation_points`) are a separate fixed sample per object that the metrics use.
+
 Frames: fragment i's *input frame* is ``q_in = R_in_i (p_own - c_i) / s`` with ``p_own`` its
 own (file) frame; the assembled frame is the anchor's: for the anchor, ``q_gt = q_in``.
 """
@@ -36,13 +41,13 @@ class ObjectSamples:
     dense: list[np.ndarray]  # per fragment (S_i, 3), own frame
     dense_normal: list[np.ndarray]
     query_idx: list[np.ndarray]  # indices into dense[i]
-    areas: np.ndarray  # (K,)
+    areas: np.ndarray  # (K,) surface areas (estimated for point clouds), dataset units²
     poses: np.ndarray | None  # (K, 4, 4) own -> assembled
     frac_label: list[np.ndarray]  # per fragment (M_i,) 0/1 (zeros when poses unknown)
     contact: np.ndarray  # (K, K)
-    anchor: int
+    anchor: int  # the largest-area fragment
     tau: float
-    mesh_area: float  # total mesh area, 0 if any fragment is a point cloud
+    eval_points: list[np.ndarray] | None = None  # per fragment, own frame (see evaluation_points)
 
 
 @dataclass
@@ -67,26 +72,101 @@ class Sample:
     input_rot: np.ndarray  # (K, 3, 3)   q_in = input_rot (p_own - input_center) / scale
     input_center: np.ndarray  # (K, 3)
     gt_rel: np.ndarray | None = None  # (K, 4, 4) normalised q_in -> q_gt
+    eval_points: list[np.ndarray] | None = None  # per fragment, own frame, dataset units
+    gt_poses: np.ndarray | None = None  # (K, 4, 4) own -> assembled as given (dataset units), None when unknown
     meta: dict = field(default_factory=dict)
 
 
-def _estimate_normals(points: np.ndarray) -> np.ndarray:
+#: largest |normal · direction| of a neighbour through which orientation propagates (about 30°)
+TANGENT_SLOPE = 0.25
+
+
+def estimate_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
+    """Unit normals of a point cloud, consistently oriented (Hoppe et al. 1992).
+
+    Each normal is the least-variance axis of its ``k`` nearest neighbours. Orientation is
+    propagated along a minimum spanning tree of the neighbour graph weighted by
+    ``1 - |n_i · n_j|`` (so it travels along smooth surface first), starting from the point
+    then each connected piece's sign is set by a vote of its convex-hull points, whose normals
+    face away from the centroid: right on concave pieces (bowls), where the per-point centroid
+    rule flips the inner side. Edges that leave the tangent plane (``TANGENT_SLOPE``) are not
+    followed, so orientation does not jump across a thin wall; walls thinner than the point
+    spacing still cannot be resolved from points alone (ship normals in the file: they are used). scipy's ``csgraph`` does the
+    graph work; Open3D's ``orient_normals_consistent_tangent_plane`` is the same method but would
+    be a heavy dependency.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
     from scipy.spatial import cKDTree
 
-    k = min(16, len(points))
-    _, idx = cKDTree(points).query(points, k=k)
+    points = np.asarray(points, dtype=np.float64)
+    n = len(points)
+    k = max(2, min(k, n - 1))
+    _, idx = cKDTree(points).query(points, k=k + 1)
     nbrs = points[idx] - points[idx].mean(1, keepdims=True)
     _, _, vt = np.linalg.svd(nbrs, full_matrices=False)
-    normals = vt[:, -1]
-    outward = np.sign(np.einsum("ij,ij->i", normals, points - points.mean(0)))
-    return normals * np.where(outward == 0, 1, outward)[:, None]
+    normals = vt[:, -1].copy()
+    rows = np.repeat(np.arange(n), k)
+    cols = idx[:, 1:].ravel()
+    step = points[cols] - points[rows]
+    step /= np.maximum(np.linalg.norm(step, axis=1, keepdims=True), 1e-300)
+    off_plane = np.maximum(np.abs(np.einsum("ij,ij->i", normals[rows], step)), np.abs(np.einsum("ij,ij->i", normals[cols], step)))
+    keep = off_plane < TANGENT_SLOPE  # no jumps across a thin wall: neighbours there lie along the normal
+    rows, cols = rows[keep], cols[keep]
+    weight = 1.0 - np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols])) + 1e-9
+    graph = coo_matrix((weight, (rows, cols)), shape=(n, n)).tocsr()
+    graph = graph.maximum(graph.T)
+    tree = minimum_spanning_tree(graph)
+    tree = tree + tree.T
+    centre = points.mean(0)
+    outward = points - centre
+    hull = _hull_points(points)
+    _, component = connected_components(tree, directed=False)
+    for c in np.unique(component):  # each connected piece: propagate, then let its hull points vote
+        members = np.flatnonzero(component == c)
+        order, parent = breadth_first_order(tree, int(members[0]), directed=False)
+        for node in order[1:]:
+            if normals[node] @ normals[parent[node]] < 0:
+                normals[node] = -normals[node]
+        voters = np.intersect1d(members, hull) if np.isin(members, hull).any() else members
+        if np.einsum("ij,ij->i", normals[voters], outward[voters]).sum() < 0:
+            normals[members] = -normals[members]
+    return normals
 
 
-def _fragment_area(frag: Fragment) -> float:
+def _hull_points(points: np.ndarray) -> np.ndarray:
+    """Indices of the convex-hull vertices (where "away from the centroid" is surely outward)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return ConvexHull(points).vertices
+    except (QhullError, ValueError):  # flat or degenerate sets
+        return np.arange(len(points))
+
+
+def fragment_area(frag: Fragment, k: int = 6, search: int = 16) -> float:
+    """Surface area (dataset units²): exact for a mesh; for a point cloud the density estimate
+    ``Σ_i π r_i² / k``, ``r_i`` the distance from point i to its k-th neighbour *on the same side
+    of the surface* (among its ``search`` nearest, those whose oriented normal agrees with its
+    own), so the far wall of a thin shell does not count as density."""
+    v = np.asarray(frag.vertices, dtype=np.float64)
     if frag.is_mesh:
-        v, f = frag.vertices, frag.faces
+        f = frag.faces
         return float(0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum())
-    return 0.0
+    from scipy.spatial import cKDTree
+
+    unique, first = np.unique(v, axis=0, return_index=True)
+    if len(unique) < 3:
+        return 0.0
+    normals = frag.normals[first] if frag.normals is not None else estimate_normals(unique)
+    search = min(search, len(unique) - 1)
+    dist, idx = cKDTree(unique).query(unique, k=search + 1)
+    same = np.einsum("nj,nkj->nk", normals, normals[idx[:, 1:]]) > 0
+    rank = np.cumsum(same, axis=1)  # same-side neighbours up to each candidate
+    have = np.minimum(rank[:, -1], k)
+    pick = np.argmax(rank >= np.maximum(have, 1)[:, None], axis=1)
+    r = dist[np.arange(len(unique)), 1 + pick]
+    return float(np.pi * np.sum(r**2 / np.maximum(have, 1)))
 
 
 def _sample_surface(frag: Fragment, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -102,8 +182,55 @@ def _sample_surface(frag: Fragment, count: int, rng: np.random.Generator) -> tup
         normals = cross[face] / np.maximum(area[face], 1e-20)[:, None]
         return pts, normals
     idx = rng.choice(len(frag.vertices), size=count, replace=count > len(frag.vertices))
-    normals = frag.normals if frag.normals is not None else _estimate_normals(frag.vertices)
+    normals = frag.normals if frag.normals is not None else estimate_normals(frag.vertices)
     return frag.vertices[idx], normals[idx]
+
+
+#: RPF's fracture threshold for point-cloud objects, in its normalised units (max |coordinate| = 1)
+RPF_POINT_CLOUD_TAU = 0.05
+#: RPF / GARF: each fragment's minimum share of the evaluation points
+EVAL_MIN_PER_PART = 20
+
+
+def allocate_by_area(areas: np.ndarray, total: int, min_per_part: int = EVAL_MIN_PER_PART) -> np.ndarray:
+    """RPF / GARF allocation: ``min_per_part + floor((total - min_per_part·K) · a_i / Σa)``, the
+    remainder to the fragment with the most points."""
+    areas = np.asarray(areas, dtype=np.float64)
+    base = min(min_per_part, total // len(areas))
+    counts = base + np.floor((total - base * len(areas)) * areas / areas.sum()).astype(np.int64)
+    counts[np.argmax(counts)] += total - int(counts.sum())
+    return counts
+
+
+def evaluation_points(fragments: list[Fragment], areas: np.ndarray, total: int, seed: int = 0) -> list[np.ndarray]:
+    """The fixed point set an object is scored on (GARF: about 5000 area-weighted surface samples
+    per object): ``total`` points split by :func:`allocate_by_area`, fragment i drawn uniformly
+    over its surface (point clouds: from its points, without replacement while they last) from its
+    own stream ``(seed, i)``, so it depends on neither the model's queries nor its allocator."""
+    counts = allocate_by_area(areas, total)
+    out = []
+    for i, (frag, count) in enumerate(zip(fragments, counts)):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, 7919, i]))
+        if frag.is_mesh:
+            pts, _ = _sample_surface(frag, int(count), rng)
+        else:
+            pts = frag.vertices[rng.choice(len(frag.vertices), size=int(count), replace=count > len(frag.vertices))]
+        out.append(np.asarray(pts, dtype=np.float64))
+    return out
+
+
+def fracture_tau(fragments: list[Fragment], areas: np.ndarray, assembled: list[np.ndarray]) -> float:
+    """RPF's fracture/contact distance ``sqrt(2 A / N + 1e-4)`` (A the total area, N the dense
+    sample count, about √2 sample spacings), for meshes and point clouds alike (a point cloud's
+    area from :func:`fragment_area`, never its point count). An object with a point-cloud
+    fragment also gets at least RPF's point-cloud threshold, 0.05 in its normalised units
+    (0.05 · max |coordinate| of the centred assembly); RPF uses that constant alone because it
+    always samples 5000 points per object, where the two agree."""
+    tau = float(np.sqrt(2 * areas.sum() / sum(len(a) for a in assembled) + 1e-4))
+    if all(f.is_mesh for f in fragments):
+        return tau
+    pts = np.concatenate(assembled)
+    return max(tau, float(RPF_POINT_CLOUD_TAU * np.abs(pts - pts.mean(0)).max()))
 
 
 def farthest_point_sampling(points: np.ndarray, count: int, start: int = 0) -> np.ndarray:
@@ -134,7 +261,11 @@ def sample_object(
     frac_tau: float | None = None,
     contact_min_queries: int = 3,
     max_parts: int | None = None,
+    eval_points: int = 0,
+    eval_seed: int = 0,
 ) -> ObjectSamples:
+    """Sample one object's geometry once; ``eval_points > 0`` also draws its evaluation points
+    (:func:`evaluation_points` with ``eval_seed``)."""
     k = len(fs.fragments)
     if k < 2:
         raise SareError(f"{fs.name}: {k} fragment(s); reassembly needs at least 2")
@@ -142,10 +273,9 @@ def sample_object(
         raise SareError(f"{fs.name}: {k} fragments exceed the configured maximum of {max_parts} (data.max_parts)")
     for frag in fs.fragments:
         _check_fragment(frag, fs.name)
-    areas = np.array([_fragment_area(f) for f in fs.fragments])
-    mesh_area = float(areas.sum()) if np.all(areas > 0) else 0.0
-    if np.any(areas <= 0):  # point clouds: weigh by point count
-        areas = np.where(areas > 0, areas, [len(f.vertices) for f in fs.fragments]).astype(np.float64)
+    areas = np.array([fragment_area(f) for f in fs.fragments])
+    if not np.all(np.isfinite(areas)) or areas.sum() <= 0:
+        raise SareError(f"{fs.name}: the fragments have no surface area (degenerate faces or coincident points)")
     counts = np.asarray(allocator.allocate(areas.tolist(), budget))
     if np.any(counts < 1):
         raise SareError(f"{fs.name}: a budget of {budget} queries cannot give each of {k} fragments a query (raise data.queries)")
@@ -155,14 +285,15 @@ def sample_object(
         dense.append(pts)
         dense_n.append(nrm)
         qidx.append(farthest_point_sampling(pts, int(m), start=int(rng.integers(len(pts)))))
-    anchor = int(np.argmax(counts))
-    total = sum(len(d) for d in dense)
-    tau = frac_tau if frac_tau is not None else float(np.sqrt(2 * areas.sum() / total + 1e-4))
+    anchor = int(np.argmax(areas))
+    poses = fs.poses if fs.poses is not None else np.tile(np.eye(4), (k, 1, 1))
+    tau = frac_tau if frac_tau is not None else fracture_tau(fs.fragments, areas, [_transform(T, d) for T, d in zip(poses, dense)])
     labels = [np.zeros(len(q), np.float32) for q in qidx]
     contact = np.zeros((k, k), np.float32)
     if fs.poses is not None:
         labels, contact = _structure_labels(fs.poses, dense, qidx, tau, contact_min_queries)
-    return ObjectSamples(fs.name, [f.name for f in fs.fragments], dense, dense_n, qidx, areas, fs.poses, labels, contact, anchor, tau, mesh_area)
+    evaluation = evaluation_points(fs.fragments, areas, eval_points, eval_seed) if eval_points > 0 else None
+    return ObjectSamples(fs.name, [f.name for f in fs.fragments], dense, dense_n, qidx, areas, fs.poses, labels, contact, anchor, tau, evaluation)
 
 
 def _transform(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -214,10 +345,9 @@ def pca_frame(points: np.ndarray) -> np.ndarray:
 
 
 def object_scale(obj: ObjectSamples) -> float:
-    """Pose-invariant scale: radius of the sphere whose area is the fragments' total area."""
-    if obj.mesh_area > 0:
-        return float(np.sqrt(obj.mesh_area / (4 * np.pi)))
-    return float(max(np.linalg.norm(d - d.mean(0), axis=1).max() for d in obj.dense))
+    """Pose-invariant scale: radius of the sphere whose area is the fragments' total area (meshes
+    and point clouds alike, see :func:`fragment_area`)."""
+    return float(np.sqrt(obj.areas.sum() / (4 * np.pi)))
 
 
 AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
@@ -318,6 +448,8 @@ def pose_object(
         input_rot=rots[order],
         input_center=centers[order],
         gt_rel=gt_rel[order] if obj.poses is not None else None,
+        eval_points=[obj.eval_points[i] for i in order] if obj.eval_points is not None else None,
+        gt_poses=obj.poses[order] if obj.poses is not None else None,
         meta={"order": order.tolist(), "tau": obj.tau, "anchor_center": anchor_center.tolist(), "global_rotation": r_global.tolist()},
     )
 

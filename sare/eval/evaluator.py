@@ -43,7 +43,7 @@ def score_sample(s: Sample, rot: np.ndarray, trans: np.ndarray, protocol: str) -
     if s.eval_points is None:
         raise ValueError(f"{s.name}: the dataset drew no evaluation points (PrepConfig.eval_points must be > 0)")
     pred_T = own_frame_poses(s, rot, trans)
-    gt_T = own_frame_poses(s, s.gt_rel[:, :3, :3], s.gt_rel[:, :3, 3])
+    gt_T = s.gt_poses  # as the dataset gives them, bit for bit what `sare score` reads
     metrics = score_object(s.eval_points, pred_T, gt_T, protocol=protocol, anchor=s.anchor)
     k = len(s.counts)
     stay = own_frame_poses(s, np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)))

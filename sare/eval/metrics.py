@@ -1,28 +1,37 @@
 """Assembly metrics for one object, their aggregation by fragment-count bucket, and result tables.
 
 Two protocols (DESIGN §6); every result dict carries ``"protocol"`` so numbers are never mixed up.
+Both are the *anchor-fixed* variant: the anchor's pose is given, and a prediction in another global
+frame is first aligned through the anchor (a no-op for SARe, which clamps the anchor).
+
+Every object is scored on one fixed point set: about 5000 area-weighted surface samples
+(:func:`sare.data.preprocess.evaluation_points`, GARF's count), independent of the model's query
+count M, its allocator and its encoder; the evaluator and ``sare score`` both call
+:func:`score_object` on those points, so they agree exactly on the same poses.
 
 ``"garf"`` (the paper's, following GARF / Breaking Bad; the anchor is counted in every average):
 
 - ``PA``: fraction of parts with ``chamfer(pred_i, gt_i) < pa_threshold`` (no matching between parts).
-- ``CD``: Chamfer between the whole predicted and the whole GT assembly (all points pooled).
-  GARF's code instead averages per-point distances per part and then over parts; with
-  area-proportional sampling the two differ only in how parts are weighted.
-- ``RMSE_R``: per part, RMS over the three XYZ Euler angles (degrees) of the wrap-around difference
-  ``min(|e1-e2|, 360-|e1-e2|)``; mean over parts.
-- ``RMSE_T``: per part ``sqrt(mean_xyz dt^2)``; mean over parts.
+- ``CD``: GARF's ``shape_cd``: per evaluation point ``d = nn²(pred → GT assembly) + nn²(GT →
+  pred assembly)``, averaged per part, then over parts.
+- ``RMSE_R`` / ``RMSE_T``: on GARF's poses, which map each fragment's *input frame* (its GT
+  points centred at their centroid and turned by a random rotation ``R_i``, from a fixed stream)
+  to the assembled frame: GT pose ``(R_iᵀ, c_i)``, predicted pose ``(ΔR_i R_iᵀ, Δ_i c_i)`` with
+  ``Δ_i = T_pred,i T_gt,i⁻¹``. RMSE(R): per part, RMS over the three XYZ Euler angles (degrees) of
+  the wrap-around difference ``min(|e1-e2|, 360-|e1-e2|)``; RMSE(T): per part
+  ``sqrt(mean_xyz (t_pred - t_gt)²)`` (the centroid's displacement); both averaged over parts.
+  Neither depends on the fragments' file frames.
 
-``"rpf"`` (Rectified Point Flow):
+``"rpf"`` (Rectified Point Flow, anchor-fixed):
 
 - ``PA``: Hungarian matching of GT to predicted parts on the binary cost ``cd >= pa_threshold``;
   matched pairs with ``cd < pa_threshold`` over all parts (interchangeable parts count as correct).
-- ``CD``: as above.
-- ``RE`` (degrees, geodesic) and ``TE`` (``||dt||``): predicted poses re-indexed by the matching,
-  summed over non-anchor parts and divided by *all* parts. RPF additionally refines each part with
-  ICP before measuring RE/TE (to absorb part symmetry); that step is skipped here, so RE/TE are
-  upper bounds of RPF's values for symmetric parts. RE equals the angle of RPF's residual
-  ``T_gt T_pred^-1``; TE here is the displacement of the fragment's own-frame origin, whereas
-  RPF's residual translation is taken about the assembled-frame origin (equal when RE = 0).
+- ``CD``: RPF's object Chamfer of the pooled assemblies.
+- ``RE`` (degrees, geodesic) and ``TE`` (``||t||``) of RPF's residual ``Δ = T_pred T_gt⁻¹`` (about
+  the assembled-frame origin), predicted poses re-indexed by the matching, summed over non-anchor
+  parts and divided by *all* parts. RPF additionally refines each part with ICP before measuring
+  RE/TE (to absorb part symmetry); that step is skipped here, so RE/TE are upper bounds of RPF's
+  values for symmetric parts.
 
 Units are those of the input points and translations (Breaking Bad: object ≈ unit box). Tables
 report CD ×10⁻³ and RMSE(T)/TE ×10⁻², as the papers do.
@@ -39,8 +48,10 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from sare.eval.intervals import bootstrap_ci
 from sare.geometry.chamfer import chamfer
-from sare.geometry.rotations import euler_wrap_diff_deg, euler_xyz_deg, geodesic_deg
+from sare.geometry.chamfer import nearest_sq
+from sare.geometry.rotations import euler_wrap_diff_deg, euler_xyz_deg, geodesic_deg, random_rotation
 
 PROTOCOLS = ("garf", "rpf")
 METRICS: dict[str, tuple[str, ...]] = {
@@ -55,6 +66,13 @@ DISPLAY: dict[str, tuple[str, float]] = {
     "RMSE_T": ("RMSE(T) (×10⁻²)", 1e2),
     "RE": ("RE (°)", 1.0),
     "TE": ("TE (×10⁻²)", 1e2),
+}
+#: how each protocol's numbers are measured, printed above every table
+VARIANT: dict[str, str] = {
+    "garf": "GARF, anchor-fixed; PA and CD on fixed area-weighted surface samples; RMSE(R) (XYZ Euler) "
+    "and RMSE(T) (centroid) of the poses from GARF's centred, randomly rotated input frames",
+    "rpf": "RPF, anchor-fixed variant (GT anchor pose given, no anchor ICP); PA with Hungarian matching; "
+    "RE/TE of T_pred T_gt^-1 without RPF's per-part ICP",
 }
 
 
@@ -74,6 +92,24 @@ def _check_inputs(points: Sequence[np.ndarray], pred: np.ndarray, gt: np.ndarray
             raise ValueError(f"fragment {i}: points must be a non-empty (n, 3) array, got {p.shape}")
 
 
+def garf_input_rotations(k: int, seed: int = 0) -> np.ndarray:
+    """(K, 3, 3) random rotations of GARF's input frames, fragment i from a fixed stream."""
+    return random_rotation(np.random.default_rng(np.random.SeedSequence([seed, 4243])), n=k)
+
+
+def garf_poses(
+    points: Sequence[np.ndarray], pred: np.ndarray, gt: np.ndarray, input_rotations: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """GARF's (rotations, translations) of the predicted and GT poses from each fragment's
+    centred, rotated input frame: ``(R_pred (K,3,3), t_pred (K,3), R_gt, t_gt)`` (module docstring)."""
+    centroids = np.stack([transform(T, p).mean(0) for T, p in zip(gt, points, strict=True)])
+    delta = pred @ np.linalg.inv(gt)
+    r_gt = np.transpose(input_rotations, (0, 2, 1))
+    r_pred = delta[:, :3, :3] @ r_gt
+    t_pred = np.einsum("kij,kj->ki", delta[:, :3, :3], centroids) + delta[:, :3, 3]
+    return r_pred, t_pred, r_gt, centroids
+
+
 def score_object(
     points: Sequence[np.ndarray],
     pred: np.ndarray | Sequence[np.ndarray],
@@ -81,13 +117,16 @@ def score_object(
     protocol: str = "garf",
     pa_threshold: float = 0.01,
     anchor: int | None = None,
+    input_rotations: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Score one object.
 
-    ``points[i]``: fragment i's points in its own frame (dataset units); ``pred[i]``, ``gt[i]``:
-    4x4 poses mapping that frame into the assembled frame. ``anchor`` (default: the fragment with
-    the most points, i.e. the largest area under area-proportional sampling) is excluded from the
-    RPF error sums; the GARF protocol counts every part and only reports it.
+    ``points[i]``: fragment i's evaluation points in its own frame (dataset units); ``pred[i]``,
+    ``gt[i]``: 4x4 poses mapping that frame into the assembled frame. ``anchor`` (default: the
+    fragment with the most points, i.e. the largest area for area-weighted points) fixes the
+    global frame: the prediction is aligned to the GT through it; the RPF error sums exclude it,
+    the GARF protocol counts every part. ``input_rotations`` (K, 3, 3): the rotations of GARF's
+    input frames (default :func:`garf_input_rotations`).
 
     Returns ``protocol``, ``K``, ``anchor``, the protocol's metrics (see module docstring), and per
     part ``part_cd`` and ``part_correct`` (for ``rpf``: of the part matched to GT part i).
@@ -101,19 +140,26 @@ def score_object(
     k = len(pts)
     if anchor is None:
         anchor = int(np.argmax([len(p) for p in pts]))
+    pred = gt[anchor] @ np.linalg.inv(pred[anchor]) @ pred  # anchor-fixed: align through the anchor
     pred_pts = [transform(T, p) for T, p in zip(pred, pts, strict=True)]
     gt_pts = [transform(T, p) for T, p in zip(gt, pts, strict=True)]
     out: dict[str, Any] = {"protocol": protocol, "K": k, "anchor": anchor}
-    out["CD"] = chamfer(np.concatenate(pred_pts), np.concatenate(gt_pts))
+    pooled_pred, pooled_gt = np.concatenate(pred_pts), np.concatenate(gt_pts)
     if protocol == "garf":
+        d = nearest_sq(pooled_pred, pooled_gt) + nearest_sq(pooled_gt, pooled_pred)
+        ends = np.cumsum([len(p) for p in pts])
+        out["CD"] = float(np.mean([seg.mean() for seg in np.split(d, ends[:-1])]))
         part_cd = np.array([chamfer(p, g) for p, g in zip(pred_pts, gt_pts, strict=True)])
         correct = part_cd < pa_threshold
-        dr = euler_wrap_diff_deg(euler_xyz_deg(pred[:, :3, :3]), euler_xyz_deg(gt[:, :3, :3]))
-        dt = pred[:, :3, 3] - gt[:, :3, 3]
+        rots = garf_input_rotations(k) if input_rotations is None else np.asarray(input_rotations, dtype=np.float64)
+        r_pred, t_pred, r_gt, t_gt = garf_poses(pts, pred, gt, rots)
+        dr = euler_wrap_diff_deg(euler_xyz_deg(r_pred), euler_xyz_deg(r_gt))
+        dt = t_pred - t_gt
         out["PA"] = float(correct.mean())
         out["RMSE_R"] = float(np.sqrt((dr**2).mean(axis=1)).mean())
         out["RMSE_T"] = float(np.sqrt((dt**2).mean(axis=1)).mean())
     else:
+        out["CD"] = chamfer(pooled_pred, pooled_gt)
         cost = np.array([[chamfer(g, p) for p in pred_pts] for g in gt_pts])  # (gt, pred)
         rows, cols = linear_sum_assignment(cost >= pa_threshold)
         match = np.empty(k, dtype=np.int64)
@@ -121,8 +167,9 @@ def score_object(
         part_cd = cost[np.arange(k), match]
         correct = part_cd < pa_threshold
         others = np.arange(k) != anchor
-        re = geodesic_deg(pred[match, :3, :3], gt[:, :3, :3])
-        te = np.linalg.norm(pred[match, :3, 3] - gt[:, :3, 3], axis=1)
+        residual = pred[match] @ np.linalg.inv(gt)
+        re = geodesic_deg(residual[:, :3, :3], np.eye(3))
+        te = np.linalg.norm(residual[:, :3, 3], axis=1)
         out["PA"] = float(correct.mean())
         out["RE"] = float(re[others].sum() / k)
         out["TE"] = float(te[others].sum() / k)
@@ -143,7 +190,9 @@ def aggregate(
 
     Rows are :func:`score_object` dicts (plus an optional ``subset``). When any row has a subset,
     groups ``"<subset> K lo-hi"`` and ``"<subset> all"`` come first. Returns ``{"protocol",
-    "metrics", "groups": {label: {"n": count, metric: mean}}}``; empty groups are left out.
+    "metrics", "groups": {label: {"n": count, metric: mean, "PA_lo", "PA_hi"}}}`` (the PA's
+    bootstrap 95 % interval over objects, :func:`sare.eval.intervals.bootstrap_ci`); empty groups
+    are left out.
     """
     rows = list(rows)
     protocols = {r["protocol"] for r in rows}
@@ -153,7 +202,8 @@ def aggregate(
     metrics = METRICS[protocol]
 
     def mean_of(members: list[Mapping[str, Any]]) -> dict[str, Any]:
-        return {"n": len(members), **{m: float(np.mean([r[m] for r in members])) for m in metrics}}
+        lo, hi = bootstrap_ci([r["PA"] for r in members])
+        return {"n": len(members), **{m: float(np.mean([r[m] for r in members])) for m in metrics}, "PA_lo": lo, "PA_hi": hi}
 
     def split(members: list[Mapping[str, Any]], prefix: str) -> dict[str, dict[str, Any]]:
         out = {}
@@ -176,27 +226,150 @@ def _fmt(value: float, scale: float) -> str:
     return "nan" if math.isnan(value) else f"{value * scale:.2f}"
 
 
-def markdown_table(agg: Mapping[str, Any]) -> str:
-    """The aggregate as a Markdown table in the papers' display units, titled with its protocol."""
+def _interval(g: Mapping[str, Any]) -> str:
+    lo, hi = g.get("PA_lo", math.nan), g.get("PA_hi", math.nan)
+    return "nan" if math.isnan(lo) else f"{lo * 100:.1f}–{hi * 100:.1f}"
+
+
+def markdown_table(agg: Mapping[str, Any], structure: Mapping[str, Mapping[str, Any]] | None = None) -> str:
+    """The aggregate as a Markdown table in the papers' display units, titled with its protocol
+    and how it is measured (:data:`VARIANT`); the PA column is followed by its 95 % interval.
+    ``structure`` (:func:`structure_metrics`) adds the structure heads' table."""
     metrics = agg["metrics"]
-    head = ["group", "n", *(DISPLAY[m][0] for m in metrics)]
+    head = ["group", "n", DISPLAY["PA"][0], "PA 95 % CI", *(DISPLAY[m][0] for m in metrics if m != "PA")]
     lines = [
-        f"Protocol: {agg['protocol']}",
+        f"Protocol: {agg['protocol']} ({VARIANT[agg['protocol']]})",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|",
     ]
     for label, g in agg["groups"].items():
-        cells = [label, str(g["n"]), *(_fmt(g[m], DISPLAY[m][1]) for m in metrics)]
+        cells = [label, str(g["n"]), _fmt(g["PA"], 100.0), _interval(g), *(_fmt(g[m], DISPLAY[m][1]) for m in metrics if m != "PA")]
         lines.append("| " + " | ".join(cells) + " |")
+    if structure:
+        lines += ["", "Structure heads (pooled over the group's queries / fragment pairs; threshold 0.5 for F1)", "",
+                  "| group | n | " + " | ".join(STRUCTURE_TITLES.values()) + " |",
+                  "|---|---:|" + "---:|" * len(STRUCTURE_TITLES)]
+        for label, g in structure.items():
+            lines.append(f"| {label} | {g['n']} | " + " | ".join(_fmt(g[m], 1.0) for m in STRUCTURE_TITLES) + " |")
     return "\n".join(lines) + "\n"
 
 
+# -- structure heads ----------------------------------------------------------------------------
+
+STRUCTURE_TITLES = {
+    "fracture_AUROC": "fracture AUROC",
+    "fracture_F1": "fracture F1@0.5",
+    "contact_AP": "contact AP",
+    "contact_F1": "contact F1@0.5",
+}
+
+
+def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve (Mann–Whitney U with average ranks for ties); nan without both classes."""
+    from scipy.stats import rankdata
+
+    scores, labels = np.asarray(scores, dtype=np.float64), np.asarray(labels) > 0.5
+    pos, neg = int(labels.sum()), int((~labels).sum())
+    if pos == 0 or neg == 0:
+        return math.nan
+    ranks = rankdata(scores)
+    return float((ranks[labels].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
+def average_precision(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Average precision ``Σ_k (R_k - R_{k-1}) P_k`` over the distinct score thresholds (as
+    scikit-learn's ``average_precision_score``); nan without positives."""
+    scores, labels = np.asarray(scores, dtype=np.float64), np.asarray(labels) > 0.5
+    if not labels.any():
+        return math.nan
+    order = np.argsort(-scores, kind="stable")
+    s, y = scores[order], labels[order]
+    last = np.r_[np.flatnonzero(np.diff(s)), len(s) - 1]  # end of each block of tied scores
+    tp = np.cumsum(y)[last]
+    precision = tp / (last + 1)
+    recall = tp / y.sum()
+    return float(np.sum(np.diff(np.r_[0.0, recall]) * precision))
+
+
+def f1_score(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5) -> float:
+    """F1 of ``scores >= threshold`` against ``labels``; nan when both are all negative."""
+    pred, labels = np.asarray(scores) >= threshold, np.asarray(labels) > 0.5
+    tp = int((pred & labels).sum())
+    denom = int(pred.sum() + labels.sum())
+    return math.nan if denom == 0 else 2 * tp / denom
+
+
+def structure_record(K: int, frac_prob: np.ndarray, frac_label: np.ndarray, contact_prob: np.ndarray, contact_label: np.ndarray) -> dict[str, Any]:
+    """One object's head outputs and labels: per-query fracture, and the K(K-1)/2 fragment pairs
+    (upper triangle; the diagonal is not a pair)."""
+    iu = np.triu_indices(K, 1)
+    return {"K": K, "frac_prob": np.asarray(frac_prob, dtype=np.float64), "frac_label": np.asarray(frac_label),
+            "contact_prob": np.asarray(contact_prob, dtype=np.float64)[:K, :K][iu], "contact_label": np.asarray(contact_label)[:K, :K][iu]}
+
+
+def structure_metrics(
+    records: Sequence[Mapping[str, Any]], buckets: Sequence[tuple[int, int]] = ((2, 20), (21, 50))
+) -> dict[str, dict[str, Any]]:
+    """Fracture head AUROC and F1@0.5, contact head AP and F1@0.5 per K bucket and overall, pooled
+    over the queries / fragment pairs of the group's objects (:func:`structure_record` each).
+    Records without a head's output (``None``) are left out of that head's numbers."""
+
+    def pooled(members: list[Mapping[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray]:
+        have = [r for r in members if r.get(f"{key}_prob") is not None]
+        if not have:
+            return np.zeros(0), np.zeros(0)
+        return np.concatenate([r[f"{key}_prob"] for r in have]), np.concatenate([r[f"{key}_label"] for r in have])
+
+    def of(members: list[Mapping[str, Any]]) -> dict[str, Any]:
+        fp, fl = pooled(members, "frac")
+        cp, cl = pooled(members, "contact")
+        nan = math.nan
+        return {"n": len(members),
+                "fracture_AUROC": auroc(fp, fl) if len(fp) else nan, "fracture_F1": f1_score(fp, fl) if len(fp) else nan,
+                "contact_AP": average_precision(cp, cl) if len(cp) else nan, "contact_F1": f1_score(cp, cl) if len(cp) else nan}
+
+    out: dict[str, dict[str, Any]] = {}
+    for lo, hi in buckets:
+        inside = [r for r in records if lo <= r["K"] <= hi]
+        if inside:
+            out[bucket_label(lo, hi)] = of(inside)
+    out["all"] = of(list(records))
+    return out
+
+
+# -- JSON ---------------------------------------------------------------------------------------
+
+
+def json_safe(row: Mapping[str, Any]) -> dict[str, Any]:
+    """``row`` with every non-finite number (NaN, ±inf, JSON has none) replaced by ``null``, and a
+    ``"non_finite"`` field naming each such key and its value (e.g. ``{"TE": "inf"}``); nested
+    lists and dicts are cleaned the same way, their keys joined with dots."""
+    reasons: dict[str, str] = {}
+
+    def clean(value: Any, key: str) -> Any:
+        if isinstance(value, float) and not math.isfinite(value):
+            reasons[key] = str(value)
+            return None
+        if isinstance(value, Mapping):
+            return {k: clean(v, f"{key}.{k}" if key else str(k)) for k, v in value.items()}
+        if isinstance(value, (list, tuple)):
+            return [clean(v, f"{key}.{i}") for i, v in enumerate(value)]
+        if isinstance(value, np.generic):
+            return clean(value.item(), key)
+        return value
+
+    out = clean(dict(row), "")
+    if reasons:
+        out["non_finite"] = reasons
+    return out
+
+
 def write_csv(agg: Mapping[str, Any], path: str | os.PathLike) -> None:
-    """Write the aggregate as CSV in raw units (columns: protocol, group, n, metrics...)."""
-    metrics = agg["metrics"]
+    """Write the aggregate as CSV in raw units (columns: protocol, group, n, metrics..., PA_lo, PA_hi)."""
+    metrics = [*agg["metrics"], "PA_lo", "PA_hi"]
     with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(["protocol", "group", "n", *metrics])
         for label, g in agg["groups"].items():
-            w.writerow([agg["protocol"], label, g["n"], *(repr(g[m]) for m in metrics)])
+            w.writerow([agg["protocol"], label, g["n"], *(repr(g.get(m, math.nan)) for m in metrics)])
