@@ -73,7 +73,15 @@ def _bucket_bounds(name: str) -> tuple[int, int] | None:
 def _read_rows(path: Path) -> list[dict[str, Any]] | None:
     if not path.is_file():
         return None
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return _parsed(path, lambda text: [json.loads(line) for line in text.splitlines() if line.strip()])
+
+
+def _parsed(path: Path, parse: Any) -> Any:
+    """``parse(text of path)``; a corrupt file is one line naming it, not a traceback."""
+    try:
+        return parse(path.read_text())
+    except (ValueError, yaml.YAMLError) as exc:  # json.JSONDecodeError is a ValueError
+        raise SareError(f"{path} is corrupt ({(str(exc).splitlines() or [''])[0]}); restore it, or delete its point folder and rerun") from None
 
 
 def _select(tree: Any, dotted: str) -> Any:
@@ -97,18 +105,18 @@ def load_points(sweep_dir: str | Path) -> tuple[list[str], list[PointResult]]:
     if not sweep_dir.is_dir():
         raise SareError(f"run directory not found: {sweep_dir}")
     meta_path = sweep_dir / "sweep.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    meta = _parsed(meta_path, json.loads) if meta_path.is_file() else {}
     order = [p["label"] for p in meta.get("points", [])]
     found = {d.name: d for d in sweep_dir.iterdir() if (d / "summary.json").is_file() and (d / "resolved.yaml").is_file()}
     labels = [lab for lab in order if lab in found] + sorted(set(found) - set(order))
-    recipes = {lab: yaml.safe_load((found[lab] / "resolved.yaml").read_text())["recipe"] for lab in labels}
+    recipes = {lab: _parsed(found[lab] / "resolved.yaml", yaml.safe_load)["recipe"] for lab in labels}
     if "axes" in meta:
         keys = list(meta["axes"])
     else:
         flat = [_leaves(r) for r in recipes.values()]
         keys = [k for k in (flat[0] if flat else {}) if any(json.dumps(f.get(k), sort_keys=True) != json.dumps(flat[0][k], sort_keys=True) for f in flat)]
     points = [
-        PointResult(lab, {k: _select(recipes[lab], k) for k in keys}, json.loads((found[lab] / "summary.json").read_text()),
+        PointResult(lab, {k: _select(recipes[lab], k) for k in keys}, _parsed(found[lab] / "summary.json", json.loads),
                     _read_rows(found[lab] / "results.jsonl"))
         for lab in labels
     ]

@@ -49,6 +49,7 @@ CASES: list[tuple[str, str]] = [
     ("config {Q} eval.samples=0", "'eval.samples' must be >= 1, got 0"),
     # sare report
     ("report {ws}/missing", "run directory not found: {ws}/missing"),
+    ("report {ws}/corrupt", "{ws}/corrupt/p/summary.json is corrupt"),
     # sare data generate (a new root under the workspace)
     ("data generate --out {ws}/gen --objects 2 --seed -1", "argument --seed: must be >= 0, got -1"),
     ("data generate --out {ws}/gen --objects 0", "argument --objects: must be >= 1, got 0"),
@@ -85,7 +86,7 @@ CASES: list[tuple[str, str]] = [
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --seed -2", "argument --seed: must be >= 0, got -2"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/badjson.safetensors --out {ws}/afile", "--out {ws}/afile is a file"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "badjson.safetensors: 'sare.model' metadata is not valid JSON"),
-    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/nokeys.safetensors --out {ws}/asm", "nokeys.safetensors: 'sare.model' metadata lacks data, sampler"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/nokeys.safetensors --out {ws}/asm", "nokeys.safetensors: 'sare.model' metadata lacks data, sampler, model.encoder"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/missing.safetensors --out {ws}/asm", "checkpoint not found: {ws}/missing.safetensors"),
     ("assemble {inst}/piece_1.obj {ws}/junkfrac/piece_0.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "junkfrac/piece_0.obj has no vertices"),
     ("assemble {inst}/piece_0.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "need at least 2 fragment files"),
@@ -118,6 +119,9 @@ def workspace(tmp_path_factory) -> dict[str, str]:
     (ws / "pcroot" / "data_split").mkdir()
     (ws / "pcroot" / "data_split" / "everyday.train.txt").write_text("everyday/Thing/thing_000\n")
     (ws / "pcroot" / "data_split" / "everyday.val.txt").write_text("")
+    (ws / "corrupt" / "p").mkdir(parents=True)
+    (ws / "corrupt" / "p" / "summary.json").write_text("{truncated")
+    (ws / "corrupt" / "p" / "resolved.yaml").write_text("recipe: {}\n")
     weights = {"w": torch.zeros(1)}
     save_file(weights, str(ws / "badjson.safetensors"), metadata={"sare.model": "{not json"})
     save_file(weights, str(ws / "nokeys.safetensors"), metadata={"sare.model": json.dumps({"model": {"max_parts": 8}})})

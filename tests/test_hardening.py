@@ -224,7 +224,7 @@ def test_a_nonsense_max_steps_never_marks_a_checkpoint_finished(data_root, tmp_p
 def test_checkpoint_metadata_malformed_or_incomplete_is_one_line(tmp_path):
     path = tmp_path / "model.safetensors"
     for meta, message in (("{not json", "not valid JSON"), ("[1]", "must be a JSON object"),
-                          (json.dumps({"model": {}, "sampler": {}}), "lacks data, model.max_parts")):
+                          (json.dumps({"model": {}, "sampler": {}}), "lacks data, model.encoder, model.backbone, model.heads, model.head_layer, model.max_parts, model.fourier_freqs")):
         save_file({"w": torch.zeros(1)}, str(path), metadata={"sare.model": meta})
         with pytest.raises(SareError, match=message):
             read_weights(path)

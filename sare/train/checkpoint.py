@@ -27,7 +27,7 @@ from sare.paths import honour_umask
 
 META_KEY = "sare.model"
 #: metadata every model checkpoint carries (what ``sare assemble`` and the eval stage read)
-REQUIRED_META = {"model": ("max_parts",), "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"), "sampler": ()}
+REQUIRED_META = {"model": ("encoder", "backbone", "heads", "head_layer", "max_parts", "fourier_freqs"), "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"), "sampler": ()}
 TMP_SUFFIX = ".tmp"
 
 
