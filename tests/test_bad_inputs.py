@@ -67,6 +67,7 @@ CASES: list[tuple[str, str]] = [
     ("data scramble {frac} --out {frac}", "overlaps the source fracture"),
     ("data scramble {frac} --out {frac}/sub --force", "overlaps the source fracture"),
     ("data scramble {frac} --out {ws}/afile", "--out {ws}/afile is a file, not a folder"),
+    ("data scramble {frac} --out . --force", "--out . is the working directory or holds it"),
     ("data scramble {ws}/missing --out {ws}/scr", "no piece files (.obj/.ply) in {ws}/missing"),
     ("data scramble {ws}/junkfrac --out {ws}/scr", "junkfrac/piece_0.obj has no vertices"),
     # sare data convert

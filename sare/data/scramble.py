@@ -38,7 +38,7 @@ def scramble_fracture(fracture_dir: str | os.PathLike[str], out: str | os.PathLi
         raise DatasetLayoutError(f"no piece files (.obj/.ply) in {src}; pass a fracture folder such as .../fractured_0")
     if seed < 0:
         raise SareError(f"--seed must be >= 0, got {seed}")
-    out = _check_out(src, Path(out), force)
+    out = _check_out(src, Path(out), force).resolve()
     tmp = out.with_name(f".{out.name}.tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
@@ -57,6 +57,8 @@ def _check_out(src: Path, out: Path, force: bool) -> Path:
     source, target = src.resolve(), out.resolve()
     if target == source or source in target.parents or target in source.parents:
         raise SareError(f"--out {out} overlaps the source fracture {src}; write the scrambled instance to a folder outside it")
+    if target == Path.cwd() or target in Path.cwd().parents:
+        raise SareError(f"--out {out} is the working directory or holds it; write the scrambled instance to a folder of its own")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise SareError(f"--out {out} is not empty (files of an earlier instance would mix in); choose an empty folder, or pass --force to replace it")
     return out
