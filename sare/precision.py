@@ -20,7 +20,7 @@ DTYPES: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16,
 def check_precision(precision: str, key: str) -> str:
     """``precision`` if it is a known value, else a one-line :class:`ConfigError` naming ``key``."""
     if precision not in DTYPES:
-        raise ConfigError(f"{key}: '{precision}' is not a precision;{close_match(precision, DTYPES)} use one of {', '.join(DTYPES)}")
+        raise ConfigError(f"{key}: '{precision}' is not a precision ({', '.join(DTYPES)}).{close_match(precision, DTYPES)}")
     return precision
 
 

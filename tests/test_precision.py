@@ -31,7 +31,7 @@ def test_grad_scaler_only_for_fp16():
 
 
 def test_unknown_precision_is_one_line_with_a_close_match(data_root, tmp_path):  # noqa: F811
-    with pytest.raises(ConfigError, match="train.precision: 'bf61' is not a precision; Did you mean 'bf16'"):
+    with pytest.raises(ConfigError, match=r"^train.precision: 'bf61' is not a precision \(fp32, bf16, fp16\). Did you mean 'bf16'\?$"):
         check_precision("bf61", "train.precision")
     with pytest.raises(ConfigError, match="^train.precision: 'fp8'"):
         stages.train_stage(recipe(data_root, "train.precision=fp8"), tmp_path / "bad", progress=False)

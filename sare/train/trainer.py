@@ -82,12 +82,12 @@ class Trainer:
         self.device, self.progress, self.loggers, self.validator = device, progress, list(loggers), validator
         self.rank, self.world = _dist()
         check_precision(settings.precision, "train.precision")
-        if settings.accumulate < 1 or settings.batch_size % (self.world * settings.accumulate):
+        if settings.batch_size % (self.world * settings.accumulate):
             raise ConfigError(f"train.batch_size {settings.batch_size} is not divisible by {self.world} process(es) x train.accumulate {settings.accumulate}")
         self.best_mode = best_mode(settings.best_metric, settings.best_mode)
         if validator is not None and settings.best_metric not in metric_names(validator.protocol, model):
             names = metric_names(validator.protocol, model)
-            raise ConfigError(f"train.best_metric: '{settings.best_metric}' is not a validation metric;{close_match(settings.best_metric, names)} use one of {', '.join(names)}")
+            raise ConfigError(f"train.best_metric: '{settings.best_metric}' is not a validation metric ({', '.join(names)}).{close_match(settings.best_metric, names)}")
         model.to(device)
         params = [p for p in model.parameters() if p.requires_grad]
         self.optimizer = torch.optim.AdamW(params, lr=settings.lr, weight_decay=settings.weight_decay)

@@ -1,5 +1,6 @@
 """Validation during training: the evaluator's metrics (PA, CD, ...) and the loss terms on a fixed
-subset of held-out objects, and the choice of the best checkpoint by one of them.
+subset of held-out objects, and the choice of the best checkpoint by one of them. It measures the
+flow model itself: one sample, no SARe-Refine pass, no registrar.
 
 Validation draws its noise from per-object seeds and runs inside :func:`torch.random.fork_rng`,
 so it leaves training (and a resumed run's replay) exactly as it would be without it.
@@ -7,6 +8,7 @@ so it leaves training (and a resumed run's replay) exactly as it would be withou
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,7 +17,7 @@ import torch
 from sare.data.dataset import FragmentDataset, object_rng
 from sare.data.preprocess import collate
 from sare.errors import ConfigError
-from sare.eval.metrics import METRICS
+from sare.eval.metrics import METRICS, STRUCTURE_TITLES
 from sare.interfaces import Sampler
 from sare.model.sare_gen import SAReGen
 from sare.precision import autocast
@@ -24,8 +26,10 @@ MODES = ("max", "min")
 
 
 def metric_names(protocol: str, model: SAReGen) -> tuple[str, ...]:
-    """What a validation reports: the protocol's metrics, then the model's loss terms."""
-    return (*METRICS[protocol], "loss", "flow", *model.heads.keys())
+    """What a validation reports: the protocol's metrics, the structure heads' metrics
+    (``fracture_AUROC``, ``contact_AP``, ...), then the model's loss terms."""
+    heads = tuple(model.heads.keys())
+    return (*METRICS[protocol], *(k for k in STRUCTURE_TITLES if k.split("_")[0] in heads), "loss", "flow", *heads)
 
 
 def best_mode(metric: str, mode: str | None) -> str:
@@ -38,6 +42,9 @@ def best_mode(metric: str, mode: str | None) -> str:
 
 
 def improves(value: float, best: float | None, mode: str) -> bool:
+    """Whether ``value`` beats ``best`` (None: nothing yet); NaN never does."""
+    if math.isnan(value):
+        return False
     return best is None or (value > best if mode == "max" else value < best)
 
 
@@ -57,11 +64,13 @@ class Validator:
     def __call__(self, model: SAReGen, device: torch.device) -> dict[str, float]:
         from sare.eval.evaluator import evaluate
 
-        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []), autocast(self.precision, device):
+        with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
             summary = evaluate(model, self.dataset, self.sampler, self.directory, protocol=self.protocol, batch_size=self.batch_size,
-                               seed=self.seed, device=device, progress=False)
-            losses = self.losses(model, device)
-        scores = {k: float(v) for k, v in summary["overall"].items() if k != "n" and isinstance(v, (int, float))}
+                               seed=self.seed, device=device, progress=False, precision=self.precision)
+            with autocast(self.precision, device):
+                losses = self.losses(model, device)
+        found = {**summary["overall"], **summary.get("structure", {}).get("all", {})}
+        scores = {k: float(v) for k, v in found.items() if k != "n" and isinstance(v, (int, float))}
         return {**scores, **losses}
 
     @torch.no_grad()
