@@ -282,3 +282,58 @@ def test_normals_of_a_concave_shell_point_outward(count):
     agree = np.mean(np.einsum("ij,ij->i", got, true) > 0)
     centroid = np.mean(np.einsum("ij,ij->i", centroid_rule(np.asarray(pts), got), true) > 0)
     assert agree > 0.95 and centroid < 0.75, (agree, centroid)
+
+
+# --- structure heads ----------------------------------------------------------------------------
+
+
+def test_structure_metric_formulas_on_hand_values():
+    from sare.eval.metrics import auroc, average_precision, f1_score
+
+    scores = np.array([0.9, 0.8, 0.7, 0.6, 0.2])
+    labels = np.array([1, 0, 1, 0, 0])
+    assert auroc(scores, labels) == pytest.approx(5 / 6)  # positives beat 3 + 2 of the 6 pairs
+    assert average_precision(scores, labels) == pytest.approx(0.5 * 1.0 + 0.5 * (2 / 3))
+    assert f1_score(scores, labels) == pytest.approx(2 * 2 / (4 + 2))  # 4 predicted, 2 true, 2 hits
+    assert auroc(np.array([0.5, 0.5]), np.array([1, 0])) == pytest.approx(0.5)  # ties count half
+    assert np.isnan(auroc(scores, np.zeros(5)))
+
+
+def test_contact_probabilities_have_no_self_pairs(batch):
+    from sare_heads.heads import ContactHead
+
+    head = ContactHead(width=8)
+    h = torch_randn(batch.num_queries, 8)
+    probs = head.probabilities(head(h, batch)).detach()
+    assert probs.shape[-1] == probs.shape[-2]
+    assert float(probs.diagonal(dim1=-2, dim2=-1).abs().max()) == 0.0
+    off = ~np.eye(probs.shape[-1], dtype=bool)
+    assert float(probs[:, off].min()) > 0.0
+
+
+def torch_randn(*shape):
+    import torch
+
+    return torch.randn(*shape, generator=torch.Generator().manual_seed(0))
+
+
+def test_head_metrics_appear_in_metrics_md_and_summary(registry, objects, tmp_path):
+    from test_dataset import ListReader
+    from test_viz import TINY_MODEL
+
+    from sare.eval.evaluator import evaluate
+    from sare.model.build import build_model
+
+    alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="data.allocator")
+    dataset = FragmentDataset(ListReader(objects), alloc, PrepConfig(queries=96, dense_per_query=3, eval_points=500), train=False)
+    sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="eval.sampler")
+    summary = evaluate(build_model(TINY_MODEL, registry), dataset, sampler, tmp_path, progress=False, buckets=[(2, 3), (4, 5)])
+    md = (tmp_path / "metrics.md").read_text()
+    assert "Protocol: garf (GARF, anchor-fixed" in md and "PA 95 % CI" in md
+    for title in ("fracture AUROC", "fracture F1@0.5", "contact AP", "contact F1@0.5"):
+        assert title in md
+    assert "| K 2-3 | 2 |" in md and "| K 4-5 | 1 |" in md
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert set(saved["structure"]) == {"K 2-3", "K 4-5", "all"} and saved["structure"] == json.loads(json.dumps(summary["structure"]))
+    auc = saved["structure"]["all"]["fracture_AUROC"]
+    assert 0.0 <= auc <= 1.0
