@@ -23,6 +23,7 @@ def names(kind: str) -> list[str]:
 
 def build(kind: str, name: str, **runtime):
     factory = REGISTRY.get(kind, name).load()
+    pytest.importorskip(getattr(factory, "REQUIRES", "sare"))  # an optional package the component needs
     node = {"name": name, **getattr(factory, "TEST_CONFIG", {})}
     return REGISTRY.build(kind, node, key=f"test.{kind}", **runtime)
 
@@ -163,7 +164,6 @@ def test_reader_implements_interface(name):
 def test_logger_contract(name, tmp_path):
     """A logger writes inside the training directory only, and reopening it at an earlier step
     (a resume) continues the same record."""
-    pytest.importorskip(getattr(REGISTRY.get("logger", name).load(), "REQUIRES", "sare"))
     run = tmp_path / "train"
     for start, steps in ((0, (1, 2, 3)), (2, (3, 4))):
         logger = build("logger", name)
