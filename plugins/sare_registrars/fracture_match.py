@@ -39,7 +39,7 @@ class FractureMatch(Registrar):
         random_rotations: int = 64,
         subsample: int = 48,
         refine_top: int = 3,
-        patch_pairs: int = 3,
+        patch_pairs: int = 5,
         icp_iterations: int = 20,
         tolerance: float = 2.0,
         penetration_weight: float = 3.0,

@@ -30,7 +30,11 @@ MIN_PATCH_POINTS = 10
 #: largest fracture patches considered per fragment
 MAX_PATCHES = 4
 #: samples per fragment used for the interpenetration and surface-continuity tests
-PROBES = 1200
+PROBES = 400
+#: samples per surface in ICP
+ICP_POINTS = 700
+#: samples per fragment standing for its closed surface in the winding-number inside test
+DIPOLES = 1000
 
 
 @dataclass
@@ -46,6 +50,8 @@ class PreparedFragment:
     spacing: float
     patches: list[np.ndarray] = field(default_factory=list)  # indices of fracture patches
     probe: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # evenly spread samples for volume tests
+    dipoles: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # samples of the winding-number test
+    dipole_area: np.ndarray = field(default_factory=lambda: np.zeros(0))  # their area shares
 
     @classmethod
     def build(
@@ -65,7 +71,10 @@ class PreparedFragment:
         outer = np.flatnonzero(~fracture)
         outer_tree = cKDTree(points[outer] if len(outer) else np.full((1, 3), np.inf))
         probe = np.linspace(0, len(points) - 1, min(PROBES, len(points))).astype(int)
-        return cls(points, normals, fracture, tree, region_tree, outer_tree, spacing, patches[:MAX_PATCHES], probe)
+        dipoles = np.linspace(0, len(points) - 1, min(DIPOLES, len(points))).astype(int)
+        ring, _ = cKDTree(points[dipoles]).query(points[dipoles], k=min(7, len(dipoles)))
+        dipole_area = np.pi * ring[:, -1] ** 2 / max(1, ring.shape[1] - 1)  # a disc holding the 6 nearest
+        return cls(points, normals, fracture, tree, region_tree, outer_tree, spacing, patches[:MAX_PATCHES], probe, dipoles, dipole_area)
 
 
 @dataclass
@@ -164,12 +173,14 @@ def mating_icp(src: np.ndarray, src_n: np.ndarray, dst: np.ndarray, dst_n: np.nd
     patches do not slide along each other."""
     if len(dst) < 3 or len(src) < 3:
         return transform
-    dst_tree = cKDTree(dst)
+    src, src_n = _thin(src, src_n, ICP_POINTS)
+    dst, dst_n = _thin(dst, dst_n, ICP_POINTS)
+    dst_tree, src_tree = cKDTree(dst), cKDTree(src)
     rot, t = transform[:3, :3], transform[:3, 3]
     for _ in range(iterations):
         moved, moved_n = src @ rot.T + t, src_n @ rot.T
         d1, i1 = dst_tree.query(moved)
-        d2, i2 = cKDTree(moved).query(dst)
+        d2, i2 = src_tree.query((dst - t) @ rot)  # dst in src's frame: same distances, no rebuild
         ok1 = (d1 < radius) & (np.einsum("ij,ij->i", moved_n, dst_n[i1]) < OPPOSED)
         ok2 = (d2 < radius) & (np.einsum("ij,ij->i", moved_n[i2], dst_n) < OPPOSED)
         if ok1.sum() + ok2.sum() < 6:
@@ -181,16 +192,37 @@ def mating_icp(src: np.ndarray, src_n: np.ndarray, dst: np.ndarray, dst_n: np.nd
         step = np.abs(new_rot - rot).max() + np.abs(new_t - t).max()
         rot, t = new_rot, new_t
         radius = max(0.8 * radius, min_radius)
-        if step < 1e-8:
+        if step < 1e-6:
             break
     return _matrix(rot, t)
 
 
+def _thin(points: np.ndarray, normals: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """At most ``count`` evenly spread samples (deterministic)."""
+    if len(points) <= count:
+        return points, normals
+    idx = np.linspace(0, len(points) - 1, count).astype(int)
+    return points[idx], normals[idx]
+
+
 def inside(points: np.ndarray, frag: PreparedFragment, margin: float) -> np.ndarray:
-    """(n,) bool: points lying inside ``frag`` (behind its nearest oriented samples, 3-vote)."""
-    _, idx = frag.tree.query(points, k=3)
-    side = np.einsum("nkj,nkj->nk", points[:, None] - frag.points[idx], frag.normals[idx])
-    return (side < -margin).sum(1) >= 2
+    """(n,) bool: points inside ``frag``'s closed surface and farther than ``margin`` from it.
+
+    The generalised winding number of the oriented samples (each a dipole weighted by its share
+    of the area) is ~1 inside and ~0 outside, for solids and thin shells alike, where the sign of
+    the nearest sample's normal is only right close to the surface."""
+    d, _ = frag.tree.query(points)
+    near = d > margin
+    out = np.zeros(len(points), bool)
+    if not near.any():
+        return out
+    src = frag.points[frag.dipoles].astype(np.float32)
+    moment = (frag.normals[frag.dipoles] * frag.dipole_area[:, None]).astype(np.float32)
+    diff = src[None] - points[near].astype(np.float32)[:, None]  # (n, m, 3)
+    dist2 = np.maximum(np.einsum("nmj,nmj->nm", diff, diff), 1e-12)
+    winding = (np.einsum("nmj,mj->nm", diff, moment) / (dist2 * np.sqrt(dist2))).sum(1)
+    out[near] = winding / (4 * np.pi) > 0.5
+    return out
 
 
 def contact(points: np.ndarray, normals: np.ndarray, frag: PreparedFragment, tol: float) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,7 @@ from sare.data.preprocess import Sample, collate, own_frame_poses
 from sare.eval.metrics import (
     VARIANT,
     aggregate,
+    auroc,
     json_safe,
     markdown_table,
     score_object,
@@ -29,6 +30,30 @@ from sare.inference import Pipeline, Refiner, infer
 from sare.interfaces import Registrar, Sampler
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.train.checkpoint import atomic_write_text
+
+
+def registration_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """How the registrar did over the free fragments: share placed, PA of placed and unplaced
+    ones, and how well its per-fragment confidence separates right from wrong poses (AUROC)."""
+    conf, correct, placed = [], [], []
+    for r in rows:
+        reg = r.get("registration") or {"placed": [], "confidence": []}
+        for i, ok in enumerate(r["part_correct"]):
+            if i == r["anchor"]:
+                continue
+            is_placed = i in reg["placed"]
+            conf.append(reg["confidence"][i] if is_placed else 0.0)
+            correct.append(bool(ok))
+            placed.append(is_placed)
+    conf_a, correct_a, placed_a = np.array(conf), np.array(correct), np.array(placed)
+    both = 0 < correct_a.sum() < len(correct_a)
+    return {
+        "fragments": len(conf),
+        "placed_share": float(placed_a.mean()) if len(conf) else 0.0,
+        "PA_placed": float(correct_a[placed_a].mean()) if placed_a.any() else None,
+        "PA_unplaced": float(correct_a[~placed_a].mean()) if (~placed_a).any() else None,
+        "confidence_auroc": auroc(conf_a, correct_a.astype(float)) if both else None,
+    }
 
 
 def _chunks(n: int, size: int) -> Iterator[list[int]]:
@@ -127,6 +152,7 @@ def evaluate(
         "samples": samples,
         "refine": refiner is not None,
         "registrar": type(registrar).__name__ if registrar is not None else None,
+        "registration": registration_summary(rows) if registrar is not None else None,
         "registrar_labels": registrar_labels if registrar is not None else None,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
