@@ -77,7 +77,7 @@ class Sample:
     meta: dict = field(default_factory=dict)
 
 
-#: largest |normal · direction| of a neighbour through which orientation propagates (about 30°)
+#: largest |normal · direction| of a neighbour through which orientation propagates (about 15°)
 TANGENT_SLOPE = 0.25
 
 
@@ -86,14 +86,14 @@ def estimate_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
 
     Each normal is the least-variance axis of its ``k`` nearest neighbours. Orientation is
     propagated along a minimum spanning tree of the neighbour graph weighted by
-    ``1 - |n_i · n_j|`` (so it travels along smooth surface first), starting from the point
-    then each connected piece's sign is set by a vote of its convex-hull points, whose normals
-    face away from the centroid: right on concave pieces (bowls), where the per-point centroid
-    rule flips the inner side. Edges that leave the tangent plane (``TANGENT_SLOPE``) are not
-    followed, so orientation does not jump across a thin wall; walls thinner than the point
-    spacing still cannot be resolved from points alone (ship normals in the file: they are used). scipy's ``csgraph`` does the
-    graph work; Open3D's ``orient_normals_consistent_tangent_plane`` is the same method but would
-    be a heavy dependency.
+    ``1 - |n_i · n_j|`` (it travels along smooth surface first), leaving out edges that climb
+    off the tangent plane (``TANGENT_SLOPE``), so it does not jump across a thin wall. Each
+    connected piece's sign is then set by a vote of its convex-hull points, whose normals face
+    away from the centroid: right on concave pieces (bowls), where the per-point centroid rule
+    flips the inner side. Walls thinner than the point spacing cannot be resolved from points
+    alone; normals in the file are used when present. scipy's ``csgraph`` does the graph work
+    (Open3D's ``orient_normals_consistent_tangent_plane`` is the same method, but Open3D is too
+    heavy a dependency).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
@@ -120,15 +120,17 @@ def estimate_normals(points: np.ndarray, k: int = 12) -> np.ndarray:
     tree = tree + tree.T
     centre = points.mean(0)
     outward = points - centre
-    hull = _hull_points(points)
-    _, component = connected_components(tree, directed=False)
-    for c in np.unique(component):  # each connected piece: propagate, then let its hull points vote
-        members = np.flatnonzero(component == c)
-        order, parent = breadth_first_order(tree, int(members[0]), directed=False)
-        for node in order[1:]:
-            if normals[node] @ normals[parent[node]] < 0:
-                normals[node] = -normals[node]
-        voters = np.intersect1d(members, hull) if np.isin(members, hull).any() else members
+    on_hull = np.zeros(n, bool)
+    on_hull[_hull_points(points)] = True
+    count, component = connected_components(tree, directed=False)
+    by_component = np.split(np.argsort(component, kind="stable"), np.cumsum(np.bincount(component, minlength=count))[:-1])
+    for members in by_component:  # each connected piece: propagate, then let its hull points vote
+        if len(members) > 1:
+            order, parent = breadth_first_order(tree, int(members[0]), directed=False)
+            for node in order[1:]:
+                if normals[node] @ normals[parent[node]] < 0:
+                    normals[node] = -normals[node]
+        voters = members[on_hull[members]] if on_hull[members].any() else members
         if np.einsum("ij,ij->i", normals[voters], outward[voters]).sum() < 0:
             normals[members] = -normals[members]
     return normals
