@@ -180,7 +180,7 @@ class Trainer:
             atomic_write_text(self.run_dir / "train_done.json", f'{{"steps": {step}}}\n')
         return final
 
-    def validate(self, step: int, loggers: Sequence[Logger]) -> dict[str, float]:
+    def validate(self, step: int, loggers: Sequence[Logger]) -> None:
         """Validate; when ``best_metric`` improves, write ``best.safetensors`` and ``best.json``."""
         assert self.validator is not None
         metrics = self.validator(self.model, self.device)
@@ -191,7 +191,6 @@ class Trainer:
             self.best = {"step": step, "metric": self.s.best_metric, "mode": self.best_mode, "value": value}
             save_weights(self.run_dir / "best.safetensors", self.model, self.meta)
             atomic_write_text(self.run_dir / "best.json", json.dumps(self.best) + "\n")
-        return metrics
 
     def save(self, step: int) -> None:
         state = {"step": step, "total": self.total, "best": self.best, "scaler": self.scaler.state_dict()}
