@@ -14,6 +14,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -27,32 +28,37 @@ from sare.paths import honour_umask
 
 META_KEY = "sare.model"
 #: metadata every model checkpoint carries (what ``sare assemble`` and the eval stage read)
-REQUIRED_META = {"model": ("encoder", "backbone", "heads", "head_layer", "max_parts", "fourier_freqs"), "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"), "sampler": ()}
+REQUIRED_META = {
+    "model": ("encoder", "backbone", "heads", "head_layer", "max_parts", "fourier_freqs"),
+    "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"),
+    "sampler": (),
+}
 TMP_SUFFIX = ".tmp"
 
 
-def _temp_file(path: Path) -> str:
+def _replace_with(path: Path, write: Callable[[str], None]) -> None:
+    """``write(tmp)`` a temporary beside ``path``, give it the umask's mode, rename it to ``path``;
+    a failure removes the temporary."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TMP_SUFFIX)
     os.close(fd)
-    honour_umask(tmp)
-    return tmp
+    try:
+        write(tmp)
+        honour_umask(tmp)  # mkstemp (and safetensors) create files 0600
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    tmp = _temp_file(path)
-    with open(tmp, "w") as fh:
-        fh.write(text)
-    os.replace(tmp, path)
+    _replace_with(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def save_weights(path: Path, model: nn.Module, meta: dict[str, Any]) -> None:
     """Write model weights with the model recipe in the metadata (atomically)."""
-    tmp = _temp_file(path)
     state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
-    save_file(state, tmp, metadata={META_KEY: json.dumps(meta)})
-    honour_umask(tmp)  # safetensors creates its file 0600
-    os.replace(tmp, path)
+    _replace_with(path, lambda tmp: save_file(state, tmp, metadata={META_KEY: json.dumps(meta)}))
 
 
 def read_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
