@@ -221,6 +221,13 @@ def test_a_nonsense_max_steps_never_marks_a_checkpoint_finished(data_root, tmp_p
 
 
 # -- 6. errors that were tracebacks ----------------------------------------------------------
+def test_an_unwritable_out_is_one_line_before_any_work(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr("sare.paths.os.access", lambda path, mode: False)  # as a non-root user without write access sees it
+    assert main(["data", "generate", "--out", str(tmp_path / "new" / "ds"), *GEN]) == 2
+    assert f"--out {tmp_path / 'new' / 'ds'}: {tmp_path} is not writable" in one_line(capsys)
+    assert not list(tmp_path.iterdir())
+
+
 def test_checkpoint_metadata_malformed_or_incomplete_is_one_line(tmp_path):
     path = tmp_path / "model.safetensors"
     for meta, message in (("{not json", "not valid JSON"), ("[1]", "must be a JSON object"),
