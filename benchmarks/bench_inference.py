@@ -1,8 +1,8 @@
 """Sampling time per object vs the query budget M, with FLOPs and achieved FLOP/s.
 
     python benchmarks/bench_inference.py [--configs quickstart,sare_gen] [--queries 128,512]
-        [--objects 2] [--parts 8] [--sizes even|ragged] [--attention padded,auto] [--precision fp32,bf16]
-        [--steps N] [--reps 2] [--clock wall|cpu] [--threads T] [--device cpu|cuda] [--json FILE]
+        [--objects 2] [--parts 8] [--sizes even|ragged] [--variants padded:fp32,auto:fp32,auto:bf16]
+        [--steps N] [--reps 2] [--clock wall|cpu] [--components-only] [--threads T] [--device cpu|cuda] [--json FILE]
 
 For each recipe (``recipes/<config>.yaml``) the model is built from its ``model`` section with
 random weights (the ShapeVAE checkpoint is not loaded) and samples poses for a synthetic batch of
@@ -11,21 +11,22 @@ random weights (the ShapeVAE checkpoint is not loaded) and samples poses for a s
 overrides its step count; time scales linearly with it). ``--sizes ragged`` draws unequal
 fragment sizes (as real fractures have) instead of equal ones.
 
-Every combination of ``--attention`` (the DiT's backend: ``padded``, ``grouped``, ``jagged``,
-``auto``) and ``--precision`` (``fp32``, or ``bf16`` / ``fp16`` autocast) runs on the same model,
-batch and noise in this one process, so their time ratios are measured under the same load. The
-first combination is the reference of each (config, M): every other reports its speed-up and how
-far one network evaluation (encoder + backbone at t = 0.5 on the noise) is from the reference's,
-as ``field_rel_diff`` = ||v - v_ref|| / ||v_ref||. (Whole sampled assemblies are not compared:
-with random weights the sampler is chaotic; 1e-6 of extra noise moves its output by ~0.2.)
+Each variant ``attention:precision`` (the DiT's attention backend: ``padded``, ``grouped``,
+``jagged`` or ``auto``; ``fp32``, or ``bf16`` / ``fp16`` autocast) runs on the same model, batch
+and noise in this one process, so their time ratios are measured under the same load. The first
+variant is the reference of each (config, M): every other reports its speed-up and how far one
+network evaluation (encoder + backbone at t = 0.5 on the noise, timed as ``encoder_s_per_object``
+and ``pass_s_per_object``; also each variant's warm-up) is from the reference's, ``field_rel_diff`` = ||v - v_ref|| / ||v_ref||. Whole sampled assemblies
+are not compared: with random weights the sampler is chaotic (1e-6 of extra noise moves its
+output by ~0.2).
 
-Reported per object: time (best and worst of ``--reps`` after a warm-up; the combinations take
-turns, so each sees the same load; ``--clock cpu`` counts this process's CPU time instead of wall
-time, for 1-thread runs on a CPU shared with other jobs), matmul FLOPs counted by
-``torch.utils.flop_counter.FlopCounterMode`` on a padding-free fp32 pass (encoder once, backbone
-once per step plus the final structure pass; so padding is never counted as work), achieved
-FLOP/s, and that as a fraction of a plain fp32 ``torch.mm`` measured in the same run on the same
-device (the best of its samples, one after every round). torch's counter knows the CUDA attention kernels but not the CPU one
+Reported per object: time (best and worst of ``--reps`` rounds in which the variants take turns,
+so each sees the same load, plus the FLOP-counting run for its variant; ``--clock cpu`` counts this process's CPU time instead of wall time,
+for 1-thread runs on a CPU shared with other jobs), matmul FLOPs counted by
+``torch.utils.flop_counter.FlopCounterMode`` on the first padding-free fp32 run (encoder once,
+backbone once per step plus the final structure pass; padding is never counted as work), achieved
+FLOP/s, and that as a fraction of a plain fp32 ``torch.mm`` timed after every round (its best).
+torch's counter knows the CUDA attention kernels but not the CPU one
 (``_scaled_dot_product_flash_attention_for_cpu``); the same formula is registered for it here, and
 ``of_matmul_no_attention`` keeps the rate without attention FLOPs (how CPU rows were counted
 before). ``--threads`` sets ``torch.set_num_threads`` (on a CPU shared with other jobs, 1 thread
@@ -197,28 +198,48 @@ def sampler_run(model, batch, sampler, noise, attention: str, precision: str, de
 
 
 @torch.no_grad()
-def field(model, batch, noise, attention: str, precision: str, device: torch.device) -> torch.Tensor:
-    """One network evaluation (encoder + backbone at t = 0.5), in fp32."""
+def field(model, batch, noise, attention: str, precision: str, device: torch.device, clock: str) -> tuple[torch.Tensor, float, float]:
+    """One network evaluation (encoder + backbone at t = 0.5) in fp32, its encoder and backbone times."""
     model.backbone.attention = attention
+    now = CLOCKS[clock]
     with precision_context(precision, device):
         t = torch.full((batch.num_objects,), 0.5, device=device)
-        return model.backbone(noise, t, model.condition(batch), batch).velocity.float()
+        start = now()
+        cond = model.condition(batch)
+        sync(device)
+        encoded = now()
+        velocity = model.backbone(noise, t, cond, batch).velocity.float()
+        sync(device)
+    return velocity, encoded - start, now() - encoded
+
+
+def parse_variants(text: str, device: torch.device) -> list[tuple[str, str]]:
+    """``"padded:fp32,auto:bf16"`` -> [("padded", "fp32"), ("grouped", "bf16")] (``auto`` resolved)."""
+    variants = []
+    for item in text.split(","):
+        attention, _, precision = item.partition(":")
+        if precision not in PRECISIONS:
+            raise SystemExit(f"--variants: '{item}' needs a precision, one of {', '.join(PRECISIONS)} (attention:precision)")
+        try:
+            variants.append((resolve_backend(attention, device), precision))
+        except ValueError as err:
+            raise SystemExit(f"--variants: {err}") from None
+    return variants
 
 
 def bench(args: argparse.Namespace) -> list[dict[str, object]]:
     device = torch.device(args.device)
-    register_cpu_attention_flops()
     if args.clock == "cpu" and (device.type != "cpu" or torch.get_num_threads() != 1):
         raise SystemExit("--clock cpu measures one CPU thread: use it with --device cpu --threads 1")
+    variants = parse_variants(args.variants, device)
+    if args.reps < 1 and variants[0] != (resolve_backend("auto", device), "fp32"):
+        raise SystemExit("--reps 0 times only the FLOP-counting run: use it with the one variant auto:fp32")
+    padding_free = [a for a, _ in variants if a != "padded"]
+    counted = (padding_free[0] if padding_free else resolve_backend("auto", device), "fp32")
+    register_cpu_attention_flops()
     mm = MatmulRate(device, args.clock)
     mm.sample()
     print(f"device {device}, torch threads {torch.get_num_threads()}, fp32 matmul {mm.rate / 1e9:.1f} GFLOP/s")
-    combos = [(resolve_backend(a, device), p) for a in args.attention.split(",") for p in args.precision.split(",")]
-    unknown = sorted({p for _, p in combos} - set(PRECISIONS))
-    if unknown:
-        raise SystemExit(f"--precision: unknown {unknown}; choose from {', '.join(PRECISIONS)}")
-    padding_free = [a for a, _ in combos if a != "padded"]
-    counted = padding_free[0] if padding_free else resolve_backend("auto", device)
     rows = []
     for name in args.configs.split(","):
         model, sampler, recipe = config_model(name, device, args.steps)
@@ -228,50 +249,64 @@ def bench(args: argparse.Namespace) -> list[dict[str, object]]:
             batch = random_batch(args.objects, args.parts, m, int(recipe.data.dense_per_query), int(recipe.data.min_dense),
                                  ragged=args.sizes == "ragged").to(device)
             noise = torch.randn(batch.coord_in.shape, generator=torch.Generator().manual_seed(1)).to(device)
-            run = {c: sampler_run(model, batch, sampler, noise, *c, device) for c in combos}
-            # useful work: the FLOPs of a padding-free fp32 pass (which also warms that combination up)
-            flops, attention_flops = count_flops(sampler_run(model, batch, sampler, noise, counted, "fp32", device))
-            for combo in combos:
-                if combo != (counted, "fp32"):
-                    run[combo]()
-            times = {c: [] for c in combos}
-            for _ in range(args.reps):  # the combinations take turns, so that they see the same load
-                for combo in combos:
-                    times[combo].append(timed(run[combo], device, args.clock))
+            dense = int(batch.dense_coord.shape[0]) // args.objects
+            if args.components_only:  # encoder and one backbone pass per variant, no sampling
+                for v in variants:  # best of max(1, --reps) evaluations
+                    encoder_s, pass_s = map(min, zip(*(field(model, batch, noise, *v, device, args.clock)[1:] for _ in range(max(1, args.reps)))))
+                    rows.append({"config": name, "M": m, "parts": args.parts, "sizes": args.sizes, "dense": dense, "attention": v[0],
+                                 "precision": v[1], "clock": args.clock, "encoder_s_per_object": encoder_s / args.objects,
+                                 "pass_s_per_object": pass_s / args.objects})
+                    print(json.dumps(rows[-1]))
+                continue
+            run = {v: sampler_run(model, batch, sampler, noise, *v, device) for v in variants}
+            # useful work: the FLOPs of a padding-free fp32 run (timed too when it is a variant: the counter's
+            # per-op overhead is small next to these runs, and the best of the rounds is kept)
+            start = CLOCKS[args.clock]()
+            flops, attention_flops = count_flops(sampler_run(model, batch, sampler, noise, *counted, device))
+            times = {v: [] for v in variants}
+            if counted in times:
+                times[counted].append(CLOCKS[args.clock]() - start)
+            # one network evaluation each: the agreement check and the warm-up
+            fields = {v: field(model, batch, noise, *v, device, args.clock) for v in variants}
+            for _ in range(args.reps):  # the variants take turns, so that they see the same load
+                for v in variants:
+                    times[v].append(timed(run[v], device, args.clock))
                 mm.sample()
-            best = {c: min(t) for c, t in times.items()}
-            reference = field(model, batch, noise, *combos[0], device)
-            for combo in combos:
-                seconds = best[combo] / args.objects
+            reference = variants[0]
+            for v in variants:
+                seconds = min(times[v]) / args.objects
                 row = {"config": name, "M": m, "steps": sampler.steps, "parts": args.parts, "sizes": args.sizes,
-                       "dense": int(batch.dense_coord.shape[0]) // args.objects, "attention": combo[0], "precision": combo[1],
-                       "clock": args.clock, "s_per_object": seconds, "s_per_object_worst": max(times[combo]) / args.objects,
+                       "dense": dense, "attention": v[0], "precision": v[1],
+                       "clock": args.clock, "s_per_object": seconds, "s_per_object_worst": max(times[v]) / args.objects,
+                       "runs": len(times[v]), "encoder_s_per_object": fields[v][1] / args.objects,
+                       "pass_s_per_object": fields[v][2] / args.objects,
                        "GFLOP_per_object": flops / args.objects / 1e9,
                        "GFLOP_attention_per_object": attention_flops / args.objects / 1e9,
                        "GFLOP_s": flops / args.objects / seconds / 1e9, "params": params, "trainable": trainable}
-                if combo != combos[0]:
-                    velocity = field(model, batch, noise, *combo, device)
-                    row |= {"speedup": best[combos[0]] / best[combo],
-                            "field_rel_diff": float((velocity - reference).norm() / reference.norm())}
+                if v != reference:
+                    row |= {"speedup": min(times[reference]) / min(times[v]),
+                            "field_rel_diff": float((fields[v][0] - fields[reference][0]).norm() / fields[reference][0].norm())}
                 rows.append(row)
                 print(json.dumps(row))
     for row in rows:  # rates against the best matmul rate of the whole run
         row["matmul_GFLOP_s"] = mm.rate / 1e9
+        if "GFLOP_s" not in row:  # --components-only
+            continue
         row["of_matmul"] = row["GFLOP_s"] * 1e9 / mm.rate
         row["of_matmul_no_attention"] = (row["GFLOP_per_object"] - row["GFLOP_attention_per_object"]) / row["s_per_object"] * 1e9 / mm.rate
     print(f"fp32 matmul, best over the run: {mm.rate / 1e9:.1f} GFLOP/s")
     return rows
 
 
-def growth(rows: list[dict[str, object]]) -> list[str]:
-    """Time ratios between consecutive budgets M of one (config, attention, precision)."""
+def growth(rows: list[dict[str, object]], column: str) -> list[str]:
+    """Ratios of ``column`` between consecutive budgets M of one (config, attention, precision)."""
     lines, last = [], {}
     for r in rows:
         key = (r["config"], r["attention"], r["precision"])
         if key in last:
             m0, s0 = last[key]
-            lines.append(f"{key[0]} {key[1]} {key[2]}: M {m0} -> {r['M']}: time x{r['s_per_object'] / s0:.2f}")
-        last[key] = (r["M"], r["s_per_object"])
+            lines.append(f"{key[0]} {key[1]} {key[2]}: M {m0} -> {r['M']}: {column} x{r[column] / s0:.2f}")
+        last[key] = (r["M"], r[column])
     return lines
 
 
@@ -282,10 +317,11 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=2)
     parser.add_argument("--parts", type=int, default=8)
     parser.add_argument("--sizes", choices=("even", "ragged"), default="even", help="fragment sizes")
-    parser.add_argument("--attention", default="auto", help="DiT attention backends to compare, comma-separated")
-    parser.add_argument("--precision", default="fp32", help="fp32, bf16, fp16, comma-separated")
+    parser.add_argument("--variants", default="auto:fp32", help="attention:precision pairs to compare, comma-separated")
     parser.add_argument("--steps", type=int, default=None, help="sampler steps (default: the recipe's)")
-    parser.add_argument("--reps", type=int, default=2)
+    parser.add_argument("--reps", type=int, default=2, help="timed rounds (0: only the FLOP-counting run, of auto:fp32)")
+    parser.add_argument("--components-only", action="store_true",
+                        help="time the encoder and one backbone pass per variant instead of sampling")
     parser.add_argument("--clock", choices=tuple(CLOCKS), default="wall", help="wall time, or CPU time (1 thread)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu")
@@ -294,25 +330,29 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     rows = bench(args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    if args.components_only:
+        for line in growth(rows, "encoder_s_per_object") + growth(rows, "pass_s_per_object"):
+            print(line)
+        return
     from rich.console import Console
     from rich.table import Table
 
     table = Table(title=f"sampling time per object ({args.objects} objects x {args.parts} {args.sizes} fragments, device {args.device}, "
                         f"{args.clock} clock)")
-    for col in ("config", "M", "steps", "dense/obj", "attention", "precision", "s/object", "speed-up", "GFLOP/object (attention)",
+    for col in ("config", "M", "steps", "dense/obj", "attention", "precision", "s/object (worst)", "speed-up", "GFLOP/object (attention)",
                 "GFLOP/s", "% of fp32 mm (w/o attention)", "field vs ref"):
         table.add_column(col, justify="right")
     for r in rows:
         diff = f"{r['field_rel_diff']:.1e}" if "speedup" in r else "ref"
         table.add_row(str(r["config"]), str(r["M"]), str(r["steps"]), str(r["dense"]), str(r["attention"]), str(r["precision"]),
-                      f"{r['s_per_object']:.3f}", f"{r.get('speedup', 1.0):.2f}",
+                      f"{r['s_per_object']:.3f} ({r['s_per_object_worst']:.3f})", f"{r.get('speedup', 1.0):.2f}",
                       f"{r['GFLOP_per_object']:.1f} ({r['GFLOP_attention_per_object']:.1f})", f"{r['GFLOP_s']:.1f}",
                       f"{100 * r['of_matmul']:.0f} ({100 * r['of_matmul_no_attention']:.0f})", diff)
     Console(width=160).print(table)
-    for line in growth(rows):
+    for line in growth(rows, "s_per_object"):
         print(line)
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":
