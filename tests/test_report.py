@@ -102,3 +102,18 @@ def test_a_summary_without_per_object_rows_shows_the_mean_alone(tmp_path):
     path.write_text(json.dumps(summary))
     md, _, _ = build_report(tmp_path / "s")
     assert "| a | 2 | 50.00 [25.0, 75.0] |" in md.read_text()
+
+
+def test_metrics_md_does_not_repeat_a_group_holding_the_same_objects():
+    from sare.eval.metrics import aggregate, markdown_table, repeated_groups
+
+    row = lambda i, k, pa: {"name": f"o{i}", "K": k, "subset": "everyday", "protocol": "garf", "PA": pa,  # noqa: E731
+                            "CD": 0.001, "RMSE_R": 1.0, "RMSE_T": 0.01}
+    small = aggregate([row(i, 3 + i % 3, i % 2) for i in range(6)])
+    assert repeated_groups(small["groups"]) == {"everyday K 2-20": "everyday all", "everyday all": "all", "K 2-20": "all"}
+    table = markdown_table(small)
+    rows = [line.split(" | ")[0].strip("| ") for line in table.splitlines() if line.startswith("| ") and "---" not in line]
+    assert rows[1:] == ["all"] and "K 2-20 = all" in table  # the header, then one row
+    mixed = aggregate([row(i, 3 if i < 4 else 25, i % 2) for i in range(6)])
+    assert repeated_groups(mixed["groups"]) == {"everyday all": "all"}
+    assert "| K 2-20 | 4 |" in markdown_table(mixed) and "| K 21-50 | 2 |" in markdown_table(mixed)
