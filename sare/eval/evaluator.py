@@ -82,18 +82,12 @@ def object_structure(pred: Prediction, batch: QueryBatch, samples: list[Sample])
     contact = pred.structure.get("contact")
     frac_np = frac.detach().cpu().double().numpy() if frac is not None else None
     contact_np = contact.detach().cpu().double().numpy() if contact is not None else None
-    ends = batch.offset_obj.cpu().numpy()
+    ends = batch.offset_obj.cpu().tolist()
     out = []
     for b, s in enumerate(samples):
-        k = len(s.counts)
-        start = 0 if b == 0 else int(ends[b - 1])
-        rec = structure_record(k, frac_np[start : int(ends[b])] if frac_np is not None else np.zeros(0), s.frac_label,
-                               contact_np[b] if contact_np is not None else np.zeros((k, k)), s.contact)
-        if frac_np is None:
-            rec["frac_prob"] = None
-        if contact_np is None:
-            rec["contact_prob"] = None
-        out.append(rec)
+        start = ends[b - 1] if b else 0
+        out.append(structure_record(len(s.counts), None if frac_np is None else frac_np[start : ends[b]], s.frac_label,
+                                    None if contact_np is None else contact_np[b], s.contact))
     return out
 
 

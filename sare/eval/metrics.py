@@ -320,12 +320,16 @@ def f1_score(scores: np.ndarray, labels: np.ndarray, threshold: float = 0.5) -> 
     return math.nan if denom == 0 else 2 * tp / denom
 
 
-def structure_record(K: int, frac_prob: np.ndarray, frac_label: np.ndarray, contact_prob: np.ndarray, contact_label: np.ndarray) -> dict[str, Any]:
-    """One object's head outputs and labels: per-query fracture, and the K(K-1)/2 fragment pairs
-    (upper triangle; the diagonal is not a pair)."""
+def structure_record(
+    K: int, frac_prob: np.ndarray | None, frac_label: np.ndarray, contact_prob: np.ndarray | None, contact_label: np.ndarray
+) -> dict[str, Any]:
+    """One object's head outputs (None: the model has no such head) and labels: per-query
+    fracture, and the K(K-1)/2 fragment pairs (upper triangle; the diagonal is not a pair)."""
     iu = np.triu_indices(K, 1)
-    return {"K": K, "frac_prob": np.asarray(frac_prob, dtype=np.float64), "frac_label": np.asarray(frac_label),
-            "contact_prob": np.asarray(contact_prob, dtype=np.float64)[:K, :K][iu], "contact_label": np.asarray(contact_label)[:K, :K][iu]}
+    return {"K": K,
+            "frac_prob": None if frac_prob is None else np.asarray(frac_prob, dtype=np.float64), "frac_label": np.asarray(frac_label),
+            "contact_prob": None if contact_prob is None else np.asarray(contact_prob, dtype=np.float64)[:K, :K][iu],
+            "contact_label": np.asarray(contact_label)[:K, :K][iu]}
 
 
 def structure_metrics(
