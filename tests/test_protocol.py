@@ -29,7 +29,6 @@ from sare.eval.poses import write_poses
 from sare.geometry.rotations import axis_angle_matrix, random_rotation
 
 
-
 def rigid(R=None, t=(0.0, 0.0, 0.0)) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = np.eye(3) if R is None else R

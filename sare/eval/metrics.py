@@ -49,8 +49,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from sare.eval.intervals import bootstrap_ci
-from sare.geometry.chamfer import chamfer
-from sare.geometry.chamfer import nearest_sq
+from sare.geometry.chamfer import chamfer, nearest_sq
 from sare.geometry.rotations import euler_wrap_diff_deg, euler_xyz_deg, geodesic_deg, random_rotation
 
 PROTOCOLS = ("garf", "rpf")
