@@ -15,10 +15,15 @@ import time
 import numpy as np
 
 from sare.data.dataset import FragmentDataset, PrepConfig, object_rng
-from sare.data.preprocess import own_frame_points, own_frame_poses
-from sare.eval.metrics import score_object
+from sare.eval.evaluator import score_sample
 from sare.plugins import default_plugins
-from sare.registration import REGISTRATION_STREAM, constant_probability, densify, input_frame_surfaces, oracle_probability
+from sare.registration import (
+    REGISTRATION_STREAM,
+    constant_probability,
+    densify,
+    input_frame_surfaces,
+    oracle_probability,
+)
 
 
 def main() -> None:
@@ -52,9 +57,7 @@ def main() -> None:
         t0 = time.perf_counter()
         reg = registrar.register(surfaces, probs, contact, s.anchor, seed=index)
         times.append(time.perf_counter() - t0)
-        pred = own_frame_poses(s, reg.rotations, reg.translations)
-        gt = own_frame_poses(s, s.gt_rel[:, :3, :3], s.gt_rel[:, :3, 3])
-        m = score_object(own_frame_points(s), pred, gt, protocol="garf", anchor=s.anchor)
+        m, _, _ = score_sample(s, reg.rotations, reg.translations, "garf")
         pas.append(m["PA"])
         fam = ds.items[index].split("/")[1]
         fams.setdefault(fam, []).append(m["PA"])

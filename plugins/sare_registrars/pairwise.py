@@ -29,6 +29,8 @@ OPPOSED = -0.5
 MIN_PATCH_POINTS = 10
 #: largest fracture patches considered per fragment
 MAX_PATCHES = 4
+#: stand-in sample for an empty set (finite, for the KD-tree)
+FAR = 1e9
 #: samples per fragment used for the interpenetration and surface-continuity tests
 PROBES = 400
 #: samples per surface in ICP
@@ -67,9 +69,9 @@ class PreparedFragment:
         for p in patches:
             fracture[p] = True
         region = np.flatnonzero(fracture)
-        region_tree = cKDTree(points[region] if len(region) else np.full((1, 3), np.inf))
+        region_tree = cKDTree(points[region] if len(region) else np.full((1, 3), FAR))
         outer = np.flatnonzero(~fracture)
-        outer_tree = cKDTree(points[outer] if len(outer) else np.full((1, 3), np.inf))
+        outer_tree = cKDTree(points[outer] if len(outer) else np.full((1, 3), FAR))
         probe = np.linspace(0, len(points) - 1, min(PROBES, len(points))).astype(int)
         dipoles = np.linspace(0, len(points) - 1, min(DIPOLES, len(points))).astype(int)
         ring, _ = cKDTree(points[dipoles]).query(points[dipoles], k=min(7, len(dipoles)))
