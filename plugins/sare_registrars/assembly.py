@@ -9,7 +9,7 @@ import heapq
 import numpy as np
 
 from sare.interfaces import PairEvidence
-from sare_registrars.pairwise import PreparedFragment, contact, inside, mating_icp
+from sare_registrars.pairwise import FINE_POINTS, PreparedFragment, contact, inside, mating_icp
 
 
 def spanning_tree(k: int, roots: list[int], edges: list[PairEvidence]) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence]]:
@@ -67,7 +67,7 @@ def joint_refine(frags: list[PreparedFragment], poses: dict[int, np.ndarray], ro
             if len(target) < 6:
                 continue
             src, src_n = frags[f].points[frags[f].fracture], frags[f].normals[frags[f].fracture]
-            poses[f] = mating_icp(src, src_n, target, target_n, poses[f], tol, tol, 10)
+            poses[f] = mating_icp(src, src_n, target, target_n, poses[f], tol, tol, 10, FINE_POINTS)
     return poses
 
 

@@ -33,8 +33,8 @@ MAX_PATCHES = 4
 FAR = 1e9
 #: samples per fragment used for the interpenetration and surface-continuity tests
 PROBES = 400
-#: samples per surface in ICP
-ICP_POINTS = 700
+#: samples per surface in the final, full-density ICP
+FINE_POINTS = 4000
 #: samples per fragment standing for its closed surface in the winding-number inside test
 DIPOLES = 1000
 
@@ -168,15 +168,16 @@ def _plane_step(moved: np.ndarray, dst: np.ndarray, dst_n: np.ndarray, rot: np.n
     return step @ rot, step @ t + delta[3:]
 
 
-def mating_icp(src: np.ndarray, src_n: np.ndarray, dst: np.ndarray, dst_n: np.ndarray, transform: np.ndarray, radius: float, min_radius: float, iterations: int) -> np.ndarray:
+def mating_icp(src: np.ndarray, src_n: np.ndarray, dst: np.ndarray, dst_n: np.ndarray, transform: np.ndarray, radius: float, min_radius: float,
+               iterations: int, limit: int = 700) -> np.ndarray:
     """Symmetric point-to-point ICP of two mating surfaces (``transform`` maps src into dst's
     frame): correspondences both ways, within ``radius`` (shrinking to ``min_radius``) and with
     opposed normals. Matching both ways keeps the outlines aligned, so smooth, nearly planar
-    patches do not slide along each other."""
+    patches do not slide along each other. Each side is thinned to ``limit`` samples."""
     if len(dst) < 3 or len(src) < 3:
         return transform
-    src, src_n = _thin(src, src_n, ICP_POINTS)
-    dst, dst_n = _thin(dst, dst_n, ICP_POINTS)
+    src, src_n = _thin(src, src_n, limit)
+    dst, dst_n = _thin(dst, dst_n, limit)
     dst_tree, src_tree = cKDTree(dst), cKDTree(src)
     rot, t = transform[:3, :3], transform[:3, 3]
     for _ in range(iterations):
@@ -309,7 +310,7 @@ def register_pair(fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings,
     for _, p, q, starts in coarse[: cfg.patch_pairs]:
         for start in starts:
             refined = mating_icp(fj.points[q], fj.normals[q], fi.points[fi.fracture], fi.normals[fi.fracture], start, cap, 3 * spacing, cfg.icp_iterations)
-            refined = mating_icp(fj.points[fj.fracture], fj.normals[fj.fracture], fi.points[fi.fracture], fi.normals[fi.fracture], refined, 3 * spacing, 1.5 * spacing, cfg.icp_iterations)
+            refined = mating_icp(fj.points[fj.fracture], fj.normals[fj.fracture], fi.points[fi.fracture], fi.normals[fi.fracture], refined, 3 * spacing, 1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
             tried.append(evaluate(fi, fj, p, q, refined, tol, cfg.penetration_weight))
     if not tried:
         return None
