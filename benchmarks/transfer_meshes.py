@@ -57,7 +57,7 @@ def fetch_samples(version: str, into: Path) -> list[Path]:
     return sorted(out)
 
 
-def _on_surface(points: np.ndarray, mesh: trimesh.Trimesh, tol: float = 1e-9, k: int = 64) -> np.ndarray:
+def _on_surface(points: np.ndarray, mesh: trimesh.Trimesh, tol: float = 1e-9, k: int = 256) -> np.ndarray:
     """Whether each point lies on ``mesh`` (exact point-triangle distance to its k nearest faces)."""
     _, idx = cKDTree(mesh.triangles_center).query(points, k=min(k, len(mesh.faces)))
     rep = np.repeat(points, idx.shape[1], axis=0)

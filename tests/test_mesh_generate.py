@@ -96,7 +96,10 @@ def test_the_holed_mesh_was_repaired_and_the_watertight_one_left_alone(mesh_fold
 def test_rerun_resumes_and_a_val_fraction_of_one_holds_everything_out(generated, mesh_folder, tmp_path, capsys):
     out, args = generated
     assert main(args) == 0
-    assert "0 fractures written, 2 already present" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "0 fractures written, 2 already present" in printed
+    assert "holed.obj: closed 1 holes" in printed  # repairs are reported from original.json on a rerun
+    assert json.loads((out / "everyday/Ball/holed/original.json").read_text())["repairs"] == ["closed 1 holes"]
     held = tmp_path / "held"
     assert main(["data", "generate", "--out", str(held), "--mesh", str(mesh_folder / "Ball"), "--val-fraction", "1", "--quiet"]) == 0
     assert (held / "data_split/everyday.train.txt").read_text() == ""

@@ -212,6 +212,8 @@ def generate_dataset(
 
 #: the unbroken, normalised mesh saved in each object folder of a --mesh dataset
 ORIGINAL_FILE = "original.obj"
+#: beside it: the file it came from and the repairs it took
+SOURCE_FILE = "original.json"
 
 
 def generate_from_meshes(
@@ -227,7 +229,8 @@ def generate_from_meshes(
     plugins_dir: str | None = None,
 ) -> GenerateSummary:
     """Fracture user meshes into ``out/<subset>/<Category>/<stem>/fractured_<k>/`` beside the
-    normalised ``original.obj`` (:mod:`sare.data.mesh_source`: category = the file's folder name).
+    normalised ``original.obj`` and ``original.json`` (source file, repairs)
+    (:mod:`sare.data.mesh_source`: category = the file's folder name).
 
     A file that is not a mesh, cannot be repaired or cannot be fractured is left out with a
     one-line reason in ``summary.refused``. Fracture seeds depend on the object's name, not on
@@ -276,9 +279,11 @@ def generate_from_meshes(
                 if todo or not (folder / ORIGINAL_FILE).is_file():
                     prepared = prepare_mesh(src.path)
                     mesh = prepared.mesh
-                    if prepared.repairs:
-                        repaired.append(f"{src.path}: {', '.join(prepared.repairs)}")
                     _write_mesh(folder / ORIGINAL_FILE, mesh)
+                    _write_text(folder / SOURCE_FILE, json.dumps({"source": str(src.path), "repairs": list(prepared.repairs)}) + "\n")
+                repairs = json.loads((folder / SOURCE_FILE).read_text()).get("repairs", []) if (folder / SOURCE_FILE).is_file() else []
+                if repairs:
+                    repaired.append(f"{src.path}: {', '.join(repairs)}")
                 for k in todo:
                     _write_fracture(folder / f"fractured_{k}", _fracture(breaker, mesh, name, seed, index, k, lo, hi))
                     if bar:
