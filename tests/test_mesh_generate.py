@@ -121,6 +121,21 @@ def test_unusable_files_get_one_line_reasons(tmp_path, content, message):
     assert "\n" not in str(err.value) and str(path) in str(err.value)
 
 
+def test_a_pinched_vertex_between_two_holes_is_split_then_capped(tmp_path):
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    fan = np.flatnonzero((sphere.faces == 0).any(axis=1))  # the faces around vertex 0
+    ring = sphere.faces[fan]
+    first = fan[0]
+    # a fan face sharing no edge with the first one: the two holes meet only at vertex 0
+    other = next(f for f, tri in zip(fan[1:], ring[1:]) if len(set(tri) & set(sphere.faces[first])) == 1)
+    keep = np.setdiff1d(np.arange(len(sphere.faces)), [first, other])
+    trimesh.Trimesh(sphere.vertices, sphere.faces[keep], process=False).export(tmp_path / "pinched.obj")
+    prepared = prepare_mesh(tmp_path / "pinched.obj")
+    # split in two, vertex 0 joins the two triangular holes into one six-edge loop
+    assert prepared.repairs == ("split 1 pinched vertices", "closed 1 holes")
+    assert prepared.mesh.is_watertight and prepared.mesh.volume > 0
+
+
 def test_an_open_surface_is_refused_not_capped(tmp_path):
     sheet = trimesh.creation.box((1.0, 1.0, 0.2))
     top = sheet.triangles_center[:, 2] > 0.05

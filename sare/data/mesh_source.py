@@ -6,10 +6,10 @@ name of the folder a file lies in) plus a one-line reason for every file it cann
 :class:`MeshRefused` with a one-line reason.
 
 Repair, in order: merge vertices that coincide (texture seams split them), drop degenerate and
-duplicate faces, drop loose parts under 1 % of the area (scan floaters), close each hole with a
-cap (the loop flattened onto its best-fit plane and triangulated by manifold3d), orient
-outwards. A hole is capped only if its flattened loop does not cross itself, and all caps stay under
-``MAX_CAP_AREA`` of the surface, so an open scan (a range map, a terrain) is refused rather than
+duplicate faces, split pinched (bow-tie) vertices, drop loose parts under 1 % of the area (scan
+floaters), close each hole with a cap (the loop flattened onto its best-fit plane and
+triangulated by manifold3d), orient outwards. A hole is capped only if its flattened loop does
+not cross itself, and all caps stay under ``MAX_CAP_AREA`` of the surface, so an open scan (a range map, a terrain) is refused rather than
 turned into a made-up solid. manifold3d has the last word: the result must be a 2-manifold it
 accepts, the same check the fracturer's booleans need. (trimesh's ``fill_holes`` closes only
 triangular and quad holes; no repair library beyond trimesh and manifold3d is needed.)
@@ -26,6 +26,8 @@ from pathlib import Path
 import manifold3d
 import numpy as np
 import trimesh
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from sare.data.shapes import normalise, trimesh_to_manifold
 from sare.errors import SareError
@@ -177,6 +179,34 @@ def _fill_holes(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
     return trimesh.Trimesh(mesh.vertices, np.vstack([mesh.faces, faces]), process=False), len(loops)
 
 
+def _split_pinched_vertices(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, int]:
+    """One vertex per fan of faces around it: a vertex where two sheets touch only at a point
+    (a bow tie) becomes one vertex per sheet, so each sheet's hole boundary is a simple loop."""
+    faces = mesh.faces
+    corner = np.arange(faces.size).reshape(faces.shape)  # corner id = 3 * face + slot
+    halves = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    corners = corner[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key = np.sort(halves, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    twin = np.all(key[order][1:] == key[order][:-1], axis=1)  # an edge's two half-edges (no edge has three)
+    i, j = order[:-1][twin], order[1:][twin]
+    rows, cols = [], []
+    for a in (0, 1):  # corners of the same vertex across a shared edge belong to one fan
+        for b in (0, 1):
+            same = halves[i, a] == halves[j, b]
+            rows.append(corners[i, a][same])
+            cols.append(corners[j, b][same])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(faces.size, faces.size))
+    count, fan = connected_components(graph, directed=False)
+    split = count - len(np.unique(faces))
+    if split == 0:
+        return mesh, 0
+    vertex_of_fan = np.zeros(count, dtype=np.int64)
+    vertex_of_fan[fan] = faces.ravel()
+    return trimesh.Trimesh(mesh.vertices[vertex_of_fan], fan.reshape(faces.shape), process=False), split
+
+
 def repair(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, tuple[str, ...]]:
     """A watertight, outward-oriented copy of ``mesh`` and the repairs it took (see module doc)."""
     done: list[str] = []
@@ -195,6 +225,9 @@ def repair(mesh: trimesh.Trimesh) -> tuple[trimesh.Trimesh, tuple[str, ...]]:
     _, counts = np.unique(out.edges_sorted, axis=0, return_counts=True)
     if (counts > 2).any():
         raise MeshRefused(f"{int((counts > 2).sum())} non-manifold edges (shared by more than two faces); remesh it first")
+    out, pinched = _split_pinched_vertices(out)
+    if pinched:
+        done.append(f"split {pinched} pinched vertices")
     parts = out.split(only_watertight=False)
     big = [p for p in parts if p.area >= MIN_PART_AREA * out.area]
     if len(big) < len(parts):
