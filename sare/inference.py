@@ -86,8 +86,8 @@ class Pipeline:
     refiner: Refiner | None = None
     registrar: Registrar | None = None
     labels: str = "predicted"
-    points: int = 3000  # registration samples per fragment, plus ``extra`` on likely fracture faces
-    extra: int = 2000
+    points: int = 2000  # registration samples per fragment, plus ``extra`` on likely fracture faces
+    extra: int = 1500
     precision: str = "fp32"
 
     def __post_init__(self) -> None:

@@ -10,7 +10,8 @@
    a joint refinement fits each placed fragment to all its placed neighbours; a placed fragment
    that ends up inside another, or touching none, is given back to the generative pass.
 
-Confidence per fragment is its final contact share, scaled down when the pair registration that
+Confidence per fragment is the smaller of its final contact share and the mated share of the
+patches that placed it, scaled down when the pair registration that
 placed it had a rival pose of nearly the same score (``clear_margin``: planar or symmetric cuts).
 """
 
@@ -34,13 +35,13 @@ class FractureMatch(Registrar):
         contact_threshold: float = 0.3,
         crease_angle: float = 35.0,
         min_patch_share: float = 0.03,
-        twists: int = 36,
+        twists: int = 24,
         tilt_deg: float = 12.0,
-        random_rotations: int = 64,
+        random_rotations: int = 32,
         subsample: int = 48,
-        refine_top: int = 3,
-        patch_pairs: int = 5,
-        icp_iterations: int = 20,
+        refine_top: int = 2,
+        patch_pairs: int = 4,
+        icp_iterations: int = 15,
         tolerance: float = 2.0,
         penetration_weight: float = 3.0,
         min_coverage: float = 0.3,
@@ -104,7 +105,7 @@ class FractureMatch(Registrar):
             if penetration > 2 * self.max_penetration or share == 0.0:
                 del poses[f]
                 continue
-            confidence[f] = share * min(1.0, max(0.0, via[f].margin) / self.clear_margin)
+            confidence[f] = min(share, via[f].coverage) * min(1.0, max(0.0, via[f].margin) / self.clear_margin)
         rotations, translations = np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3))
         placed = np.zeros(k, bool)
         for f, pose in poses.items():

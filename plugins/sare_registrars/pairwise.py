@@ -264,7 +264,7 @@ def evaluate(fi: PreparedFragment, fj: PreparedFragment, p_idx: np.ndarray, q_id
     touch_i, _ = contact(pi[fr_i], ni[fr_i], fj, tol)
     in_q, in_p = np.isin(fr_j, q_idx), np.isin(fr_i, p_idx)
     fit = float(touch_j[in_q].mean())
-    coverage = 0.5 * (fit + float(touch_i[in_p].mean()))
+    coverage = min(fit, float(touch_i[in_p].mean()))  # both patches must be mated
     rmse = float(np.sqrt(np.mean(dist_j[touch_j] ** 2))) if touch_j.any() else float("inf")
     probe_j, probe_i = fj.probe, fi.probe
     penetration = max(float(inside(pj[probe_j], fi, tol).mean()), float(inside(pi[probe_i], fj, tol).mean()))
@@ -315,9 +315,30 @@ def register_pair(fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings,
     if not tried:
         return None
     best = max(tried, key=lambda h: h.score)
+    tried += _twisted_rivals(fi, fj, best, cap, spacing, tol, cfg)
     rivals = [h.score for h in tried if not same_pose(h.transform, best.transform, 10.0, 5 * tol)]
     best.margin = best.score - max(rivals) if rivals else best.score
     return best
+
+
+def _twisted_rivals(fi: PreparedFragment, fj: PreparedFragment, best: Hypothesis, cap: float, spacing: float, tol: float, cfg: PairSettings) -> list[Hypothesis]:
+    """The best pose turned by a quarter, half and three-quarter turn about the contact normal
+    (through the contact centre), each refined: planar or symmetric cuts fit these as well, and
+    a rival of nearly the same score means the pairing is ambiguous."""
+    rot, t = best.transform[:3, :3], best.transform[:3, 3]
+    region = fj.fracture
+    moved, moved_n = fj.points[region] @ rot.T + t, fj.normals[region] @ rot.T
+    centre, axis = moved.mean(0), moved_n.mean(0)
+    if np.linalg.norm(axis) < 1e-6:
+        return []
+    axis = axis / np.linalg.norm(axis)
+    out = []
+    for angle in (0.5 * np.pi, np.pi, 1.5 * np.pi):
+        turn = Rotation.from_rotvec(axis * angle).as_matrix()
+        start = _matrix(turn @ rot, turn @ (t - centre) + centre)
+        refined = mating_icp(fj.points[region], fj.normals[region], fi.points[fi.fracture], fi.normals[fi.fracture], start, cap, 2 * spacing, cfg.icp_iterations)
+        out.append(evaluate(fi, fj, np.flatnonzero(fi.fracture), np.flatnonzero(fj.fracture), refined, tol, cfg.penetration_weight))
+    return out
 
 
 def same_pose(a: np.ndarray, b: np.ndarray, degrees: float, distance: float) -> bool:
