@@ -2,7 +2,8 @@
 
     python benchmarks/bench_inference.py [--configs quickstart,sare_gen] [--queries 128,512]
         [--objects 2] [--parts 8] [--sizes even|ragged] [--variants padded:fp32,auto:fp32,auto:bf16]
-        [--steps N] [--reps 2] [--clock wall|cpu] [--components-only] [--threads T] [--device cpu|cuda] [--json FILE]
+        [--steps N] [--reps 2] [--clock wall|cpu] [--components-only] [--threads T]
+        [--device cpu|cuda] [--json FILE]
 
 For each recipe (``recipes/<config>.yaml``) the model is built from its ``model`` section with
 random weights (the ShapeVAE checkpoint is not loaded) and samples poses for a synthetic batch of
@@ -16,21 +17,22 @@ Each variant ``attention:precision`` (the DiT's attention backend: ``padded``, `
 and noise in this one process, so their time ratios are measured under the same load. The first
 variant is the reference of each (config, M): every other reports its speed-up and how far one
 network evaluation (encoder + backbone at t = 0.5 on the noise, timed as ``encoder_s_per_object``
-and ``pass_s_per_object``; also each variant's warm-up) is from the reference's, ``field_rel_diff`` = ||v - v_ref|| / ||v_ref||. Whole sampled assemblies
-are not compared: with random weights the sampler is chaotic (1e-6 of extra noise moves its
-output by ~0.2).
+and ``pass_s_per_object``; also each variant's warm-up) is from the reference's:
+``field_rel_diff`` = ||v - v_ref|| / ||v_ref||. Whole sampled assemblies are not compared: with
+random weights the sampler is chaotic (1e-6 of extra noise moves its output by ~0.2).
+``--components-only`` reports just those two times (best of ``--reps``), without sampling.
 
 Reported per object: time (best and worst of ``--reps`` rounds in which the variants take turns,
-so each sees the same load, plus the FLOP-counting run for its variant; ``--clock cpu`` counts this process's CPU time instead of wall time,
-for 1-thread runs on a CPU shared with other jobs), matmul FLOPs counted by
-``torch.utils.flop_counter.FlopCounterMode`` on the first padding-free fp32 run (encoder once,
-backbone once per step plus the final structure pass; padding is never counted as work), achieved
-FLOP/s, and that as a fraction of a plain fp32 ``torch.mm`` timed after every round (its best).
-torch's counter knows the CUDA attention kernels but not the CPU one
-(``_scaled_dot_product_flash_attention_for_cpu``); the same formula is registered for it here, and
-``of_matmul_no_attention`` keeps the rate without attention FLOPs (how CPU rows were counted
-before). ``--threads`` sets ``torch.set_num_threads`` (on a CPU shared with other jobs, 1 thread
-can be far faster than several: OpenMP threads waiting on each other dominate small ops).
+so each sees the same load, plus the FLOP-counting run for its variant; ``--clock cpu`` counts
+this process's CPU time instead of wall time, for 1-thread runs on a CPU shared with other jobs),
+matmul FLOPs counted by ``torch.utils.flop_counter.FlopCounterMode`` on the first padding-free
+fp32 run (encoder once, backbone once per step plus the final structure pass; padding is never
+counted as work), achieved FLOP/s, and that as a fraction of a plain fp32 ``torch.mm`` timed
+after every round (its best). torch's counter knows the CUDA attention kernels but not the CPU
+one (``_scaled_dot_product_flash_attention_for_cpu``); the same formula is registered for it
+here, and ``of_matmul_no_attention`` keeps the rate without attention FLOPs (how CPU rows were
+counted before). ``--threads`` sets ``torch.set_num_threads`` (on a CPU shared with other jobs,
+1 thread can be far faster than several: OpenMP threads waiting on each other dominate small ops).
 """
 
 from __future__ import annotations
