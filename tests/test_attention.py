@@ -11,6 +11,7 @@ from sare_dit.segments import Segments, segment_attention
 from sare_ptv3.attention import SerializedAttention, patch_map
 
 from sare.data.preprocess import collate, pose_object, sample_object
+from sare.errors import ConfigError
 
 # objects of 3, 1 and 4 fragments with unequal sizes; two fragments share a length (a group of 2)
 RAGGED = torch.tensor([5, 17, 17, 1, 23, 2, 9, 30, 4]).cumsum(0)
@@ -88,8 +89,8 @@ def test_dit_output_and_gradients_equal_with_and_without_padding(registry, objec
 
 
 def test_unknown_attention_backend_names_the_options(registry):
-    with pytest.raises(Exception, match="grouped"):
-        registry.build("backbone", {"name": "dit", "attention": "flex"}, key="model.backbone")
+    with pytest.raises(ConfigError, match="model.backbone.*auto, grouped, jagged, padded. Did you mean 'grouped'"):
+        registry.build("backbone", {"name": "dit", "attention": "grouper"}, key="model.backbone")
 
 
 def masked_patches(attn, feat, order, inverse, pmap):

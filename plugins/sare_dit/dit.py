@@ -19,7 +19,7 @@ from sare.interfaces import Backbone, BackboneOutput
 from sare.model.fourier import Fourier
 from sare.ops.scatter import segment_offsets
 
-from .segments import BACKENDS, Segments, segment_attention
+from .segments import Segments, check_backend, segment_attention
 
 
 def timestep_embedding(t: Tensor, dim: int) -> Tensor:
@@ -119,9 +119,7 @@ class PointDiT(Backbone):
             raise ValueError(f"width {width} is not divisible by heads {heads}")
         if output not in ("points", "rigid"):
             raise ValueError(f"output must be 'points' or 'rigid', got '{output}'")
-        if attention not in BACKENDS:
-            raise ValueError(f"attention must be one of {', '.join(BACKENDS)}, got '{attention}'")
-        self.attention = attention
+        self.attention = check_backend(attention)
         self.output = output
         self.width, self.num_layers, self.time_dim = width, num_layers, time_dim
         self.fourier = Fourier(fourier_freqs)

@@ -24,16 +24,22 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from sare.batch import counts_from_offsets
+from sare.errors import close_match
 from sare.model.packing import Padding
 
 BACKENDS = ("auto", "grouped", "jagged", "padded")
 
 
+def check_backend(name: str) -> str:
+    """``name`` if it is a backend; else a ValueError naming the options."""
+    if name not in BACKENDS:
+        raise ValueError(f"attention backend '{name}' is not one of {', '.join(BACKENDS)}.{close_match(name, BACKENDS)}")
+    return name
+
+
 def resolve_backend(name: str, device: torch.device) -> str:
     """``auto`` -> ``jagged`` on CUDA, ``grouped`` elsewhere; other names pass through."""
-    if name not in BACKENDS:
-        raise ValueError(f"attention backend '{name}' is not one of {', '.join(BACKENDS)}")
-    if name == "auto":
+    if check_backend(name) == "auto":
         return "jagged" if device.type == "cuda" else "grouped"
     return name
 
