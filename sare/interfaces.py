@@ -288,7 +288,7 @@ class Logger(abc.ABC):
     @abc.abstractmethod
     def log(self, step: int, metrics: Mapping[str, float], split: str = "train") -> None: ...
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook, not abstract
         """Flush and release; the default has nothing to release."""
 
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from sare.data.preprocess import collate, pose_object, sample_object
+from sare.data.preprocess import pose_object, sample_object
 from sare.inference import Pipeline, infer
 from sare.interfaces import SurfacePoints
 from sare.registration import densify, input_frame_surfaces, oracle_probability
