@@ -1,0 +1,45 @@
+"""Markdown table of several evaluations of the same held-out objects: PA with a bootstrap 95 %
+interval over objects, PA per fragment count K, seconds per object.
+
+    python benchmarks/rotation_table.py "flow only=runs/x/summary_dir" "registrar=..." ...
+
+Each argument is ``label=directory`` holding an evaluator's ``results.jsonl`` and ``summary.json``;
+the leave-in-place row comes from the first directory's ``baseline_PA``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from sare.eval.intervals import bootstrap_ci
+
+
+def _row(label: str, pa: np.ndarray, ks: np.ndarray, klist: list[int], seconds: float | None) -> str:
+    lo, hi = bootstrap_ci(pa)
+    per_k = " | ".join(f"{100 * pa[ks == k].mean():.1f}" for k in klist)
+    sec = f"{seconds:.1f}" if seconds is not None else "–"
+    return f"| {label} | {100 * pa.mean():.2f} [{100 * lo:.1f}, {100 * hi:.1f}] | {per_k} | {sec} |"
+
+
+def main(args: list[str]) -> None:
+    runs = [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in args]
+    first = [json.loads(line) for line in (runs[0][1] / "results.jsonl").read_text().splitlines()]
+    ks = np.array([r["K"] for r in first])
+    klist = sorted(set(ks.tolist()))
+    print("| variant | PA (%) [95 % CI] | " + " | ".join(f"K = {k}" for k in klist) + " | s / object |")
+    print("|---|---:|" + "---:|" * len(klist) + "---:|")
+    print(_row("leave in place", np.array([r["baseline_PA"] for r in first]), ks, klist, None))
+    for label, directory in runs:
+        rows = [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
+        assert [r["name"] for r in rows] == [r["name"] for r in first], f"{directory} holds other objects"
+        summary = json.loads((directory / "summary.json").read_text())
+        print(_row(label, np.array([r["PA"] for r in rows]), ks, klist, summary["time_per_object"]))
+    print(f"\nn = {len(first)} objects; K = " + ", ".join(f"{k}: {int((ks == k).sum())}" for k in klist))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
