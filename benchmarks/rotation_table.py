@@ -26,7 +26,7 @@ def _row(label: str, pa: np.ndarray, ks: np.ndarray, klist: list[int], seconds: 
 
 
 def main(args: list[str]) -> None:
-    runs = [(a.split("=", 1)[0], Path(a.split("=", 1)[1])) for a in args]
+    runs = [(a.rsplit("=", 1)[0], Path(a.rsplit("=", 1)[1])) for a in args]
     first = [json.loads(line) for line in (runs[0][1] / "results.jsonl").read_text().splitlines()]
     ks = np.array([r["K"] for r in first])
     klist = sorted(set(ks.tolist()))
