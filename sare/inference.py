@@ -9,7 +9,7 @@ fills in what geometry could not place. Without one, SARe-Refine verifies the fi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -107,7 +107,6 @@ class Outcome:
     contact_prob: np.ndarray | None = None  # (K, K)
     registration: Registration | None = None
     verification: ObjectVerification | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def record(self) -> dict[str, Any]:
         """JSON-able summary for results rows and ``report.json``."""
