@@ -126,6 +126,29 @@ def _write_fracture(folder: Path, pieces: list[Any]) -> None:
     os.replace(tmp, folder)
 
 
+def _check_settings(pieces: tuple[int, int], fractures: int, val_fraction: float, subset: str, all_val: bool) -> tuple[int, int]:
+    """Validate the settings both generators share; returns the pieces range. ``all_val``:
+    a split may hold every object out (a mesh collection used as a held-out set)."""
+    lo, hi = int(pieces[0]), int(pieces[1])
+    if fractures < 1:
+        raise SareError(f"need fractures >= 1, got {fractures}")
+    if not 2 <= lo <= hi:
+        raise SareError(f"pieces range must satisfy 2 <= A <= B, got {lo}-{hi}")
+    if not (0 <= val_fraction <= 1 if all_val else 0 <= val_fraction < 1):
+        raise SareError(f"val_fraction must be in [0, {'1]' if all_val else '1)'}, got {val_fraction}")
+    if folder_name_problem(subset):
+        raise SareError(f"subset {folder_name_problem(subset)}, got {subset!r}")
+    return lo, hi
+
+
+def _fracturer(fracturer: Mapping[str, Any] | None, plugins_dir: str | None) -> tuple[dict[str, Any], Any]:
+    """The fracturer node (default voronoi) and the component built from it."""
+    from sare.plugins import registry
+
+    node = dict(fracturer or {"name": "voronoi"})
+    return node, registry(plugins_dir).build("fracturer", node, key="data.fracturer")
+
+
 def generate_dataset(
     out: Path,
     objects: int,
@@ -151,19 +174,10 @@ def generate_dataset(
         raise SareError(f"seed must be >= 0, got {seed}")
     if meshes:
         return generate_from_meshes(out, meshes, pieces, fractures, seed, subset, fracturer, val_fraction, progress, plugins_dir)
-    lo, hi = int(pieces[0]), int(pieces[1])
-    if objects < 1 or fractures < 1:
-        raise SareError(f"need objects >= 1 and fractures >= 1, got {objects} and {fractures}")
-    if not 2 <= lo <= hi:
-        raise SareError(f"pieces range must satisfy 2 <= A <= B, got {lo}-{hi}")
-    if not 0 <= val_fraction < 1:
-        raise SareError(f"val_fraction must be in [0, 1), got {val_fraction}")
-    if folder_name_problem(subset):
-        raise SareError(f"subset {folder_name_problem(subset)}, got {subset!r}")
-    from sare.plugins import registry
-
-    node = dict(fracturer or {"name": "voronoi"})
-    breaker = registry(plugins_dir).build("fracturer", node, key="data.fracturer")
+    if objects < 1:
+        raise SareError(f"need objects >= 1, got {objects}")
+    lo, hi = _check_settings(pieces, fractures, val_fraction, subset, all_val=False)
+    node, breaker = _fracturer(fracturer, plugins_dir)
     space = ShapeSpace.from_node(shapes)
     out = Path(out)
     meta = {
@@ -238,18 +252,9 @@ def generate_from_meshes(
     a held-out set).
     """
     from sare.data.mesh_source import MeshRefused, find_meshes, prepare_mesh
-    from sare.plugins import registry
-
-    lo, hi = int(pieces[0]), int(pieces[1])
-    if fractures < 1 or not 2 <= lo <= hi:
-        raise SareError(f"need fractures >= 1 and a pieces range 2 <= A <= B, got {fractures} and {lo}-{hi}")
-    if not 0 <= val_fraction <= 1:
-        raise SareError(f"val_fraction must be in [0, 1], got {val_fraction}")
-    if folder_name_problem(subset):
-        raise SareError(f"subset {folder_name_problem(subset)}, got {subset!r}")
+    lo, hi = _check_settings(pieces, fractures, val_fraction, subset, all_val=True)
     sources, refused = find_meshes(meshes)
-    node = dict(fracturer or {"name": "voronoi"})
-    breaker = registry(plugins_dir).build("fracturer", node, key="data.fracturer")
+    node, breaker = _fracturer(fracturer, plugins_dir)
     out = Path(out)
     meta = {
         "generator": "sare.data.generate",
