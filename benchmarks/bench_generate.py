@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from sare.data.shapes import FAMILIES, make_shape
-from sare.plugins import registry
+from sare.plugins import load_plugins
 
 BUCKETS = ((2, 5), (6, 10), (11, 20), (2, 20))
 
@@ -21,7 +21,7 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=8, help="objects per bucket (families round-robin)")
     parser.add_argument("--fracturer", default="voronoi")
     args = parser.parse_args()
-    fracturer = registry().build("fracturer", {"name": args.fracturer}, key="fracturer")
+    fracturer = load_plugins().registry.build("fracturer", {"name": args.fracturer}, key="fracturer")
     print(f"fracturer={args.fracturer}, {args.objects} objects per row, shape + fracture + nothing written")
     print(f"{'K':>7} | {'s/object mean':>13} | {'min':>6} | {'max':>6} | {'faces/object':>12}")
     for lo, hi in BUCKETS:

@@ -59,7 +59,7 @@ from sare.batch import QueryBatch  # noqa: E402
 from sare.config import load_recipe  # noqa: E402
 from sare.data.preprocess import Sample, collate  # noqa: E402
 from sare.model.build import build_model  # noqa: E402
-from sare.plugins import default_plugins  # noqa: E402
+from sare.plugins import load_plugins  # noqa: E402
 
 #: recipe overrides for benchmarking with random weights
 RANDOM_WEIGHTS = {"sare_gen": ["model.encoder.checkpoint=null"]}
@@ -176,7 +176,7 @@ def count_flops(fn: Callable[[], object]) -> tuple[int, int]:
 
 def config_model(name: str, device: torch.device, steps: int | None) -> tuple[torch.nn.Module, object, object]:
     recipe = load_recipe(ROOT / "recipes" / f"{name}.yaml", RANDOM_WEIGHTS.get(name, []))
-    registry = default_plugins().registry
+    registry = load_plugins().registry
     torch.manual_seed(0)
     model = build_model(recipe.model, registry).to(device).eval()
     sampler_node = dict(recipe.eval.sampler)

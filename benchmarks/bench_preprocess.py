@@ -15,7 +15,7 @@ import torch
 from sare.data.fragments import Fragment, FragmentSet
 from sare.data.preprocess import collate, farthest_point_sampling, pose_object, sample_object
 from sare.data.shapes import FAMILIES, make_shape
-from sare.plugins import registry
+from sare.plugins import load_plugins
 
 
 def torch_fps(points: np.ndarray, count: int) -> np.ndarray:
@@ -34,7 +34,7 @@ def main() -> None:
     parser.add_argument("--objects", type=int, default=12)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    reg = registry()
+    reg = load_plugins().registry
     fracturer = reg.build("fracturer", {"name": "voronoi"}, key="bench")
     rng = np.random.default_rng(0)
     sets = []

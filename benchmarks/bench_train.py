@@ -32,7 +32,7 @@ from bench_inference import random_batch, sync  # noqa: E402
 from sare.config import load_recipe  # noqa: E402
 from sare.data.preprocess import collate  # noqa: E402
 from sare.model.build import build_model  # noqa: E402
-from sare.plugins import default_plugins  # noqa: E402
+from sare.plugins import load_plugins  # noqa: E402
 from sare.precision import autocast, grad_scaler  # noqa: E402
 from sare.stages import make_dataset  # noqa: E402
 
@@ -94,7 +94,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     recipe = load_recipe(args.recipe, args.overrides)
-    registry = default_plugins().registry
+    registry = load_plugins().registry
     bs = int(recipe.train.batch_size)
     row: dict[str, object] = {"recipe": Path(args.recipe).stem, "device": str(device), "threads": torch.get_num_threads(), "batch_size": bs, "precision": args.precision}
     if args.synthetic:

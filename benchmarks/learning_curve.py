@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from sare import stages  # noqa: E402
 from sare.config import load_recipe  # noqa: E402
-from sare.plugins import default_plugins  # noqa: E402
+from sare.plugins import load_plugins  # noqa: E402
 from sare.train.trainer import Trainer  # noqa: E402
 
 
@@ -30,7 +30,7 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_intermixed_args()
     recipe = load_recipe(args.recipe, args.overrides)
-    stages.data_stage(recipe)
+    stages.data_stage(recipe, load_plugins().registry)
     work = Path(tempfile.mkdtemp(prefix="sare_curve_"))
     snapshots: list[tuple[int, Path]] = []
     save = Trainer.save
@@ -41,10 +41,10 @@ def main() -> None:
         shutil.copy2(self.checkpoint_dir / "model.safetensors", snapshots[-1][1])
 
     Trainer.save = save_and_keep  # type: ignore[method-assign]
-    stages.train_stage(recipe, work / "train", progress=False)
+    stages.train_stage(recipe, work / "train", load_plugins(), progress=False)
     rows = []
     for step, path in snapshots:
-        summary = stages.eval_stage(recipe, work / f"eval_{step}", path, default_plugins(), progress=False)
+        summary = stages.eval_stage(recipe, work / f"eval_{step}", path, load_plugins(), progress=False)
         rows.append({"step": step, "PA": summary["overall"]["PA"], "CD": summary["overall"]["CD"], "baseline_PA": summary["baseline_PA"]})
         print(json.dumps(rows[-1]))
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))

@@ -16,7 +16,7 @@ import numpy as np
 
 from sare.data.dataset import FragmentDataset, PrepConfig, object_rng
 from sare.eval.evaluator import score_sample
-from sare.plugins import default_plugins
+from sare.plugins import load_plugins
 from sare.registration import (
     REGISTRATION_STREAM,
     constant_probability,
@@ -36,7 +36,7 @@ def main() -> None:
     ap.add_argument("--extra", type=int, default=2000, help="extra samples on likely fracture faces")
     ap.add_argument("--set", nargs="*", default=[], help="registrar parameters k=v")
     args = ap.parse_args()
-    registry = default_plugins().registry
+    registry = load_plugins().registry
     reader = registry.build("reader", {"name": "breaking_bad", "root": args.root, "split": "val", "subset": "everyday", "min_parts": 2, "max_parts": 5}, key="reader")
     alloc = registry.build("allocator", {"name": "area", "min_per_part": 16}, key="allocator")
     ds = FragmentDataset(reader, alloc, PrepConfig(queries=128, max_parts=5), train=False, global_rotation=False, part_rotation=True)

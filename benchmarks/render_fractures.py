@@ -26,7 +26,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 from sare_fracture.roughness import patch_roughness  # noqa: E402
 
 from sare.data.shapes import ALL_FAMILIES, FAMILIES, category, make_shape  # noqa: E402
-from sare.plugins import registry  # noqa: E402
+from sare.plugins import load_plugins  # noqa: E402
 
 EXPLODED = ("vase", "bowl", "mug", "bottle", "box")
 FRACTURERS = ("planar", "voronoi", "rough")
@@ -67,7 +67,7 @@ def facing(piece) -> tuple[tuple[float, float], np.ndarray]:
 
 
 def fracture(name: str, mesh, k: int, seed: int):
-    return registry().build("fracturer", {"name": name}, key="fracturer").fracture(mesh, k, seed=seed)
+    return load_plugins().registry.build("fracturer", {"name": name}, key="fracturer").fracture(mesh, k, seed=seed)
 
 
 def fractures_figure(out: Path, pieces: int, seed: int) -> None:

@@ -9,7 +9,7 @@ run:
   name: ablation_encoder
   jobs: 2
 sweep:
-  model.encoder:
-    - {name: shapevae, width: 64, heads: 4, num_layers: 1, embed_dim: 32, num_freqs: 6, frozen: false, checkpoint: null}
+  model.encoder:           # the same name merges into quickstart's node; another name replaces it
+    - {name: shapevae}
     - {name: ptv3}
   model.heads: [[], [fracture, contact]]

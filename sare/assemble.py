@@ -22,9 +22,9 @@ from sare.data.preprocess import Sample, collate, own_frame_poses, pose_object, 
 from sare.errors import SareError
 from sare.eval.poses import check_names, read_poses, write_poses
 from sare.inference import Outcome, Pipeline, Refiner, infer
+from sare.io import atomic_write_text
+from sare.model.checkpoint import load_checkpoint
 from sare.registry import Registry
-from sare.stages import load_checkpoint
-from sare.train.checkpoint import atomic_write_text
 from sare.viz import query_views, write_views
 from sare.viz.scene import write_merged_ply
 

@@ -1,7 +1,9 @@
 """Recipes: YAML files composed with OmegaConf.
 
 - ``base: other.yaml`` inherits (path relative to the recipe, then the bundled ``recipes/``);
-  the recipe's own keys win, lists replace.
+  the recipe's own keys win, lists replace. A component node naming another component replaces
+  the inherited node; one naming the same component merges into it (:func:`assign`: the same
+  rule for CLI overrides and sweep points).
 - CLI overrides are OmegaConf dotlists (``train.lr=1e-3``).
 - ``sweep:`` maps dotted keys to lists of values; ``-m key=a,b`` on the CLI adds to it with the same
   meaning. Points are the cartesian product, in key order.
@@ -22,35 +24,59 @@ from omegaconf.errors import OmegaConfBaseException
 
 from sare.bounds import bounded, check_bounds, folder_name, pieces_range
 from sare.errors import ConfigError, close_match
+from sare.slots import BY_KEY, SLOTS, node_name
 from sare.train.settings import TrainSettings
 
 RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
 
-#: recipe keys holding component nodes; their keys are validated at build time, not here
-COMPONENT_KEYS: tuple[str, ...] = (
-    "run.launcher",
-    "data.generate.fracturer",
-    "data.reader",
-    "data.allocator",
-    "model.encoder",
-    "model.backbone",
-    "model.heads",
-    "eval.sampler",
-    "eval.refine_sampler",
-    "eval.verifier",
-    "eval.allocator",
-    "eval.registrar",
-    "train.loggers",
-    "sweep",
-)
+#: keys whose contents the recipe schema leaves open: component nodes (validated when resolved,
+#: see :mod:`sare.slots`) and the sweep axes
+OPEN_KEYS: tuple[str, ...] = (*(slot.key for slot in SLOTS), "sweep")
 
 
 def _open_components(node: DictConfig) -> None:
     OmegaConf.set_struct(node, True)
-    for key in COMPONENT_KEYS:
+    for key in OPEN_KEYS:
         sub = OmegaConf.select(node, key)
         if isinstance(sub, (DictConfig, ListConfig)):
             OmegaConf.set_struct(sub, False)
+
+
+def replaces(current: Any, new: Any) -> bool:
+    """The merge rule for a component node: a node naming another component (or null) replaces
+    the current one; a node naming the same component, or no component, is merged into it."""
+    return new is None or node_name(new) not in (None, node_name(current))
+
+
+def assign(node: DictConfig, key: str, value: Any) -> None:
+    """Set ``key`` to ``value`` as a child recipe, an override or a sweep point does.
+
+    A component node follows :func:`replaces` (``model.encoder.name=ptv3`` names another
+    component too); a list (of heads, loggers) replaces; a mapping merges into a typed section.
+    """
+    slot_key, _, leaf = key.rpartition(".")
+    if leaf == "name" and slot_key in BY_KEY and not BY_KEY[slot_key].many:
+        key, value = slot_key, {"name": value}
+    if key in BY_KEY and not BY_KEY[key].many:
+        value = {"name": value} if isinstance(value, str) else value
+        merge = not replaces(OmegaConf.select(node, key), value)
+    else:
+        merge = isinstance(value, dict) and key not in OPEN_KEYS
+    OmegaConf.update(node, key, value, merge=merge, force_add=False)
+
+
+_ABSENT = object()
+
+
+def _merge_child(base: DictConfig, child: DictConfig) -> DictConfig:
+    """``base:`` inheritance: the child's keys win, component nodes by :func:`replaces`."""
+    for slot in SLOTS:
+        new = OmegaConf.select(child, slot.key, default=_ABSENT)
+        if not slot.many and new is not _ABSENT and replaces(OmegaConf.select(base, slot.key), new):
+            OmegaConf.update(base, slot.key, None, merge=False, force_add=True)
+    merged = OmegaConf.merge(base, child)
+    assert isinstance(merged, DictConfig)
+    return merged
 
 
 @dataclass
@@ -180,19 +206,14 @@ def _load_chain(path: Path, seen: tuple[Path, ...] = ()) -> DictConfig:
     node = OmegaConf.create(data)
     if base is None:
         return node
-    merged = OmegaConf.merge(_load_chain(_resolve_base(str(base), path), (*seen, path)), node)
-    assert isinstance(merged, DictConfig)
-    return merged
+    return _merge_child(_load_chain(_resolve_base(str(base), path), (*seen, path)), node)
 
 
 def _validate(node: DictConfig, origin: str) -> DictConfig:
-    schema = OmegaConf.structured(Recipe)
-    try:
-        merged = OmegaConf.merge(schema, node)
+    try:  # the schema's default nodes are inherited like a base recipe's
+        return _merge_child(OmegaConf.structured(Recipe), node)
     except OmegaConfBaseException as exc:
         raise ConfigError(_describe(exc, origin)) from None
-    assert isinstance(merged, DictConfig)
-    return merged
 
 
 def _describe(exc: OmegaConfBaseException, origin: str) -> str:
@@ -245,17 +266,11 @@ def _parse_override(item: str, origin: str) -> tuple[str, str]:
     return key.strip(), value
 
 
-def _assign(node: DictConfig, key: str, value: Any) -> None:
-    """Set ``key``: a mapping replaces a component node but merges into a typed section."""
-    merge = isinstance(value, dict) and key not in COMPONENT_KEYS
-    OmegaConf.update(node, key, value, merge=merge, force_add=False)
-
-
 def apply_overrides(node: DictConfig, overrides: list[str], origin: str = "command line") -> DictConfig:
     for item in overrides:
         key, value = _parse_override(item, origin)
         try:
-            _assign(node, key, parse_value(value))
+            assign(node, key, parse_value(value))
         except OmegaConfBaseException as exc:
             raise ConfigError(_describe(exc, origin)) from None
     return node
@@ -326,7 +341,7 @@ def expand(recipe: DictConfig, multi: list[str] | None = None) -> list[SweepPoin
         _open_components(node)
         for key, value in overrides.items():
             try:
-                _assign(node, key, value)
+                assign(node, key, value)
             except OmegaConfBaseException as exc:
                 raise ConfigError(_describe(exc, "sweep")) from None
         node.sweep = {}

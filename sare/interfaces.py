@@ -18,6 +18,7 @@ import torch
 from torch import Tensor, nn
 
 from sare.batch import QueryBatch
+from sare.errors import SareError
 
 if TYPE_CHECKING:
     import trimesh
@@ -36,11 +37,24 @@ class Encoder(nn.Module, abc.ABC):
     """
 
     latent_dim: int
-    #: frozen encoders run under ``torch.no_grad`` and are excluded from the optimiser
+    #: frozen encoders run under ``torch.no_grad`` and are excluded from the optimiser (:meth:`freeze`)
     frozen: bool = False
 
     @abc.abstractmethod
     def forward(self, batch: QueryBatch) -> Tensor: ...
+
+    def freeze(self) -> None:
+        """No gradients, no optimiser updates, eval mode kept (``train()`` leaves it in eval)."""
+        self.frozen = True
+        self.requires_grad_(False)
+        self.eval()
+
+    def train(self, mode: bool = True) -> Encoder:
+        return super().train(mode and not self.frozen)
+
+    def __call__(self, batch: QueryBatch) -> Tensor:
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
+            return super().__call__(batch)
 
 
 @dataclass
@@ -57,6 +71,9 @@ class Backbone(nn.Module, abc.ABC):
 
     width: int
     num_layers: int
+    #: what ``velocity`` holds: ``"points"`` (a per-query field) or ``"rigid"`` (the clean assembly
+    #: from per-fragment rigid motions; SARe-Gen then needs ``model.prediction: x0``)
+    output: str = "points"
 
     @abc.abstractmethod
     def forward(
@@ -72,6 +89,8 @@ class Head(nn.Module, abc.ABC):
     """
 
     target: str
+    #: the loss term's weight in SARe-Gen's training loss
+    weight: float
 
     @abc.abstractmethod
     def forward(self, h: Tensor, batch: QueryBatch) -> Tensor: ...
@@ -97,6 +116,10 @@ class Sampler(abc.ABC):
 
     Queries of hard-clamped fragments (``batch.hard``) are kept at ``batch.coord_in`` throughout.
     """
+
+    #: each step goes through the per-fragment rigid fit of the clean estimate, so a constant field
+    #: does not move the points by exactly its velocity
+    rigid_projection: bool = False
 
     @abc.abstractmethod
     def sample(
@@ -307,8 +330,23 @@ INTERFACES: dict[str, type] = {
 }
 
 
+#: the annotations an interface declares, as the types a built component's attributes must have
+_DECLARED_TYPES: dict[str, type | tuple[type, ...]] = {"int": int, "str": str, "bool": bool, "float": (int, float)}
+_UNSET = object()
+
+
 def check_interface(kind: str, obj: object, name: str) -> None:
-    """Raise TypeError if a built component does not implement its kind's interface."""
+    """Raise a one-line :class:`SareError` unless a built component subclasses its kind's interface
+    and has every attribute the interface declares (what the core reads), of the declared type."""
     base = INTERFACES.get(kind)
-    if base is not None and not isinstance(obj, base):
-        raise TypeError(f"{kind} '{name}' built {type(obj).__name__}, which is not a sare.interfaces.{base.__name__}")
+    if base is None:
+        return
+    if not isinstance(obj, base):
+        raise SareError(f"{kind} '{name}' built {type(obj).__name__}, which is not a sare.interfaces.{base.__name__}; subclass it")
+    for attr, annotation in base.__annotations__.items():
+        expected = _DECLARED_TYPES.get(str(annotation))
+        value = getattr(obj, attr, _UNSET)
+        if value is _UNSET or (expected is not None and not isinstance(value, expected)):
+            got = "does not set it" if value is _UNSET else f"set it to {type(value).__name__} {value!r}"
+            raise SareError(f"{kind} '{name}' ({type(obj).__name__}) {got}: sare.interfaces.{base.__name__} declares '{attr}: {annotation}', which the core reads")
+

@@ -4,6 +4,9 @@ Built-in components live in the ``plugins/`` packages and are declared as entry 
 ``sare`` distribution itself, so they are found exactly like third-party plugins.
 ``SARE_DISABLE_PLUGIN_AUTOLOAD=1`` skips entry points of every other distribution;
 ``--plugins-dir DIR`` (or ``SARE_PLUGINS_DIR``) registers each ``*.py`` file in DIR.
+
+There is no process-wide plugin set: :func:`load_plugins` returns a fresh one, which the CLI
+builds once per command and passes to everything that builds components.
 """
 
 from __future__ import annotations
@@ -127,18 +130,3 @@ def load_plugins(
 
         impl.function(register=register) if "register" in impl.argnames else impl.function()
     return Plugins(pm, registry, info, str(plugins_dir) if plugins_dir else None)
-
-
-_CACHE: dict[str, Plugins] = {}
-
-
-def default_plugins(plugins_dir: str | None = None) -> Plugins:
-    """Process-wide plugins (cached per ``plugins_dir``)."""
-    key = str(plugins_dir or os.environ.get("SARE_PLUGINS_DIR") or "")
-    if key not in _CACHE:
-        _CACHE[key] = load_plugins(plugins_dir)
-    return _CACHE[key]
-
-
-def registry(plugins_dir: str | None = None) -> Registry:
-    return default_plugins(plugins_dir).registry

@@ -106,27 +106,59 @@ class Registry:
         except KeyError:
             raise UnknownComponentError(kind, name, self.names(kind), key=key) from None
 
-    def build(self, kind: str, node: Mapping[str, Any] | Any, key: str, **runtime: Any) -> Any:
-        """Build the component a recipe node names.
+    def resolve(self, kind: str, node: Mapping[str, Any] | Any, key: str, runtime: typing.Iterable[str] = ()) -> Resolved:
+        """Name -> entry -> validated parameters, defaults filled in: the one resolution that
+        building, validation, the train key and the eval fingerprint share.
 
-        ``node`` is ``{name: ..., **params}`` (a dict or DictConfig); ``key`` is its dotted path in
-        the recipe, used in error messages; ``runtime`` are constructor arguments the caller
-        supplies (e.g. widths that follow from other components) and are not recipe keys.
+        ``node`` is ``{name: ..., **params}`` (a dict, DictConfig or bare name); ``key`` is its
+        dotted path in the recipe, used in error messages; ``runtime`` names the constructor
+        arguments the caller supplies (they are not recipe keys).
         """
         params = _to_dict(node, key)
         name = params.pop("name", None)
         if not isinstance(name, str):
             raise ConfigError(f"'{key}' needs a 'name' naming a registered {kind} (see `sare plugins`).")
-        factory = self.get(kind, name, key=f"{key}.name").load()
-        kwargs = validate_params(factory, params, key, exclude=runtime.keys())
+        entry = self.get(kind, name, key=f"{key}.name")
+        factory = entry.load()
+        return Resolved(entry, factory, validate_params(factory, params, key, exclude=runtime))
+
+    def build(self, kind: str, node: Mapping[str, Any] | Any, key: str, **runtime: Any) -> Any:
+        """Build the component a recipe node names (see :meth:`resolve`).
+
+        ``runtime`` are constructor arguments the caller offers (e.g. widths that follow from
+        other components, a reader's root and split); the component gets those its constructor
+        names.
+        """
+        resolved = self.resolve(kind, node, key, runtime.keys())
+        offered = {k: v for k, v in runtime.items() if resolved.accepts(k)}
         try:
-            obj = factory(**kwargs, **runtime)
+            obj = resolved.factory(**resolved.params, **offered)
         except (ValueError, TypeError) as exc:
-            raise ConfigError(f"cannot build {kind} '{name}' at '{key}': {exc}") from exc
+            raise ConfigError(f"cannot build {kind} '{resolved.entry.name}' at '{key}': {exc}") from exc
         from sare.interfaces import check_interface
 
-        check_interface(kind, obj, name)
+        check_interface(kind, obj, resolved.entry.name)
         return obj
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """A recipe node resolved against the registry."""
+
+    entry: Entry
+    factory: Callable[..., Any]
+    params: dict[str, Any]  # validated, every default filled in
+
+    @property
+    def node(self) -> dict[str, Any]:
+        """The complete node: ``{name: ..., **params}``."""
+        return {"name": self.entry.name, **self.params}
+
+    def accepts(self, argument: str) -> bool:
+        """Whether the constructor takes ``argument`` (by name or through ``**kwargs``)."""
+        target = self.factory.__init__ if inspect.isclass(self.factory) else self.factory  # type: ignore[misc]
+        parameters = inspect.signature(target).parameters
+        return argument in parameters or any(p.kind is p.VAR_KEYWORD for p in parameters.values())
 
 
 def _to_dict(node: Any, key: str) -> dict[str, Any]:

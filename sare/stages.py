@@ -22,12 +22,15 @@ from sare.bounds import parse_pieces
 from sare.data.dataset import FragmentDataset, PrepConfig
 from sare.data.preprocess import AXES, CANONICAL
 from sare.errors import ConfigError, SareError
+from sare.io import atomic_write_text
 from sare.locking import hold
-from sare.model.build import build_model, head_nodes
+from sare.model.build import build_model
+from sare.model.checkpoint import load_checkpoint
 from sare.paths import check_out_dir
-from sare.plugins import Plugins, default_plugins
+from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
-from sare.train.checkpoint import atomic_write_text, read_weights, recover_training
+from sare.slots import recipe_nodes
+from sare.train.checkpoint import recover_training
 from sare.train.settings import TrainSettings, weight_settings
 from sare.train.trainer import Trainer, seed_everything
 from sare.train.validation import Validator
@@ -52,82 +55,52 @@ def container(node: Any) -> Any:
     return OmegaConf.to_container(node, resolve=True) if isinstance(node, DictConfig) else node
 
 
-def train_key(recipe: DictConfig, registry: Registry | None = None) -> str:
-    """Hash of everything that determines a checkpoint (eval settings excluded). Component nodes
-    are completed with their constructors' defaults first, so ``{name: area}`` and
-    ``{name: area, min_per_part: 20}`` train the same checkpoint."""
-    registry = registry or default_plugins().registry
-    parts = {k: container(recipe[k]) for k in TRAIN_KEYS}
+def completed(recipe: DictConfig, registry: Registry) -> dict[str, Any]:
+    """The recipe as plain data, every component node it uses completed with its constructor's
+    defaults, so ``{name: area}`` and ``{name: area, min_per_part: 20}`` hash alike."""
+    doc = container(recipe)
+    for key, (slot, node) in recipe_nodes(recipe).items():
+        *parents, leaf = key.split(".")
+        target = doc
+        for part in parents:
+            target = target[int(part)] if isinstance(target, list) else target[part]
+        full = registry.resolve(slot.kind, node, key, slot.runtime).node
+        if isinstance(target, list):
+            target[int(leaf)] = full
+        else:
+            target[leaf] = full
+    return doc
+
+
+def _digest(parts: dict[str, Any]) -> str:
+    return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
+def train_key(recipe: DictConfig, registry: Registry) -> str:
+    """Hash of everything that determines a checkpoint (eval settings excluded), nodes completed."""
+    doc = completed(recipe, registry)
+    parts = {k: doc[k] for k in TRAIN_KEYS}
     parts["data"].pop("max_eval_objects", None)
     parts["train"] = weight_settings(parts["train"])
     parts["seed"] = int(recipe.run.seed)
-    heads = []
-    for key, (kind, node) in component_nodes(recipe).items():
-        if not key.startswith(("data.", "model.")):
-            continue
-        full = complete_node(kind, node, registry, key)
-        if kind == "head":
-            heads.append(full)
-            continue
-        section, *path = key.split(".")
-        target = parts[section]
-        for part in path[:-1]:
-            target = target[part]
-        target[path[-1]] = full
-    parts["model"]["heads"] = heads
-    return hashlib.sha1(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:10]
+    return _digest(parts)
 
 
-#: constructor arguments that the framework supplies, not the recipe node
-RUNTIME_ARGS = {"head": ("width",), "reader": ("root", "split", "path")}
-
-
-def complete_node(kind: str, node: Any, registry: Registry, key: str) -> dict[str, Any]:
-    """The node with every constructor parameter filled in (defaults included)."""
-    from sare.registry import validate_params
-
-    plain = container(node)
-    params = {"name": plain} if isinstance(plain, str) else dict(plain)
-    name = params.pop("name", None)
-    if not isinstance(name, str):
-        raise SareError(f"'{key}' needs a 'name' naming a registered {kind} (see `sare plugins`).")
-    factory = registry.get(kind, name, key=f"{key}.name").load()
-    return {"name": name, **validate_params(factory, params, key, exclude=RUNTIME_ARGS.get(kind, ()))}
-
-
-def component_nodes(recipe: DictConfig) -> dict[str, tuple[str, Any]]:
-    """Every component a recipe names: recipe key -> (kind, node)."""
-    nodes: dict[str, tuple[str, Any]] = {
-        "data.reader": ("reader", recipe.data.reader),
-        "data.allocator": ("allocator", recipe.data.allocator),
-        "model.encoder": ("encoder", recipe.model.encoder),
-        "model.backbone": ("backbone", recipe.model.backbone),
-        "eval.sampler": ("sampler", recipe.eval.sampler),
-    }
-    if recipe.data.generate is not None:
-        nodes["data.generate.fracturer"] = ("fracturer", recipe.data.generate.fracturer)
-    for i, node in enumerate(head_nodes(container(recipe.model.heads))):
-        nodes[f"model.heads.{i}"] = ("head", node)
-    if recipe.eval.refine:
-        nodes["eval.refine_sampler"] = ("sampler", recipe.eval.refine_sampler)
-        nodes["eval.verifier"] = ("verifier", recipe.eval.verifier)
-    if recipe.eval.allocator is not None:
-        nodes["eval.allocator"] = ("allocator", recipe.eval.allocator)
-    if recipe.eval.registrar is not None:
-        nodes["eval.registrar"] = ("registrar", recipe.eval.registrar)
-    for i, node in enumerate(recipe.train.loggers):
-        nodes[f"train.loggers.{i}"] = ("logger", node)
-    return nodes
+def fingerprint(recipe: DictConfig, registry: Registry) -> str:
+    """Hash of what an evaluation's numbers depend on (data, model, training, eval, seed), with
+    the same completed nodes as :func:`train_key`."""
+    doc = completed(recipe, registry)
+    parts = {k: doc[k] for k in (*TRAIN_KEYS, "eval")}
+    parts["seed"] = int(recipe.run.seed)
+    return _digest(parts)
 
 
 def resolution(recipe: DictConfig, registry: Registry) -> dict[str, dict[str, str]]:
     """Recipe key -> the implementation and distribution each component name resolved to."""
     out = {}
-    for key, (kind, node) in component_nodes(recipe).items():
-        plain = container(node)
-        name = plain if isinstance(plain, str) else plain.get("name")
-        entry = registry.get(kind, str(name), key=f"{key}.name")
-        out[key] = {"kind": kind, "name": entry.name, "implementation": entry.implementation, "provider": entry.provider, "version": entry.version}
+    for key, (slot, node) in recipe_nodes(recipe).items():
+        entry = registry.resolve(slot.kind, node, key, slot.runtime).entry
+        out[key] = {"kind": slot.kind, "name": entry.name, "implementation": entry.implementation, "provider": entry.provider, "version": entry.version}
     return out
 
 
@@ -137,16 +110,15 @@ def write_resolved(recipe: DictConfig, directory: Path, registry: Registry) -> N
 
 
 # -- data ------------------------------------------------------------------------------------
-def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
+def data_stage(recipe: DictConfig, registry: Registry) -> Path:
     """Generate (or complete) ``data.generate``'s dataset under ``data.root``, holding the root's lock
-    (a second run waits, then finds it done). A root sare did not generate (``data_split/`` but no
-    ``meta.json``, e.g. Breaking Bad) is used as it is; a generated one must match ``data.generate``."""
+    (a second run waits, then finds it done), with the fracturer ``registry`` resolves. Without
+    ``data.generate`` the data is used as it is (the reader checks it); a root sare did not generate
+    (``data_split/`` but no ``meta.json``, e.g. Breaking Bad) too; a generated one must match."""
     root = Path(recipe.data.root)
     gen = recipe.data.generate
-    if (root / "data_split").is_dir() and (gen is None or not (root / "meta.json").is_file()):
+    if gen is None or ((root / "data_split").is_dir() and not (root / "meta.json").is_file()):
         return root
-    if gen is None:
-        raise SareError(f"data.root {root} has no data_split/ folder; point data.root at a Breaking Bad layout or set data.generate")
     from sare.data.generate import OtherSettingsError, generate_dataset
 
     check_out_dir(root, "data.root")
@@ -156,7 +128,7 @@ def data_stage(recipe: DictConfig, plugins: Plugins | None = None) -> Path:
             generate_dataset(
                 root, objects=int(gen.objects), pieces=(lo, hi), fractures=int(gen.fractures), seed=int(gen.seed),
                 subset=str(gen.subset), fracturer=container(gen.fracturer), meshes=[str(m) for m in gen.meshes or ()], shapes=container(gen.shapes),
-                plugins_dir=plugins.plugins_dir if plugins else None,
+                registry=registry,
             )
         except OtherSettingsError as exc:
             raise SareError(f"data.root {root} was generated with other settings than data.generate ({exc.differences}); set data.generate "
@@ -171,8 +143,9 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
         raise ConfigError(f"data.canonical: '{d.canonical}' is not one of {', '.join(CANONICAL)}")
     if d.random_rotation_axis not in (None, *AXES):
         raise ConfigError(f"data.random_rotation_axis: '{d.random_rotation_axis}' is not one of {', '.join(AXES)} (or null for any rotation)")
-    reader_node = {**container(d.reader), "root": str(root or d.root), "split": split}
-    reader = registry.build("reader", reader_node, key="data.reader")
+    if root is not None and not registry.resolve("reader", d.reader, "data.reader", ("root", "split")).accepts("root"):
+        raise ConfigError(f"eval.root is set but reader '{container(d.reader)['name']}' reads no root; set eval.root: null and point data.reader at the data")
+    reader = registry.build("reader", d.reader, key="data.reader", root=str(root or d.root), split=split)
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
     prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts),
                       eval_points=0 if train else int(recipe.eval.points))
@@ -203,7 +176,7 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
     }
 
 
-def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = None, progress: bool = True) -> Path:
+def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins, progress: bool = True) -> Path:
     """Train (or resume) the checkpoint of this recipe in ``train_dir``; returns the weights path.
 
     One process trains a directory at a time (its lock): a second run of the same train key waits,
@@ -212,7 +185,6 @@ def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins | None = N
     final = train_dir / "model.safetensors"
     if (train_dir / "train_done.json").is_file() and final.is_file():
         return final
-    plugins = plugins or default_plugins()
     if "WORLD_SIZE" in os.environ:
         return _train(recipe, train_dir, plugins, progress)
     with hold(train_dir, "training"):
@@ -272,32 +244,20 @@ def _train_worker(rank: int, world: int, port: int, recipe_yaml: str, train_dir:
     os.environ.update({"WORLD_SIZE": str(world), "RANK": str(rank), "LOCAL_RANK": str(rank),
                        "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port)})
     try:
-        train_stage(OmegaConf.create(recipe_yaml), Path(train_dir), default_plugins(plugins_dir), progress and rank == 0)
+        train_stage(OmegaConf.create(recipe_yaml), Path(train_dir), load_plugins(plugins_dir), progress and rank == 0)
     finally:
         if torch.distributed.is_initialized():
             torch.distributed.destroy_process_group()
 
 
-def load_checkpoint(path: Path, registry: Registry, device: torch.device | str = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Rebuild a model from ``model.safetensors`` (architecture from its metadata)."""
-    state, meta = read_weights(Path(path))
-    model = build_model(meta["model"], registry, timestep=meta.get("timestep", "uniform"))
-    try:
-        model.load_state_dict(state, strict=True)
-    except RuntimeError as exc:
-        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
-        raise SareError(f"{path}: weights do not match the architecture in its metadata ({first})") from None
-    return model.to(device).eval(), meta
-
-
 # -- eval ------------------------------------------------------------------------------------
-def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plugins | None = None, progress: bool = True) -> dict[str, Any]:
+def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plugins, progress: bool = True) -> dict[str, Any]:
     """Evaluate ``checkpoint`` on ``eval.split``; idempotent (``eval_done.json`` marks completion)."""
     from sare.eval.evaluator import Refiner, evaluate
 
-    if eval_done(recipe, out_dir):
+    registry = plugins.registry
+    if eval_done(recipe, out_dir, registry):
         return json.loads((out_dir / "summary.json").read_text())
-    registry = (plugins or default_plugins()).registry
     out_dir.mkdir(parents=True, exist_ok=True)
     write_resolved(recipe, out_dir, registry)
     set_threads(recipe.run.threads)
@@ -316,25 +276,18 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
                        device=device, subset=subset, progress=progress, gallery=int(e.gallery), registrar=registrar,
                        registrar_labels=str(e.registrar_labels), precision=str(e.precision))
     _link(checkpoint, out_dir / "model.safetensors")
-    atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe)}) + "\n")
+    atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe, registry)}) + "\n")
     return summary
 
 
-def fingerprint(recipe: DictConfig) -> str:
-    """Hash of what an evaluation's numbers depend on (data, model, training, eval, seed)."""
-    parts = {k: container(recipe[k]) for k in (*TRAIN_KEYS, "eval")}
-    parts["seed"] = int(recipe.run.seed)
-    return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:10]
-
-
-def eval_done(recipe: DictConfig, out_dir: Path) -> bool:
+def eval_done(recipe: DictConfig, out_dir: Path, registry: Registry) -> bool:
     """Whether ``out_dir`` holds a finished evaluation of exactly this recipe (a point whose
     recipe has changed since, e.g. an edited recipe file, is evaluated again)."""
     done = out_dir / "eval_done.json"
     if not (done.is_file() and (out_dir / "summary.json").is_file()):
         return False
     try:
-        return json.loads(done.read_text()).get("fingerprint") == fingerprint(recipe)
+        return json.loads(done.read_text()).get("fingerprint") == fingerprint(recipe, registry)
     except (json.JSONDecodeError, AttributeError):
         return False
 

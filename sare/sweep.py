@@ -27,15 +27,11 @@ from omegaconf import DictConfig, OmegaConf
 from sare import stages
 from sare.config import SweepPoint, expand, load_recipe, sweep_axes, to_yaml
 from sare.errors import ConfigError, SareError
-from sare.plugins import Plugins, default_plugins
+from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
+from sare.slots import Slot, recipe_nodes
 
 STAGES = ("data", "train", "eval")
-#: components cheap enough to build during validation (readers only when their root exists)
-CHEAP_KINDS = ("allocator", "sampler")
-
-#: the caller's plugins, used by jobs that run in this process (worker processes load their own)
-_ACTIVE: Plugins | None = None
 
 
 @dataclass
@@ -59,15 +55,21 @@ class PointJob:
     checkpoint: str | None = None
     plugins_dir: str | None = None
     progress: bool = False
+    #: the caller's plugin set, for a job run in its process; a job sent to another process
+    #: travels without it and loads the plugins again (entry points and ``plugins_dir``)
+    plugins: Plugins | None = field(default=None, compare=False, repr=False)
 
     def __call__(self) -> JobResult:
         return execute(self)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "plugins": None}
 
 
 def execute(job: PointJob) -> JobResult:
     """Run one job; failures come back in the result (traceback in ``<dir>/<stage>_error.txt``)."""
     recipe = OmegaConf.create(job.recipe)
-    plugins = _ACTIVE or default_plugins(job.plugins_dir)
+    plugins = job.plugins or load_plugins(job.plugins_dir)
     directory = Path(job.directory)
     error_file = directory / f"{job.stage}_error.txt"
     try:
@@ -88,28 +90,31 @@ def execute(job: PointJob) -> JobResult:
 
 
 # -- validation ------------------------------------------------------------------------------
-def check_component(registry: Registry, kind: str, node: Any, key: str, recipe: DictConfig) -> None:
+def check_component(registry: Registry, slot: Slot, node: Any, key: str, recipe: DictConfig, data: bool = True) -> None:
     """Resolve a node's name and check its keys and types against the constructor signature;
-    build it when that is cheap."""
-    full = stages.complete_node(kind, node, registry, key)
-    if kind in CHEAP_KINDS:
-        registry.build(kind, full, key=key)
-    elif kind == "reader" and (Path(recipe.data.root) / "data_split").is_dir():
-        registry.build(kind, {**full, "root": str(recipe.data.root), "split": str(recipe.eval.split)}, key=key)
+    build it when that is cheap, or (a reader, with ``data``) when its data should be there:
+    ``data.generate`` is off or has run."""
+    if slot.cheap:
+        registry.build(slot.kind, node, key=key)
+    elif data and slot.kind == "reader" and (recipe.data.generate is None or (Path(recipe.data.root) / "data_split").is_dir()):
+        registry.build(slot.kind, node, key=key, root=str(recipe.data.root), split=str(recipe.eval.split))
+    else:
+        registry.resolve(slot.kind, node, key, slot.runtime)
 
 
-def validate(points: Sequence[SweepPoint], registry: Registry) -> None:
-    """Every component node of every point (each distinct node once), before any work starts."""
+def validate(points: Sequence[SweepPoint], registry: Registry, data: bool = True) -> None:
+    """Every component node of every point (each distinct node once), before any work starts;
+    ``data=False`` leaves the data the readers read unopened."""
     seen: set[str] = set()
     for point in points:
         bad = [s for s in point.recipe.run.stages if s not in STAGES]
         if bad:
             raise ConfigError(f"run.stages: unknown stage '{bad[0]}'; use a subset of {', '.join(STAGES)}")
-        for key, (kind, node) in stages.component_nodes(point.recipe).items():
-            ident = json.dumps([key, stages.container(node), str(point.recipe.data.root)], sort_keys=True, default=str)
+        for key, (slot, node) in recipe_nodes(point.recipe).items():
+            ident = json.dumps([key, node, str(point.recipe.data.root)], sort_keys=True, default=str)
             if ident not in seen:
                 seen.add(ident)
-                check_component(registry, kind, node, key, point.recipe)
+                check_component(registry, slot, node, key, point.recipe, data)
 
 
 # -- planning --------------------------------------------------------------------------------
@@ -120,6 +125,7 @@ class Plan:
     labels: list[str]
     keys: list[str]
     stages: tuple[str, ...]
+    registry: Registry
     groups: dict[str, list[int]] = field(default_factory=dict)  # train key -> point indices
 
     def point_dir(self, i: int) -> Path:
@@ -130,7 +136,7 @@ class Plan:
         return self.sweep_dir.parent / "_train" / key
 
     def done(self, i: int) -> bool:
-        return stages.eval_done(self.points[i].recipe, self.point_dir(i))
+        return stages.eval_done(self.points[i].recipe, self.point_dir(i), self.registry)
 
     def trained(self, key: str) -> bool:
         return (self.train_dir(key) / "train_done.json").is_file()
@@ -148,7 +154,7 @@ def unique_labels(points: Sequence[SweepPoint]) -> list[str]:
 def plan(recipe: DictConfig, points: list[SweepPoint], plugins: Plugins) -> Plan:
     sweep_dir = Path(str(recipe.run.out)) / str(recipe.run.name)
     keys = [stages.train_key(p.recipe, plugins.registry) for p in points]
-    result = Plan(sweep_dir, points, unique_labels(points), keys, tuple(str(s) for s in recipe.run.stages))
+    result = Plan(sweep_dir, points, unique_labels(points), keys, tuple(str(s) for s in recipe.run.stages), plugins.registry)
     for i, key in enumerate(keys):
         result.groups.setdefault(key, []).append(i)
     return result
@@ -170,7 +176,7 @@ def print_plan(p: Plan) -> None:
 
 
 def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
-    from sare.train.checkpoint import atomic_write_text
+    from sare.io import atomic_write_text
 
     doc = {"axes": axes, "points": [{"label": lab, "overrides": pt.overrides, "train_key": key} for lab, pt, key in zip(p.labels, p.points, p.keys, strict=True)]}
     p.sweep_dir.mkdir(parents=True, exist_ok=True)
@@ -179,7 +185,7 @@ def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
 
 # -- running ---------------------------------------------------------------------------------
 def _launcher(recipe: DictConfig, registry: Registry, jobs: int) -> Any:
-    return registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=jobs)
+    return registry.build("launcher", recipe.run.launcher, key="run.launcher", jobs=jobs)
 
 
 def run_data(p: Plan, plugins: Plugins) -> None:
@@ -189,19 +195,20 @@ def run_data(p: Plan, plugins: Plugins) -> None:
         ident = json.dumps([str(point.recipe.data.root), stages.container(point.recipe.data.generate)], sort_keys=True)
         if ident not in seen:
             seen.add(ident)
-            stages.data_stage(point.recipe, plugins)
+            stages.data_stage(point.recipe, plugins.registry)
 
 
-def train_jobs(p: Plan, plugins_dir: str | None, progress: bool) -> list[PointJob]:
+def train_jobs(p: Plan, plugins: Plugins, progress: bool) -> list[PointJob]:
     jobs = []
     for key, members in p.groups.items():
         if p.trained(key) or ("eval" in p.stages and all(p.done(i) for i in members)):
             continue
-        jobs.append(PointJob(to_yaml(p.points[members[0]].recipe), f"../_train/{key}", "train", str(p.train_dir(key)), None, plugins_dir, progress))
+        jobs.append(PointJob(to_yaml(p.points[members[0]].recipe), f"../_train/{key}", "train", str(p.train_dir(key)), None,
+                             plugins.plugins_dir, progress, plugins))
     return jobs
 
 
-def eval_jobs(p: Plan, plugins_dir: str | None, progress: bool) -> tuple[list[PointJob], list[JobResult]]:
+def eval_jobs(p: Plan, plugins: Plugins, progress: bool) -> tuple[list[PointJob], list[JobResult]]:
     jobs, missing = [], []
     for i, point in enumerate(p.points):
         if p.done(i):
@@ -211,7 +218,7 @@ def eval_jobs(p: Plan, plugins_dir: str | None, progress: bool) -> tuple[list[Po
             hint = "its training failed" if "train" in p.stages else "add 'train' to run.stages"
             missing.append(JobResult(p.labels[i], "eval", False, str(p.point_dir(i)), f"no trained checkpoint at {checkpoint} ({hint})"))
             continue
-        jobs.append(PointJob(to_yaml(point.recipe), p.labels[i], "eval", str(p.point_dir(i)), str(checkpoint), plugins_dir, progress))
+        jobs.append(PointJob(to_yaml(point.recipe), p.labels[i], "eval", str(p.point_dir(i)), str(checkpoint), plugins.plugins_dir, progress, plugins))
     return jobs, missing
 
 
@@ -221,17 +228,17 @@ def run(
     multi: Sequence[str] = (),
     dry_run: bool = False,
     jobs: int | None = None,
-    plugins: Plugins | None = None,
-    plugins_dir: str | None = None,
+    *,
+    plugins: Plugins,
 ) -> Path:
-    """Run (or with ``dry_run`` only list and validate) every point of a recipe; returns the sweep dir.
+    """Run (or with ``dry_run`` only list and validate) every point of a recipe with ``plugins``;
+    returns the sweep dir. Jobs a launcher sends to other processes load the same entry points
+    and ``plugins.plugins_dir`` there.
 
     Raises :class:`SareError` after writing the table when some points failed.
     """
-    global _ACTIVE
     recipe = load_recipe(recipe_path, list(overrides))
     points = expand(recipe, list(multi))
-    plugins = plugins or default_plugins(plugins_dir)
     validate(points, plugins.registry)
     workers = int(jobs if jobs is not None else recipe.run.jobs)
     launcher = _launcher(recipe, plugins.registry, workers)
@@ -245,17 +252,13 @@ def run(
         stages.write_resolved(point.recipe, p.point_dir(i), plugins.registry)
     progress = workers == 1 or launcher.own_output
     failures: list[JobResult] = []
-    _ACTIVE = plugins
-    try:
-        if "data" in p.stages:
-            run_data(p, plugins)
-        if "train" in p.stages:
-            failures += [r for r in launcher.launch(train_jobs(p, plugins_dir, progress)) if not r.ok]
-        if "eval" in p.stages:
-            todo, missing = eval_jobs(p, plugins_dir, progress)
-            failures += missing + [r for r in launcher.launch(todo) if not r.ok]
-    finally:
-        _ACTIVE = None
+    if "data" in p.stages:
+        run_data(p, plugins)
+    if "train" in p.stages:
+        failures += [r for r in launcher.launch(train_jobs(p, plugins, progress)) if not r.ok]
+    if "eval" in p.stages:
+        todo, missing = eval_jobs(p, plugins, progress)
+        failures += missing + [r for r in launcher.launch(todo) if not r.ok]
     finish(p, failures)
     return p.sweep_dir
 

@@ -9,13 +9,19 @@ import torch
 
 from sare.data.fragments import Fragment, FragmentSet
 from sare.data.preprocess import collate, pose_object, sample_object
-from sare.plugins import load_plugins
+from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
 
 
-@pytest.fixture(scope="session")
-def registry() -> Registry:
-    return load_plugins().registry
+@pytest.fixture
+def plugins() -> Plugins:
+    """A fresh plugin manager and registry for each test (nothing registered leaks between tests)."""
+    return load_plugins()
+
+
+@pytest.fixture
+def registry(plugins: Plugins) -> Registry:
+    return plugins.registry
 
 
 def fractured(registry: Registry, family: str = "box", pieces: int = 3, seed: int = 0, fracturer: str = "planar") -> FragmentSet:
@@ -29,7 +35,8 @@ def fractured(registry: Registry, family: str = "box", pieces: int = 3, seed: in
 
 
 @pytest.fixture(scope="session")
-def objects(registry: Registry) -> list[FragmentSet]:
+def objects() -> list[FragmentSet]:
+    registry = load_plugins().registry
     return [fractured(registry, fam, k, seed) for seed, (fam, k) in enumerate([("box", 3), ("vase", 2), ("blob", 4)])]
 
 
@@ -43,8 +50,8 @@ def make_batch(registry: Registry, objects: list[FragmentSet], queries: int = 96
 
 
 @pytest.fixture(scope="session")
-def batch_and_samples(registry, objects):
-    return make_batch(registry, objects)
+def batch_and_samples(objects):
+    return make_batch(load_plugins().registry, objects)
 
 
 @pytest.fixture

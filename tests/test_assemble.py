@@ -33,7 +33,7 @@ def scrambled(registry, tmp_path) -> tuple[Path, dict[str, np.ndarray]]:
 def test_assemble_with_true_assembly_scores_perfectly(registry, scrambled, tmp_path, monkeypatch, capsys):
     inst, gt = scrambled
     from sare.model.build import build_model
-    from sare.train.checkpoint import save_weights
+    from sare.model.checkpoint import save_weights
 
     model_cfg = {
         "encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "frozen": False},

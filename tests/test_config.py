@@ -56,7 +56,7 @@ def test_wrong_type_is_a_config_error():
 def test_overrides_parse_yaml_values():
     r = load_recipe("recipes/quickstart.yaml", ["model.heads=[]", "eval.queries=256", "data.frac_tau=null", "model.encoder.name=ptv3"])
     assert list(r.model.heads) == [] and r.eval.queries == 256 and r.data.frac_tau is None
-    assert r.model.encoder.name == "ptv3" and r.model.encoder.width == 64  # a dotted override edits inside the node
+    assert dict(r.model.encoder) == {"name": "ptv3"}  # another name replaces the node (tests/test_seams.py: the merge rule)
 
 
 def test_recipe_sweep_and_multi_give_the_same_points(tmp_path):

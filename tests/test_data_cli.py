@@ -5,7 +5,7 @@ import pytest
 
 from sare.cli.main import main
 from sare.data.mesh_io import load_fragment
-from sare.plugins import registry
+from sare.plugins import load_plugins
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +67,7 @@ def test_scramble_poses_map_pieces_back(generated, tmp_path):
         assert np.linalg.norm(T[:3, :3] - np.eye(3)) > 1e-3  # really rotated
         back = moved @ T[:3, :3].T + T[:3, 3]
         np.testing.assert_allclose(back, load_fragment(orig).vertices, atol=1e-6)
-    fs = registry().build("reader", {"name": "folder", "path": str(tmp_path)}, key="r").read(tmp_path.name)
+    fs = load_plugins().registry.build("reader", {"name": "folder", "path": str(tmp_path)}, key="r").read(tmp_path.name)
     np.testing.assert_allclose(fs.poses[0], np.asarray(gt[0]["transform"]))
 
 

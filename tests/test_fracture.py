@@ -7,11 +7,11 @@ from scipy.spatial import cKDTree
 from sare.data.shapes import make_shape
 from sare.errors import ConfigError, SareError
 from sare.interfaces import Fracturer
-from sare.plugins import registry
+from sare.plugins import load_plugins
 
 
 def build(**params):
-    return registry().build("fracturer", {"name": "voronoi", **params}, key="data.fracturer")
+    return load_plugins().registry.build("fracturer", {"name": "voronoi", **params}, key="data.fracturer")
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def blob():
 
 @pytest.fixture(scope="module")
 def rough_pieces(blob):
-    return registry().build("fracturer", {"name": "rough"}, key="f").fracture(blob, 4, seed=3)
+    return load_plugins().registry.build("fracturer", {"name": "rough"}, key="f").fracture(blob, 4, seed=3)
 
 
 def test_rough_pieces_are_watertight_connected_and_tile_the_object(blob, rough_pieces):
@@ -114,7 +114,7 @@ def test_rough_fracture_surfaces_mate_exactly(rough_pieces):
 
 def test_rough_surfaces_are_rougher_at_small_scale_than_smooth_bends(blob, rough_pieces):
     smooth = build().fracture(blob, 4, seed=3)
-    planar = registry().build("fracturer", {"name": "planar"}, key="f").fracture(blob, 4, seed=3)
+    planar = load_plugins().registry.build("fracturer", {"name": "planar"}, key="f").fracture(blob, 4, seed=3)
     (r_small, r_large), n = patch_roughness(rough_pieces, [0.02, 0.1])
     (s_small, s_large), _ = patch_roughness(smooth, [0.02, 0.1])
     (p_small, p_large), _ = patch_roughness(planar, [0.02, 0.1])
@@ -145,7 +145,7 @@ def _grid_faces(n):
 
 
 def test_planar_fracturer_gives_flat_cuts(mug):
-    pieces = registry().build("fracturer", {"name": "planar"}, key="f").fracture(mug, 4, seed=1)
+    pieces = load_plugins().registry.build("fracturer", {"name": "planar"}, key="f").fracture(mug, 4, seed=1)
     assert abs(sum(p.volume for p in pieces) - mug.volume) <= 1e-6 * mug.volume
     rms = [plane_rms(p.vertices[np.unique(patch(p, j))]) for p in pieces for j in range(4) if len(patch(p, j)) >= 3]
     assert rms and max(rms) < 1e-9
@@ -194,4 +194,4 @@ def test_too_rough_warp_is_a_config_error():
     with pytest.raises(ConfigError, match="could fold space"):
         build(roughness=0.3, frequency=3.0)
     with pytest.raises(ConfigError, match="could fold space"):
-        registry().build("fracturer", {"name": "rough", "bend": 0.2}, key="f")
+        load_plugins().registry.build("fracturer", {"name": "rough", "bend": 0.2}, key="f")

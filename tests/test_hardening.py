@@ -26,7 +26,10 @@ from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.scramble import scramble_fracture
 from sare.errors import ConfigError, SareError
 from sare.eval.poses import read_poses, write_poses
-from sare.train.checkpoint import atomic_write_text, read_weights, save_training, save_weights
+from sare.io import atomic_write_text
+from sare.model.checkpoint import read_weights, save_weights
+from sare.plugins import load_plugins
+from sare.train.checkpoint import save_training
 from sare.train.settings import TrainSettings
 from sare.train.trainer import Trainer
 
@@ -65,7 +68,7 @@ def split_names(root: Path) -> list[str]:
 @pytest.fixture(scope="module")
 def data_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("hardening") / "ds"
-    stages.data_stage(tiny(root))
+    stages.data_stage(tiny(root), load_plugins().registry)
     return root
 
 
@@ -131,7 +134,7 @@ def test_a_second_training_of_one_train_key_waits_and_reuses_the_first(data_root
     holder = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     assert holder.stdout.readline().strip() == "held"
     monkeypatch.setattr(Trainer, "run", lambda *a, **k: pytest.fail("trained a second time"))
-    assert stages.train_stage(tiny(data_root), run_dir, progress=False) == run_dir / "model.safetensors"
+    assert stages.train_stage(tiny(data_root), run_dir, load_plugins(), progress=False) == run_dir / "model.safetensors"
     assert holder.wait() == 0
 
 
@@ -152,22 +155,22 @@ def test_generate_removes_stale_temporaries_of_finished_fractures(tmp_path, caps
 # -- 3. generation settings are stored with the data and checked ----------------------------
 def test_data_stage_extends_or_refuses_a_root_generated_with_other_settings(tmp_path):
     root = tmp_path / "ds"
-    stages.data_stage(tiny(root, "data.generate.objects=3"))
+    stages.data_stage(tiny(root, "data.generate.objects=3"), load_plugins().registry)
     assert len(split_names(root)) == 3
-    stages.data_stage(tiny(root, "data.generate.objects=5"))  # more objects extend the root
+    stages.data_stage(tiny(root, "data.generate.objects=5"), load_plugins().registry)  # more objects extend the root
     assert len(split_names(root)) == 5 and json.loads((root / "meta.json").read_text())["objects"] == 5
     with pytest.raises(SareError, match=r"other settings than data.generate \(seed=0, now 1\); set data.generate to them"):
-        stages.data_stage(tiny(root, "data.generate.objects=5", "data.generate.seed=1"))
-    stages.data_stage(tiny(root, "data.generate.objects=5", "data.generate.fractures=2"))
+        stages.data_stage(tiny(root, "data.generate.objects=5", "data.generate.seed=1"), load_plugins().registry)
+    stages.data_stage(tiny(root, "data.generate.objects=5", "data.generate.fractures=2"), load_plugins().registry)
     with pytest.raises(SareError, match=r"fractures=2, now 1"):  # the readers would still see fractured_1
-        stages.data_stage(tiny(root, "data.generate.objects=5"))
+        stages.data_stage(tiny(root, "data.generate.objects=5"), load_plugins().registry)
 
 
 def test_data_stage_uses_a_foreign_dataset_as_it_is(tmp_path):
     root = tmp_path / "bb"
     (root / "data_split").mkdir(parents=True)
     (root / "data_split" / "everyday.train.txt").write_text("")
-    assert stages.data_stage(tiny(root)) == root
+    assert stages.data_stage(tiny(root), load_plugins().registry) == root
     assert sorted(p.name for p in root.iterdir()) == ["data_split"]
 
 
@@ -278,9 +281,9 @@ def test_failed_generate_leaves_a_root_the_corrected_rerun_can_take(tmp_path, mo
     with monkeypatch.context() as patch:  # the fracturer fails after meta.json is written
         patch.setattr("sare.data.generate._fracture", lambda *a, **k: (_ for _ in ()).throw(SareError("cannot fracture")))
         with pytest.raises(SareError, match="cannot fracture"):
-            generate_dataset(other, objects=2, pieces=(2, 3), fractures=1, seed=5, fracturer={"name": "planar"}, progress=False)
+            generate_dataset(other, objects=2, pieces=(2, 3), fractures=1, seed=5, fracturer={"name": "planar"}, progress=False, registry=load_plugins().registry)
     assert json.loads((other / "meta.json").read_text())["seed"] == 5
-    generate_dataset(other, objects=2, pieces=(2, 3), fractures=1, seed=6, fracturer={"name": "planar"}, progress=False)
+    generate_dataset(other, objects=2, pieces=(2, 3), fractures=1, seed=6, fracturer={"name": "planar"}, progress=False, registry=load_plugins().registry)
     assert json.loads((other / "meta.json").read_text())["seed"] == 6 and len(split_names(other)) == 2
 
 
@@ -296,7 +299,7 @@ def test_training_resumes_from_the_old_checkpoint_after_a_kill_between_renames(d
 
     monkeypatch.setattr(Trainer, "train_step", crash_at_4)
     with pytest.raises(KeyboardInterrupt):
-        stages.train_stage(tiny(data_root), run_dir, progress=False)
+        stages.train_stage(tiny(data_root), run_dir, load_plugins(), progress=False)
     os.replace(run_dir / "checkpoint", run_dir / ".checkpoint.old")  # what the kill left: only the old name
     (run_dir / ".model.safetensors.x1y2.tmp").write_bytes(b"torn")
     steps: list[int] = []
@@ -306,7 +309,7 @@ def test_training_resumes_from_the_old_checkpoint_after_a_kill_between_renames(d
         return real(self, step)
 
     monkeypatch.setattr(Trainer, "train_step", record)
-    stages.train_stage(tiny(data_root), run_dir, progress=False)
+    stages.train_stage(tiny(data_root), run_dir, load_plugins(), progress=False)
     assert steps == [3, 4, 5], "progress up to the step-3 checkpoint must survive"
     assert not (run_dir / ".checkpoint.old").exists() and not list(run_dir.glob(".*.tmp"))
 

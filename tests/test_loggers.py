@@ -15,7 +15,7 @@ from test_train import recipe
 
 from sare import stages
 from sare.errors import UnknownComponentError
-from sare.plugins import default_plugins
+from sare.plugins import load_plugins
 
 
 def rows(path: Path) -> list[dict[str, str]]:
@@ -63,7 +63,7 @@ def test_csv_new_column_extends_the_header(tmp_path):
 
 
 def build(node):
-    return default_plugins().registry.build("logger", node, key="train.loggers.0")
+    return load_plugins().registry.build("logger", node, key="train.loggers.0")
 
 
 def test_tensorboard_event_file_is_written_and_readable(tmp_path):
@@ -132,8 +132,8 @@ def test_training_feeds_several_loggers(tmp_path):
 
     data = tmp_path / "data"
     rec = recipe(data, "train.loggers=[{name: csv, plot: false}, tensorboard]")
-    stages.data_stage(rec)
-    stages.train_stage(rec, tmp_path / "train", progress=False)
+    stages.data_stage(rec, load_plugins().registry)
+    stages.train_stage(rec, tmp_path / "train", load_plugins(), progress=False)
     csv_loss = [float(r["loss"]) for r in rows(tmp_path / "train" / "metrics.csv")]
     acc = EventAccumulator(str(tmp_path / "train" / "tensorboard"))
     acc.Reload()
@@ -147,4 +147,4 @@ def test_unknown_logger_fails_before_any_work_with_a_close_match(tmp_path):
 
     rec = recipe(tmp_path / "data", "train.loggers=[csv, tensorbord]")
     with pytest.raises(UnknownComponentError, match="unknown logger 'tensorbord' at 'train.loggers.1.name'. Did you mean 'tensorboard'"):
-        validate(expand(rec, []), default_plugins().registry)
+        validate(expand(rec, []), load_plugins().registry)

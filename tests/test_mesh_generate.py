@@ -182,11 +182,11 @@ def test_transfer_recipe_trains_four_variants_and_evaluates_each_on_the_real_set
 
 def test_eval_root_points_the_evaluation_at_another_dataset(generated):
     from sare.config import RECIPES_DIR, load_recipe
-    from sare.plugins import registry
+    from sare.plugins import load_plugins
     from sare.stages import make_dataset
 
     out, args = generated
     main(args)
     recipe = load_recipe(RECIPES_DIR / "quickstart.yaml", ["data.root=/nonexistent", "data.reader.max_parts=4"])
-    dataset = make_dataset(recipe, registry(), "train", train=False, root=str(out))
+    dataset = make_dataset(recipe, load_plugins().registry, "train", train=False, root=str(out))
     assert len(dataset) >= 1  # read from the --mesh dataset, not data.root

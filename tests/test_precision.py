@@ -13,6 +13,7 @@ from test_train import data_root, interrupted_then_resumed, read_csv, recipe  # 
 
 from sare import stages
 from sare.errors import ConfigError
+from sare.plugins import load_plugins
 from sare.precision import autocast, check_precision, grad_scaler
 
 
@@ -34,11 +35,11 @@ def test_unknown_precision_is_one_line_with_a_close_match(data_root, tmp_path): 
     with pytest.raises(ConfigError, match=r"^train.precision: 'bf61' is not a precision \(fp32, bf16, fp16\). Did you mean 'bf16'\?$"):
         check_precision("bf61", "train.precision")
     with pytest.raises(ConfigError, match="^train.precision: 'fp8'"):
-        stages.train_stage(recipe(data_root, "train.precision=fp8"), tmp_path / "bad", progress=False)
+        stages.train_stage(recipe(data_root, "train.precision=fp8"), tmp_path / "bad", load_plugins(), progress=False)
 
 
 def test_bf16_training_follows_fp32(data_root, tmp_path):  # noqa: F811
-    runs = {p: read_csv(stages.train_stage(recipe(data_root, f"train.precision={p}"), tmp_path / p, progress=False).parent / "metrics.csv")
+    runs = {p: read_csv(stages.train_stage(recipe(data_root, f"train.precision={p}"), tmp_path / p, load_plugins(), progress=False).parent / "metrics.csv")
             for p in ("fp32", "bf16")}
     first = [float(runs[p][0]["loss"]) for p in ("fp32", "bf16")]
     # the same batch, noise and weights at step 1: bf16 (8-bit mantissa) changes the loss by far less than 1 %
@@ -49,7 +50,7 @@ def test_bf16_training_follows_fp32(data_root, tmp_path):  # noqa: F811
 
 def test_fp16_resume_is_bit_identical_with_its_loss_scale(data_root, tmp_path, monkeypatch):  # noqa: F811
     rec = recipe(data_root, "train.precision=fp16")
-    full = load_file(str(stages.train_stage(rec, tmp_path / "full", progress=False)))
+    full = load_file(str(stages.train_stage(rec, tmp_path / "full", load_plugins(), progress=False)))
     resumed = load_file(str(interrupted_then_resumed(rec, tmp_path / "resumed", monkeypatch, at=4)))
     assert all(torch.equal(full[k], resumed[k]) for k in full)
     scaler = json.loads((tmp_path / "full" / "checkpoint" / "state.json").read_text())["scaler"]

@@ -9,7 +9,7 @@ from sare_ptv3.sparse_conv import SubMConv3d, kernel_map, neighbour_map, submani
 
 from sare.batch import QueryBatch
 from sare.errors import ConfigError
-from sare.plugins import registry
+from sare.plugins import load_plugins
 
 
 def make_batch(dense_counts, query_counts, seed=0):
@@ -217,7 +217,7 @@ def test_pointcept_state_dict_loads_strictly_and_names_a_bad_key(tmp_path):
 def test_forward_backward_on_fragments_of_very_different_sizes():
     torch.manual_seed(0)
     batch = make_batch([3000, 150, 0], [600, 40, 5])  # the last one has queries only
-    enc = registry().build("encoder", {"name": "ptv3", "enc_patch_size": [32, 32, 32]}, key="model.encoder")
+    enc = load_plugins().registry.build("encoder", {"name": "ptv3", "enc_patch_size": [32, 32, 32]}, key="model.encoder")
     assert isinstance(enc, PTv3Encoder) and enc.backbone.enc["enc0"]["block0"].attn.patch_size == 32
     z = enc(batch)
     assert z.shape == (645, enc.latent_dim) and torch.isfinite(z).all()
@@ -252,6 +252,6 @@ def test_frozen_encoder_has_no_gradients_and_stays_in_eval():
 
 def test_bad_configuration_is_a_config_error():
     with pytest.raises(ConfigError, match="stride has 1 entries"):
-        registry().build("encoder", {"name": "ptv3", "stride": [2]}, key="model.encoder")
+        load_plugins().registry.build("encoder", {"name": "ptv3", "stride": [2]}, key="model.encoder")
     with pytest.raises(ConfigError, match="not divisible by num_heads"):
-        registry().build("encoder", {"name": "ptv3", "enc_num_head": [3, 2, 4]}, key="model.encoder")
+        load_plugins().registry.build("encoder", {"name": "ptv3", "enc_num_head": [3, 2, 4]}, key="model.encoder")

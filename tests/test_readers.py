@@ -10,17 +10,17 @@ from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.shapes import FAMILIES, make_shape
 from sare.errors import SareError
 from sare.interfaces import Reader
-from sare.plugins import registry
+from sare.plugins import load_plugins
 
 
 def reader(name, **params):
-    return registry().build("reader", {"name": name, **params}, key="data.reader")
+    return load_plugins().registry.build("reader", {"name": name, **params}, key="data.reader")
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("bb")
-    generate_dataset(root, objects=3, pieces=(2, 4), fractures=2, seed=5, progress=False)
+    generate_dataset(root, objects=3, pieces=(2, 4), fractures=2, seed=5, progress=False, registry=load_plugins().registry)
     return root
 
 
@@ -42,7 +42,7 @@ def test_breaking_bad_reader_reads_generated_fractures(dataset):
 
 
 def test_fracturer_to_folder_to_reader_is_bit_exact(tmp_path):
-    pieces = registry().build("fracturer", {"name": "voronoi"}, key="f").fracture(
+    pieces = load_plugins().registry.build("fracturer", {"name": "voronoi"}, key="f").fracture(
         make_shape("bowl", np.random.default_rng(1)), 3, seed=2
     )
     for i, p in enumerate(pieces):

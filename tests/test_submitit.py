@@ -10,7 +10,7 @@ import pytest
 from sare import stages
 from sare.config import load_recipe
 from sare.errors import ConfigError
-from sare.plugins import default_plugins
+from sare.plugins import load_plugins
 from sare.sweep import run
 
 pytest.importorskip("submitit")
@@ -22,7 +22,7 @@ def test_two_point_sweep_through_the_local_executor(tmp_path):
     logs = tmp_path / "submitit"
     overrides = [*TINY, f"data.root={data}", f"run.out={tmp_path / 'runs'}", "run.name=lr", "eval.sampler={name: euler, steps: 2}", "eval.registrar=null",
                  f"run.launcher={{name: submitit, cluster: local, folder: '{logs}/%j', timeout_min: 10}}", "run.jobs=2"]
-    sweep_dir = run(ROOT / "recipes" / "quickstart.yaml", overrides, multi=["train.lr=0.001,0.002"])
+    sweep_dir = run(ROOT / "recipes" / "quickstart.yaml", overrides, multi=["train.lr=0.001,0.002"], plugins=load_plugins())
     points = json.loads((sweep_dir / "sweep.json").read_text())["points"]
     assert [p["overrides"] for p in points] == [{"train.lr": 0.001}, {"train.lr": 0.002}]
     for p in points:  # each point trained and evaluated in its own submitit job
@@ -39,7 +39,7 @@ def test_two_point_sweep_through_the_local_executor(tmp_path):
 def test_unknown_cluster_is_one_line(tmp_path):
     recipe = load_recipe(ROOT / "recipes" / "quickstart.yaml", ["run.launcher={name: submitit, cluster: slrum}"])
     with pytest.raises(ConfigError, match="run.launcher.cluster: 'slrum' is not one of slurm, local, debug"):
-        default_plugins().registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=2)
+        load_plugins().registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=2)
 
 
 def test_slurm_parameters_reach_the_sbatch_script(tmp_path, monkeypatch):
@@ -47,7 +47,7 @@ def test_slurm_parameters_reach_the_sbatch_script(tmp_path, monkeypatch):
     from submitit.slurm.slurm import SlurmExecutor
 
     monkeypatch.setattr(SlurmExecutor, "affinity", classmethod(lambda cls: 1))  # as if srun were on the PATH
-    launcher = default_plugins().registry.build(
+    launcher = load_plugins().registry.build(
         "launcher", {"name": "submitit", "cluster": "slurm", "folder": str(tmp_path / "%j"), "partition": "gpu", "gpus_per_node": 4,
                      "cpus_per_task": 32, "timeout_min": 600, "setup": ["source .venv/bin/activate"], "slurm": {"account": "lab"}},
         key="run.launcher", jobs=3)
@@ -67,5 +67,5 @@ def test_readme_slurm_example_is_a_valid_six_point_sweep(tmp_path):
     recipe = load_recipe(path)
     assert [int(p.recipe.model.head_layer) for p in expand(recipe, [])] == [1, 2, 3, 4, 5, 6]
     assert int(recipe.run.train_processes) == 4 and int(recipe.train.batch_size) % 4 == 0
-    launcher = default_plugins().registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=int(recipe.run.jobs))
+    launcher = load_plugins().registry.build("launcher", stages.container(recipe.run.launcher), key="run.launcher", jobs=int(recipe.run.jobs))
     assert launcher.parameters["gpus_per_node"] == recipe.run.train_processes and launcher.parameters["slurm_array_parallelism"] == 6

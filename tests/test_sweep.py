@@ -11,10 +11,15 @@ from pathlib import Path
 import pytest
 from sare_launchers.local import LocalLauncher
 
-from sare import stages
+from sare import stages, sweep
 from sare.errors import SareError, UnknownComponentError
+from sare.plugins import load_plugins
 from sare.report import build_report, load_points
-from sare.sweep import run
+
+
+def run(recipe, *args, **kwargs):
+    """``sare.sweep.run`` with a fresh plugin set."""
+    return sweep.run(recipe, *args, plugins=load_plugins(), **kwargs)
 
 
 class FakeStages:
@@ -51,7 +56,7 @@ class FakeStages:
         group = {"n": 4, "PA": pa, "CD": 0.002, "RMSE_R": 10.0, "RMSE_T": 0.05}
         summary = {"protocol": "garf", "overall": group, "buckets": {"K 2-20": group}, "time_per_object": 0.5, "parameters": 1234}
         (out_dir / "summary.json").write_text(json.dumps(summary))
-        (out_dir / "eval_done.json").write_text(json.dumps({"fingerprint": stages.fingerprint(recipe)}))
+        (out_dir / "eval_done.json").write_text(json.dumps({"fingerprint": stages.fingerprint(recipe, plugins.registry)}))
         return summary
 
 

@@ -16,6 +16,7 @@ from safetensors.torch import load_file
 from sare import stages
 from sare.config import load_recipe
 from sare.errors import ConfigError
+from sare.plugins import load_plugins
 from sare.train.settings import TrainSettings
 from sare.train.trainer import Trainer, learning_rate, progress_line
 
@@ -39,7 +40,7 @@ TINY = [
 @pytest.fixture(scope="module")
 def data_root(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("data") / "ds"
-    stages.data_stage(load_recipe(ROOT / "recipes" / "quickstart.yaml", [*TINY, f"data.root={root}"]))
+    stages.data_stage(load_recipe(ROOT / "recipes" / "quickstart.yaml", [*TINY, f"data.root={root}"]), load_plugins().registry)
     return root
 
 
@@ -55,7 +56,7 @@ def test_schedule_is_constant_then_cosine_to_min_lr():
 
 
 def test_resume_after_interruption_equals_uninterrupted_run(data_root, tmp_path, monkeypatch):
-    full = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "full", progress=False)))
+    full = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "full", load_plugins(), progress=False)))
     real = Trainer.train_step
 
     def crash_at_4(self, step):
@@ -65,11 +66,11 @@ def test_resume_after_interruption_equals_uninterrupted_run(data_root, tmp_path,
 
     monkeypatch.setattr(Trainer, "train_step", crash_at_4)
     with pytest.raises(KeyboardInterrupt):
-        stages.train_stage(recipe(data_root), tmp_path / "resumed", progress=False)
+        stages.train_stage(recipe(data_root), tmp_path / "resumed", load_plugins(), progress=False)
     assert (tmp_path / "resumed" / "checkpoint" / "state.json").is_file()
     assert not (tmp_path / "resumed" / "train_done.json").exists()
     monkeypatch.setattr(Trainer, "train_step", real)
-    resumed = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "resumed", progress=False)))
+    resumed = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "resumed", load_plugins(), progress=False)))
     assert full.keys() == resumed.keys()
     assert all(torch.equal(full[k], resumed[k]) for k in full), "resume must be bit-identical"
     assert [r["step"] for r in read_csv(tmp_path / "resumed" / "metrics.csv")] == [str(i) for i in range(1, 7)]
@@ -91,15 +92,15 @@ def interrupted_then_resumed(rec, directory: Path, monkeypatch, at: int) -> Path
     with monkeypatch.context() as patch:
         patch.setattr(Trainer, "train_step", crash)
         with pytest.raises(KeyboardInterrupt):
-            stages.train_stage(rec, directory, progress=False)
+            stages.train_stage(rec, directory, load_plugins(), progress=False)
     assert not (directory / "train_done.json").exists()
-    return stages.train_stage(rec, directory, progress=False)
+    return stages.train_stage(rec, directory, load_plugins(), progress=False)
 
 
 def test_resume_is_bit_identical_with_validation_and_best_checkpoint(data_root, tmp_path, monkeypatch):
     # validation at 2, 4, 6; checkpoints at 3 and 6; the crash at step 4 falls between them
     rec = recipe(data_root, "train.val_every=2", "train.val_objects=2", "train.best_metric=flow", "eval.sampler={name: euler, steps: 2}")
-    full = load_file(str(stages.train_stage(rec, tmp_path / "full", progress=False)))
+    full = load_file(str(stages.train_stage(rec, tmp_path / "full", load_plugins(), progress=False)))
     resumed = load_file(str(interrupted_then_resumed(rec, tmp_path / "resumed", monkeypatch, at=4)))
     assert all(torch.equal(full[k], resumed[k]) for k in full), "resume must be bit-identical"
     best = [load_file(str(tmp_path / d / "best.safetensors")) for d in ("full", "resumed")]
@@ -120,7 +121,7 @@ def test_resume_is_bit_identical_with_validation_and_best_checkpoint(data_root, 
 
 def assert_same_training(single: dict[str, torch.Tensor], other: dict[str, torch.Tensor], data_root: Path) -> None:
     torch.manual_seed(0)  # train_stage seeds with run.seed = 0 before building the model
-    initial = stages.build_model(recipe(data_root).model, stages.default_plugins().registry).state_dict()
+    initial = stages.build_model(recipe(data_root).model, load_plugins().registry).state_dict()
     # Adam amplifies float summation-order differences on near-zero gradients: compare the
     # gap with how far training moved the parameters.
     gap = torch.cat([(single[k] - other[k]).abs().flatten() for k in single])
@@ -129,27 +130,27 @@ def assert_same_training(single: dict[str, torch.Tensor], other: dict[str, torch
 
 
 def test_ddp_two_processes_match_one_process_with_combined_batch(data_root, tmp_path):
-    single = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "single", progress=False)))
+    single = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "single", load_plugins(), progress=False)))
     # run.train_processes spawns the workers with torchrun's environment (RANK, WORLD_SIZE, ...)
-    stages.train_stage(recipe(data_root, "run.train_processes=2"), tmp_path / "ddp", progress=False)
+    stages.train_stage(recipe(data_root, "run.train_processes=2"), tmp_path / "ddp", load_plugins(), progress=False)
     assert_same_training(single, load_file(str(tmp_path / "ddp" / "model.safetensors")), data_root)
 
 
 def test_gradient_accumulation_matches_one_step_with_the_combined_batch(data_root, tmp_path):
-    single = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "single", progress=False)))
+    single = load_file(str(stages.train_stage(recipe(data_root), tmp_path / "single", load_plugins(), progress=False)))
     # batch 4 in micro-batches of 1 object; then 2 DDP processes x 2 micro-batches (no_sync path)
     for name, extra in (("acc4", ["train.accumulate=4"]), ("ddp_acc2", ["train.accumulate=2", "run.train_processes=2"])):
-        stages.train_stage(recipe(data_root, *extra), tmp_path / name, progress=False)
+        stages.train_stage(recipe(data_root, *extra), tmp_path / name, load_plugins(), progress=False)
         assert_same_training(single, load_file(str(tmp_path / name / "model.safetensors")), data_root)
     # the logged loss of a step is the combined batch's: the same as without accumulation
     one, four = (read_csv(tmp_path / d / "metrics.csv") for d in ("single", "acc4"))
     assert float(one[0]["loss"]) == pytest.approx(float(four[0]["loss"]), rel=1e-5)
     with pytest.raises(ConfigError, match="train.accumulate 3"):
-        stages.train_stage(recipe(data_root, "train.accumulate=3"), tmp_path / "bad", progress=False)
+        stages.train_stage(recipe(data_root, "train.accumulate=3"), tmp_path / "bad", load_plugins(), progress=False)
 
 
 def test_progress_lines_when_stdout_is_not_a_terminal(data_root, tmp_path, capsys):
-    stages.train_stage(recipe(data_root, "train.progress_seconds=0"), tmp_path / "run", progress=True)
+    stages.train_stage(recipe(data_root, "train.progress_seconds=0"), tmp_path / "run", load_plugins(), progress=True)
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("step ")]
     assert [int(line.split()[1].split("/")[0]) for line in lines] == list(range(1, 7))
     for line in lines:

@@ -13,7 +13,7 @@ from sare.batch import QueryBatch, offsets_from_counts
 from sare.geometry import voxels
 from sare.geometry.rotations import axis_angle_matrix, random_rotation
 from sare.interfaces import stable_mask
-from sare.plugins import registry
+from sare.plugins import load_plugins
 
 # three slabs of the box [-0.45, 0.45] x [-0.3, 0.3] x [-0.3, 0.3], cut at x = -0.15 and x = 0.15
 CUTS = (-0.45, -0.15, 0.15, 0.45)
@@ -188,7 +188,7 @@ def test_voxel_helpers():
 
 
 def test_registered_and_built_from_a_recipe_node():
-    v = registry().build("verifier", {"name": "voxel", "tau_overlap": 0.4, "top_k": 3}, "eval.verifier")
+    v = load_plugins().registry.build("verifier", {"name": "voxel", "tau_overlap": 0.4, "top_k": 3}, "eval.verifier")
     assert isinstance(v, VoxelVerifier) and v.tau_overlap == 0.4 and v.top_k == 3
 
 
@@ -197,7 +197,7 @@ def test_warped_voronoi_object_at_gt_and_with_a_fragment_moved_inside_another():
     from sare.data.preprocess import collate, pose_object, sample_object
     from sare.data.shapes import make_shape
 
-    reg = registry()
+    reg = load_plugins().registry
     rng = np.random.default_rng(1)
     pieces = reg.build("fracturer", {"name": "voronoi"}, "f").fracture(make_shape("blob", rng), 5, 1)
     frags = [Fragment(f"p{i}", np.asarray(p.vertices), np.asarray(p.faces)) for i, p in enumerate(pieces)]

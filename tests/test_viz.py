@@ -40,7 +40,7 @@ def assembled(registry, tmp_path):
     from sare.data.mesh_io import save_mesh
     from sare.data.scramble import scramble_fracture
     from sare.model.build import build_model
-    from sare.train.checkpoint import save_weights
+    from sare.model.checkpoint import save_weights
 
     fs = fractured(registry, "blob", 3, seed=5, fracturer="voronoi")
     for f in fs.fragments:

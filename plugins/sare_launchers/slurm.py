@@ -26,6 +26,8 @@ class SubmititLauncher(Launcher):
     ``source .venv/bin/activate``); ``slurm``: further sbatch options (``{account: x, qos: y}``)."""
 
     own_output = True
+    REQUIRES = "submitit"
+    TEST_CONFIG = {"cluster": "debug"}  # the conformance tests run the submission path in this process
 
     def __init__(self, jobs: int = 1, folder: str = "runs/_submitit/%j", cluster: str | None = None, partition: str | None = None,
                  timeout_min: int = 1440, gpus_per_node: int = 0, cpus_per_task: int | None = None, mem_gb: float | None = None,

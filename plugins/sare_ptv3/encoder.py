@@ -100,13 +100,8 @@ class PTv3Encoder(Encoder):
         self.latent_dim = self.backbone.out_channels
         if weights is not None:
             self.load_pointcept(weights)
-        self.frozen = frozen
         if frozen:
-            self.requires_grad_(False)
-            self.eval()
-
-    def train(self, mode: bool = True) -> PTv3Encoder:
-        return super().train(mode and not self.frozen)
+            self.freeze()
 
     def load_pointcept(self, source: str | Path | dict[str, Tensor]) -> None:
         """Load a Pointcept PTv3 state dict strictly into the backbone (see :mod:`.checkpoint`)."""
@@ -118,10 +113,6 @@ class PTv3Encoder(Encoder):
         load_strict(self.backbone, state, name)
 
     def forward(self, batch: QueryBatch) -> Tensor:
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
-            return self._encode(batch)
-
-    def _encode(self, batch: QueryBatch) -> Tensor:
         num_frag = batch.num_fragments
         coord = torch.cat([batch.dense_coord, batch.coord_in])
         normal = torch.cat([batch.dense_normal, batch.normal_in])

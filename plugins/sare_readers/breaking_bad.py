@@ -21,6 +21,8 @@ class BreakingBadReader(Reader):
     warning; objects listed but absent on disk are in ``self.missing``.
     """
 
+    TEST_DATA = "breaking_bad"  # the conformance tests' layout (tests/test_seams_conformance.py)
+
     def __init__(
         self,
         root: str,

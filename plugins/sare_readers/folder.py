@@ -22,6 +22,8 @@ class FolderReader(Reader):
     writes), else they are unknown (None).
     """
 
+    TEST_DATA = "folder"
+
     def __init__(self, path: str):
         self.path = Path(path)
         if not self.path.is_dir():

@@ -81,6 +81,8 @@ class RPFHDF5Reader(Reader):
     the only group there is).
     """
 
+    TEST_DATA = "rpf_hdf5"
+
     def __init__(self, path: str, split: str = "train", dataset: str = "", min_parts: int = 2, max_parts: int = 64):
         check_range(min_parts, max_parts)
         self.path = Path(path)
@@ -109,6 +111,8 @@ class GARFHDF5Reader(Reader):
 
     ``category``: the ``data_split/<category>`` group; ``"all"`` joins every group.
     """
+
+    TEST_DATA = "garf_hdf5"
 
     def __init__(self, path: str, category: str = "everyday", split: str = "train", min_parts: int = 2, max_parts: int = 20):
         check_range(min_parts, max_parts)

@@ -67,12 +67,8 @@ class ShapeVAEEncoder(Encoder):
         self.input_scale = input_scale
         if checkpoint:
             self.load_checkpoint(checkpoint)
-        self.frozen = frozen
         if frozen:
-            self.requires_grad_(False)
-
-    def train(self, mode: bool = True) -> ShapeVAEEncoder:
-        return super().train(mode and not self.frozen)
+            self.freeze()
 
     def load_checkpoint(self, path: str | Path) -> None:
         """Strictly load ``encoder.*`` and ``pre_kl.*`` from a Hunyuan3D ShapeVAE file."""
@@ -94,10 +90,6 @@ class ShapeVAEEncoder(Encoder):
         self.load_state_dict({k: v.float() for k, v in wanted.items()}, strict=True)
 
     def forward(self, batch: QueryBatch) -> Tensor:
-        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.frozen):
-            return self._encode(batch)
-
-    def _encode(self, batch: QueryBatch) -> Tensor:
         enc = self.encoder
         qpad = Padding.from_offsets(batch.offset_part)
         dpad = Padding.from_offsets(batch.offset_dense)

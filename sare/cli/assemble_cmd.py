@@ -12,11 +12,10 @@ from sare.paths import check_out_dir
 
 def run(args: argparse.Namespace) -> int:
     from sare.assemble import assemble
-    from sare.plugins import registry
 
     fixed = [n for n in (args.fixed or "").split(",") if n]
     check_out_dir(args.out, "--out")  # before the model runs, not after
-    result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), registry(args.plugins_dir), refine=args.refine,
+    result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), args.plugins.registry, refine=args.refine,
                       samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
                       gt=Path(args.gt) if args.gt else None, registrar=args.registrar, no_registrar=args.no_registrar)
     print(f"anchor: {result.anchor}; wrote {args.out}/poses.json, report.json, assembled.ply, assembled.glb, preview.png")

@@ -37,13 +37,12 @@ def _generate(args: argparse.Namespace) -> int:
     from sare.data.formats import write_rpf_hdf5
     from sare.data.generate import generate_dataset
     from sare.locking import hold
-    from sare.plugins import registry
 
     if (args.objects is None) == (not args.mesh):
         raise SareError("sare data generate: give either --objects N (procedural shapes) or --mesh PATH... (your meshes)")
     fracturer = {"name": args.fracturer, **({"roughness": args.roughness} if args.roughness is not None else {})}
     out = check_out_dir(args.out, "--out")
-    registry(getattr(args, "plugins_dir", None)).build("fracturer", fracturer, key="--fracturer")  # a bad name or parameter: before any write
+    args.plugins.registry.build("fracturer", fracturer, key="--fracturer")  # a bad name or parameter: before any write
     with hold(out, "data root"):  # one writer per root: a second run waits, then resumes (skips what exists)
         summary = generate_dataset(
             out,
@@ -55,7 +54,7 @@ def _generate(args: argparse.Namespace) -> int:
             fracturer=fracturer,
             val_fraction=args.val_fraction,
             progress=not args.quiet,
-            plugins_dir=getattr(args, "plugins_dir", None),
+            registry=args.plugins.registry,
             meshes=args.mesh,
             shapes={"families": args.families, "stretch": args.stretch, "random_up": args.random_up},
         )

@@ -15,6 +15,7 @@ from typing import NoReturn
 
 from sare import __version__
 from sare.errors import SareError
+from sare.plugins import Plugins, load_plugins
 
 COMMAND_MODULES: tuple[str, ...] = (
     "sare.cli.plugins_cmd",
@@ -34,12 +35,19 @@ class _Parser(argparse.ArgumentParser):
         raise SareError(f"{self.prog}: {message} (see `{self.prog} --help`)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="sare", description="Structure-aware 3D fragment reassembly.")
+def plugin_options() -> argparse.ArgumentParser:
+    """The options that choose the plugin set: parsed first (they decide which commands exist),
+    then again as a parent of the full parser, so ``--help`` lists them."""
+    options = _Parser(prog="sare", add_help=False, allow_abbrev=False)
+    options.add_argument("--plugins-dir", default=None, help="also load every *.py plugin file in this directory")
+    return options
+
+
+def build_parser(plugins: Plugins) -> argparse.ArgumentParser:
+    """The full parser: the built-in commands and those ``plugins`` add (``register_commands``)."""
+    parser = _Parser(prog="sare", description="Structure-aware 3D fragment reassembly.", parents=[plugin_options()])
     parser.add_argument("--version", action="version", version=f"sare {__version__}")
-    parser.add_argument(
-        "--plugins-dir", default=None, help="also load every *.py plugin file in this directory"
-    )
+    parser.set_defaults(plugins=plugins)  # every command gets the plugin set as ``args.plugins``
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         try:
@@ -49,25 +57,15 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.add_parser(sub)
+    plugins.manager.hook.register_commands(subparsers=sub)
     return parser
-
-
-def _plugin_commands(parser: argparse.ArgumentParser, argv: Sequence[str]) -> None:
-    from sare.plugins import default_plugins
-
-    plugins_dir = None
-    if "--plugins-dir" in argv:
-        idx = list(argv).index("--plugins-dir")
-        plugins_dir = argv[idx + 1] if idx + 1 < len(argv) else None
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    default_plugins(plugins_dir).manager.hook.register_commands(subparsers=sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        parser = build_parser()
-        _plugin_commands(parser, argv)
+        known, _ = plugin_options().parse_known_args(argv)
+        parser = build_parser(load_plugins(known.plugins_dir))
         args = parser.parse_args(argv)
         if not getattr(args, "func", None):
             parser.print_help()

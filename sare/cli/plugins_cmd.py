@@ -8,9 +8,7 @@ from typing import Any
 
 
 def run(args: argparse.Namespace) -> int:
-    from sare.plugins import default_plugins
-
-    plugins = default_plugins(args.plugins_dir)
+    plugins = args.plugins
     rows = [
         {"kind": e.kind, "name": e.name, "provider": e.provider, "version": e.version,
          "implementation": e.implementation, "description": e.description}

@@ -14,23 +14,23 @@ from typing import Any
 def _run(args: argparse.Namespace) -> int:
     from sare.config import load_recipe
     from sare.paths import check_out_dir
-    from sare.plugins import default_plugins
     from sare.sweep import run
 
-    plugins_dir = getattr(args, "plugins_dir", None)
     recipe = load_recipe(args.recipe, args.overrides)
     check_out_dir(Path(str(recipe.run.out)) / str(recipe.run.name), "run.out/run.name")  # before any stage runs
-    sweep_dir = run(args.recipe, args.overrides, args.multi, dry_run=args.dry_run, jobs=args.jobs,
-                    plugins=default_plugins(plugins_dir), plugins_dir=plugins_dir)
+    sweep_dir = run(args.recipe, args.overrides, args.multi, dry_run=args.dry_run, jobs=args.jobs, plugins=args.plugins)
     if not args.dry_run and (sweep_dir / "results.md").is_file():
         print(f"results: {sweep_dir / 'results.md'}")
     return 0
 
 
 def _config(args: argparse.Namespace) -> int:
-    from sare.config import load_recipe, to_yaml
+    from sare.config import expand, load_recipe, to_yaml
+    from sare.sweep import validate
 
-    print(to_yaml(load_recipe(args.recipe, args.overrides)), end="")
+    recipe = load_recipe(args.recipe, args.overrides)
+    validate(expand(recipe), args.plugins.registry, data=False)  # component names and keys, as `sare run --dry-run` checks them
+    print(to_yaml(recipe), end="")
     return 0
 
 

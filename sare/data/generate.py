@@ -32,6 +32,7 @@ from sare.bounds import folder_name_problem
 from sare.data.mesh_io import save_mesh
 from sare.data.shapes import FAMILIES, ShapeSpace, category
 from sare.errors import SareError
+from sare.registry import Registry
 
 #: redraws of K for one fracture when the fracturer cannot meet its constraints
 K_REDRAWS = 5
@@ -141,12 +142,10 @@ def _check_settings(pieces: tuple[int, int], fractures: int, val_fraction: float
     return lo, hi
 
 
-def _fracturer(fracturer: Mapping[str, Any] | None, plugins_dir: str | None) -> tuple[dict[str, Any], Any]:
-    """The fracturer node (default voronoi) and the component built from it."""
-    from sare.plugins import registry
-
+def _fracturer(fracturer: Mapping[str, Any] | None, registry: Registry) -> tuple[dict[str, Any], Any]:
+    """The fracturer node (default voronoi) and the component ``registry`` builds from it."""
     node = dict(fracturer or {"name": "voronoi"})
-    return node, registry(plugins_dir).build("fracturer", node, key="data.fracturer")
+    return node, registry.build("fracturer", node, key="data.fracturer")
 
 
 def generate_dataset(
@@ -159,13 +158,15 @@ def generate_dataset(
     fracturer: Mapping[str, Any] | None = None,
     val_fraction: float = 0.2,
     progress: bool = True,
-    plugins_dir: str | None = None,
     meshes: Sequence[str | os.PathLike[str]] | None = None,
     shapes: Mapping[str, Any] | None = None,
+    *,
+    registry: Registry,
 ) -> GenerateSummary:
     """Write (or complete) a Breaking-Bad-layout dataset under ``out``; see the module docstring.
 
-    ``fracturer`` is a recipe node (default ``{"name": "voronoi"}``) built through the registry.
+    ``fracturer`` is a recipe node (default ``{"name": "voronoi"}``) built through ``registry``
+    (the run's plugin set).
     ``meshes``: fracture these mesh files / folders instead of ``objects`` procedural shapes
     (:func:`generate_from_meshes`). ``shapes``: a :meth:`ShapeSpace.from_node` node (families,
     stretch, random_up) for the procedural objects.
@@ -173,11 +174,11 @@ def generate_dataset(
     if seed < 0:
         raise SareError(f"seed must be >= 0, got {seed}")
     if meshes:
-        return generate_from_meshes(out, meshes, pieces, fractures, seed, subset, fracturer, val_fraction, progress, plugins_dir)
+        return generate_from_meshes(out, meshes, pieces, fractures, seed, subset, fracturer, val_fraction, progress, registry=registry)
     if objects < 1:
         raise SareError(f"need objects >= 1, got {objects}")
     lo, hi = _check_settings(pieces, fractures, val_fraction, subset, all_val=False)
-    node, breaker = _fracturer(fracturer, plugins_dir)
+    node, breaker = _fracturer(fracturer, registry)
     space = ShapeSpace.from_node(shapes)
     out = Path(out)
     meta = {
@@ -240,7 +241,8 @@ def generate_from_meshes(
     fracturer: Mapping[str, Any] | None = None,
     val_fraction: float = 0.2,
     progress: bool = True,
-    plugins_dir: str | None = None,
+    *,
+    registry: Registry,
 ) -> GenerateSummary:
     """Fracture user meshes into ``out/<subset>/<Category>/<stem>/fractured_<k>/`` beside the
     normalised ``original.obj`` and ``original.json`` (source file, repairs)
@@ -254,7 +256,7 @@ def generate_from_meshes(
     from sare.data.mesh_source import MeshRefused, find_meshes, prepare_mesh
     lo, hi = _check_settings(pieces, fractures, val_fraction, subset, all_val=True)
     sources, refused = find_meshes(meshes)
-    node, breaker = _fracturer(fracturer, plugins_dir)
+    node, breaker = _fracturer(fracturer, registry)
     out = Path(out)
     meta = {
         "generator": "sare.data.generate",

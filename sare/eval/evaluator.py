@@ -28,8 +28,8 @@ from sare.eval.metrics import (
 )
 from sare.inference import Pipeline, Refiner, infer
 from sare.interfaces import Registrar, Sampler
+from sare.io import atomic_write_text
 from sare.model.sare_gen import Prediction, SAReGen
-from sare.train.checkpoint import atomic_write_text
 
 
 def registration_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:

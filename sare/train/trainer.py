@@ -30,9 +30,11 @@ from sare.data.dataset import FragmentDataset, object_rng
 from sare.data.preprocess import collate
 from sare.errors import ConfigError, close_match
 from sare.interfaces import Logger
+from sare.io import atomic_write_text
+from sare.model.checkpoint import save_weights
 from sare.model.sare_gen import SAReGen
 from sare.precision import autocast, check_precision, grad_scaler
-from sare.train.checkpoint import atomic_write_text, load_training, save_training, save_weights
+from sare.train.checkpoint import load_training, save_training
 from sare.train.settings import TrainSettings
 from sare.train.validation import Validator, best_mode, improves, metric_names
 

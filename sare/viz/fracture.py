@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sare.io import atomic_write_bytes
 from sare.viz.colors import probability_rgba
-from sare.viz.files import atomic_write_bytes
 
 
 def write_fracture_ply(path: Path, points: np.ndarray, probability: np.ndarray) -> Path:

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from sare.data.fragments import Fragment
+from sare.io import atomic_write_bytes
 from sare.viz.colors import fragment_rgba
-from sare.viz.files import atomic_write_bytes
 
 
 def _geometry(frag: Fragment, color: np.ndarray):

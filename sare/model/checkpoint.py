@@ -1,0 +1,75 @@
+"""Model checkpoints: ``model.safetensors`` with the model recipe in its metadata (key
+``sare.model``), so ``sare assemble --checkpoint model.safetensors`` and the eval stage can rebuild
+the architecture (:func:`load_checkpoint`). Written atomically (:mod:`sare.io`)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from sare.errors import SareError
+from sare.io import write_atomically
+from sare.model.build import build_model
+from sare.registry import Registry
+
+META_KEY = "sare.model"
+#: metadata every model checkpoint carries (what ``sare assemble`` and the eval stage read)
+REQUIRED_META = {
+    "model": ("encoder", "backbone", "heads", "head_layer", "max_parts", "fourier_freqs"),
+    "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"),
+    "sampler": (),
+}
+
+
+def save_weights(path: Path, model: nn.Module, meta: dict[str, Any]) -> None:
+    """Write model weights with the model recipe in the metadata (atomically)."""
+    state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
+    write_atomically(path, lambda tmp: save_file(state, tmp, metadata={META_KEY: json.dumps(meta)}))
+
+
+def read_weights(path: Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    if not path.is_file():
+        raise SareError(f"checkpoint not found: {path}")
+    try:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as fh:
+            meta = fh.metadata() or {}
+        state = load_file(str(path))
+    except (SafetensorError, OSError) as exc:
+        raise SareError(f"{path}: not a safetensors checkpoint ({exc})") from None
+    if META_KEY not in meta:
+        raise SareError(f"{path}: no '{META_KEY}' metadata; was it written by `sare run`?")
+    return state, _parse_meta(path, meta[META_KEY])
+
+
+def _parse_meta(path: Path, text: str) -> dict[str, Any]:
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise SareError(f"{path}: '{META_KEY}' metadata is not valid JSON ({exc}); retrain or re-export it with `sare run`") from None
+    if not isinstance(meta, dict):
+        raise SareError(f"{path}: '{META_KEY}' metadata must be a JSON object; retrain or re-export it with `sare run`")
+    missing = [k for k in REQUIRED_META if not isinstance(meta.get(k), dict)]
+    missing += [f"{k}.{sub}" for k, subs in REQUIRED_META.items() if k not in missing for sub in subs if sub not in meta[k]]
+    if missing:
+        raise SareError(f"{path}: '{META_KEY}' metadata lacks {', '.join(missing)}; was it written by `sare run`?")
+    return meta
+
+
+def load_checkpoint(path: Path, registry: Registry, device: torch.device | str = "cpu") -> tuple[nn.Module, dict[str, Any]]:
+    """Rebuild a model from ``model.safetensors`` (architecture from its metadata), in eval mode."""
+    state, meta = read_weights(Path(path))
+    model = build_model(meta["model"], registry, timestep=meta.get("timestep", "uniform"))
+    try:
+        model.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        first = str(exc).splitlines()[1].strip() if len(str(exc).splitlines()) > 1 else str(exc)
+        raise SareError(f"{path}: weights do not match the architecture in its metadata ({first})") from None
+    return model.to(device).eval(), meta
