@@ -9,12 +9,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from safetensors.numpy import load_file
 
 from sare import sweep
 from sare.cli.main import main
 from sare.config import expand, load_recipe
+from sare.errors import SareError
 from sare.eval.poses import write_poses
+from sare.hookspecs import hookimpl
+from sare.interfaces import Head
 from sare.plugins import load_plugins
 
 #: a tiny model and a two-step training: the readers, not the model, are under test
@@ -159,3 +163,60 @@ def test_sare_config_validates_component_names_like_a_dry_run(capsys):
     assert main(["config", "recipes/quickstart.yaml", "model.backbone.widht=8"]) == 2
     assert "unknown key 'model.backbone.widht'" in capsys.readouterr().err
     assert main(["config", "recipes/sare_gen.yaml"]) == 0  # its data (data/breaking_bad) need not be there to print it
+
+
+class _NoWeightHead(Head):
+    target = "fracture"
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.proj = torch.nn.Linear(width, 1)
+
+    def forward(self, h, batch):
+        return self.proj(h)[:, 0]
+
+    def loss(self, logits, batch):
+        return logits.mean()
+
+
+class _WordyBackbone:
+    """Not a Backbone at all."""
+
+
+class _BadPlugin:
+    __name__ = "bad_plugin"
+
+    @hookimpl
+    def register_components(self, register):
+        register("head", "no_weight", _NoWeightHead)
+        register("backbone", "wordy", _WordyBackbone)
+
+
+def test_check_interface_names_the_missing_declared_attribute_in_one_line():
+    registry = load_plugins(extra=(_BadPlugin(),)).registry
+    with pytest.raises(SareError) as missing:
+        registry.build("head", {"name": "no_weight"}, key="model.heads.0", width=8)
+    assert str(missing.value) == ("head 'no_weight' (_NoWeightHead) does not set it: sare.interfaces.Head declares 'weight: float', "
+                                  "which the core reads")
+    with pytest.raises(SareError, match=r"^backbone 'wordy' built _WordyBackbone, which is not a sare.interfaces.Backbone; subclass it$"):
+        registry.build("backbone", {"name": "wordy"}, key="model.backbone")
+    for kind in ("head", "backbone", "sampler", "launcher"):  # the built-ins declare everything they are read for
+        node = {"name": registry.names(kind)[0]}
+        registry.build(kind, node, key=kind, **{"head": {"width": 8}, "launcher": {"jobs": 1}}.get(kind, {}))
+
+
+@pytest.mark.parametrize("name", ["shapevae", "toy_mlp"])
+def test_freezing_lives_in_the_encoder_base(name, registry, batch):
+    """A frozen encoder gives no gradients and stays in eval mode; the toy encoder, which has no
+    freezing code of its own, gets it from the base."""
+    params = {"shapevae": {"width": 16, "heads": 2, "num_layers": 1, "embed_dim": 8, "num_freqs": 4, "frozen": False}}.get(name, {})
+    encoder = registry.build("encoder", {"name": name, **params}, key="model.encoder")
+    assert encoder(batch).requires_grad and not encoder.frozen
+    encoder.freeze()
+    encoder.train()
+    assert encoder.frozen and not encoder.training and not any(p.requires_grad for p in encoder.parameters())
+    latent = encoder(batch)
+    assert not latent.requires_grad and latent.shape == (batch.num_queries, encoder.latent_dim)
+    if name == "shapevae":  # the constructor flag freezes through the same method
+        frozen = registry.build("encoder", {"name": name, **params, "frozen": True}, key="model.encoder").train()
+        assert frozen.frozen and not frozen.training and not frozen(batch).requires_grad
