@@ -18,9 +18,9 @@ import numpy as np
 
 from sare.data.fragments import FragmentSet
 from sare.data.mesh_io import SUFFIXES, load_fragment
+from sare.data.poses import check_names, read_poses, write_poses
 from sare.data.preprocess import Sample, collate, own_frame_poses, pose_object, sample_object
 from sare.errors import SareError
-from sare.eval.poses import check_names, read_poses, write_poses
 from sare.inference import Outcome, Pipeline, Refiner, infer
 from sare.io import atomic_write_text
 from sare.model.checkpoint import load_checkpoint

@@ -11,8 +11,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sare.cli.main import main
+from sare.data.poses import PoseFileError, write_poses
 from sare.eval.foreign import detect_format, read_garf, read_rpf_results
-from sare.eval.poses import PoseFileError, write_poses
 
 
 def _rigid(rng: np.random.Generator, spread: float = 1.0) -> np.ndarray:

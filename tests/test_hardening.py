@@ -23,9 +23,9 @@ from sare.config import expand, load_recipe
 from sare.data.fragments import Fragment
 from sare.data.generate import generate_dataset
 from sare.data.mesh_io import load_fragment, save_mesh
+from sare.data.poses import read_poses, write_poses
 from sare.data.scramble import scramble_fracture
 from sare.errors import ConfigError, SareError
-from sare.eval.poses import read_poses, write_poses
 from sare.io import atomic_write_text
 from sare.model.checkpoint import read_weights, save_weights
 from sare.plugins import load_plugins

@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 from sare.cli.main import main
 from sare.data.dataset import FragmentDataset, PrepConfig
 from sare.data.fragments import Fragment, FragmentSet
+from sare.data.poses import write_poses
 from sare.data.preprocess import (
     estimate_normals,
     evaluation_points,
@@ -25,7 +26,6 @@ from sare.data.preprocess import (
 )
 from sare.eval.evaluator import score_sample
 from sare.eval.metrics import garf_input_rotations, score_object
-from sare.eval.poses import write_poses
 from sare.geometry.rotations import axis_angle_matrix, random_rotation
 
 

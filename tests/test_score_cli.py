@@ -10,7 +10,7 @@ import pytest
 import trimesh
 
 from sare.cli.main import main
-from sare.eval.poses import write_poses
+from sare.data.poses import write_poses
 from sare.geometry.rotations import axis_angle_matrix, random_rotation
 
 # three boxes stacked along x in the assembled frame; the middle one has the largest area

@@ -15,8 +15,8 @@ from safetensors.numpy import load_file
 from sare import sweep
 from sare.cli.main import main
 from sare.config import expand, load_recipe
+from sare.data.poses import write_poses
 from sare.errors import SareError
-from sare.eval.poses import write_poses
 from sare.hookspecs import hookimpl
 from sare.interfaces import Head
 from sare.plugins import load_plugins

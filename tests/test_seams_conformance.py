@@ -19,8 +19,8 @@ import pytest
 from sare.data.formats import piece_files, write_garf_hdf5, write_rpf_hdf5
 from sare.data.generate import generate_dataset
 from sare.data.mesh_io import load_fragment
+from sare.data.poses import write_poses
 from sare.errors import SareError
-from sare.eval.poses import write_poses
 from sare.plugins import load_plugins
 
 NAMES = load_plugins().registry  # names only, for parametrising; each test builds from a fresh plugin set

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from sare.cli import argtypes
+from sare.data.poses import check_names, read_poses
 from sare.errors import SareError
 from sare.eval.foreign import (
     FORMATS,
@@ -34,7 +35,6 @@ from sare.eval.foreign import (
     read_rpf_results,
 )
 from sare.eval.metrics import DISPLAY, METRICS, PROTOCOLS, aggregate, json_safe, score_object
-from sare.eval.poses import check_names, read_poses
 
 GT_FILE = "gt_poses.json"
 PRED_FILE = "poses.json"

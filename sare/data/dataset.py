@@ -27,7 +27,19 @@ class PrepConfig:
     eval_points: int = 5000  # fixed evaluation samples per object (evaluation datasets only; 0: none)
 
 
+#: ``object_rng`` stream ids, one per independent use of randomness (5 is
+#: ``sare.inference.NOISE_STREAM``, 7 also ``sare.registration.REGISTRATION_STREAM``)
+GEOMETRY_STREAM = 0  # an object's surface samples and queries
+TRAIN_POSE_STREAM = 1  # training: the fragments' random poses, per epoch
+EVAL_POSE_STREAM = 2  # evaluation: the fragments' fixed poses
+TRAIN_NOISE_STREAM = 3  # training: flow noise and time steps, per step
+EPOCH_ORDER_STREAM = 4  # training: the order of the objects, per epoch
+KNOWN_STREAM = 6  # training: which fragments are marked known, per epoch
+VALIDATION_NOISE_STREAM = 7  # validation losses: flow noise and time steps
+
+
 def object_rng(seed: int, *keys: int) -> np.random.Generator:
+    """The generator of one stream (``keys[0]``, a ``*_STREAM`` id) of one object (and step, epoch, ...)."""
     return np.random.default_rng(np.random.SeedSequence([seed, *keys]))
 
 
@@ -90,7 +102,7 @@ class FragmentDataset:
     def geometry(self, index: int) -> ObjectSamples:
         if index not in self._cache:
             fs: FragmentSet = self.reader.read(self.items[index])
-            rng = object_rng(self.seed, 0, index)
+            rng = object_rng(self.seed, GEOMETRY_STREAM, index)
             p = self.prep
             self._cache[index] = sample_object(
                 fs, self.allocator, p.queries, rng, p.dense_per_query, p.min_dense, p.frac_tau, p.contact_min_queries, p.max_parts,
@@ -101,14 +113,14 @@ class FragmentDataset:
     def get(self, index: int, epoch: int = 0) -> Sample:
         obj = self.geometry(index)
         if self.train:
-            rng = object_rng(self.seed, 1, epoch, index)
+            rng = object_rng(self.seed, TRAIN_POSE_STREAM, epoch, index)
             sample = pose_object(obj, rng, global_rotation=self.global_rotation, rotate_parts=self.part_rotation, shuffle=True,
                                  canonical=self.canonical, rotation_axis=self.rotation_axis)
-            known_rng = object_rng(self.seed, 6, epoch, index)  # own stream: poses do not change with known_prob
+            known_rng = object_rng(self.seed, KNOWN_STREAM, epoch, index)  # own stream: poses do not change with known_prob
             if self.known_prob > 0 and known_rng.random() < self.known_prob:
                 sample.known[connected_subset(sample.contact, known_rng)] = True
             return sample
-        return pose_object(obj, object_rng(self.seed, 2, index), global_rotation=False, rotate_parts=self.part_rotation, canonical=self.canonical)
+        return pose_object(obj, object_rng(self.seed, EVAL_POSE_STREAM, index), global_rotation=False, rotate_parts=self.part_rotation, canonical=self.canonical)
 
     def warm(self) -> int:
         """Preprocess every object once, dropping (with a warning naming it) any that cannot be

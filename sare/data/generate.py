@@ -37,6 +37,8 @@ from sare.registry import Registry
 #: redraws of K for one fracture when the fracturer cannot meet its constraints
 K_REDRAWS = 5
 _IGNORED_FOR_RESUME = ("objects", "fractures")
+#: the random stream of the object-level train/val split (``rng([seed, i, SPLIT_STREAM])``)
+SPLIT_STREAM = 7919
 
 
 @dataclass
@@ -65,7 +67,7 @@ def _split(names: list[str], seed: int, val_fraction: float) -> tuple[list[str],
     """Object-level split: the round(val_fraction * n) objects with the lowest stable score are val."""
     if not names:
         return [], []
-    score = [np.random.default_rng([seed, i, 7919]).random() for i in range(len(names))]
+    score = [np.random.default_rng([seed, i, SPLIT_STREAM]).random() for i in range(len(names))]
     n_val = int(round(val_fraction * len(names)))
     if val_fraction > 0 and len(names) >= 2:
         n_val = min(max(n_val, 1), len(names) - 1)

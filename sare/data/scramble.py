@@ -22,8 +22,8 @@ from scipy.spatial.transform import Rotation
 from sare.data.formats import DatasetLayoutError, piece_files
 from sare.data.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
+from sare.data.poses import write_poses
 from sare.errors import SareError
-from sare.eval.poses import write_poses
 from sare.paths import check_out_dir
 
 GT_FILE = "gt_poses.json"

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from sare.eval.poses import PoseFileError, check_rigid, read_poses
+from sare.data.poses import PoseFileError, check_rigid, read_poses
 
 FORMATS = ("poses", "garf", "rpf")
 RPF_METRICS = {"PA": "part_accuracy", "CD": "object_chamfer", "RE": "rotation_error", "TE": "translation_error"}

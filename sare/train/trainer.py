@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from sare.data.dataset import FragmentDataset, object_rng
+from sare.data.dataset import EPOCH_ORDER_STREAM, TRAIN_NOISE_STREAM, FragmentDataset, object_rng
 from sare.data.preprocess import collate
 from sare.errors import ConfigError, close_match
 from sare.interfaces import Logger
@@ -54,7 +54,7 @@ def step_noise(batch_counts: list[int], indices: list[int], seed: int, step: int
     """Noise (N, 3) and time-steps (B,) for the objects of one step, each from its own seed."""
     noise, ts = [], []
     for count, index in zip(batch_counts, indices):
-        g = torch.Generator().manual_seed(int(object_rng(seed, 3, step, index).integers(2**62)))
+        g = torch.Generator().manual_seed(int(object_rng(seed, TRAIN_NOISE_STREAM, step, index).integers(2**62)))
         ts.append(model.sample_t(1, g, torch.device("cpu")))
         noise.append(torch.randn(count, 3, generator=g))
     return torch.cat(noise), torch.cat(ts)
@@ -80,7 +80,7 @@ class Trainer:
 
     def __init__(self, model: SAReGen, dataset: FragmentDataset, settings: TrainSettings, run_dir: Path, meta: dict[str, Any], device: torch.device, seed: int = 0,
                  progress: bool = True, loggers: Sequence[Logger] = (), validator: Validator | None = None):
-        self.model, self.dataset, self.s, self.run_dir, self.meta, self.seed = model, dataset, settings, run_dir, meta, seed
+        self.model, self.dataset, self.settings, self.run_dir, self.meta, self.seed = model, dataset, settings, run_dir, meta, seed
         self.device, self.progress, self.loggers, self.validator = device, progress, list(loggers), validator
         self.rank, self.world = _dist()
         check_precision(settings.precision, "train.precision")
@@ -107,8 +107,8 @@ class Trainer:
 
     def batch_indices(self, step: int) -> list[int]:
         epoch, within = divmod(step, self.steps_per_epoch)
-        order = object_rng(self.seed, 4, epoch).permutation(len(self.dataset))
-        chunk = order[within * self.s.batch_size : (within + 1) * self.s.batch_size].tolist()
+        order = object_rng(self.seed, EPOCH_ORDER_STREAM, epoch).permutation(len(self.dataset))
+        chunk = order[within * self.settings.batch_size : (within + 1) * self.settings.batch_size].tolist()
         per = len(chunk) // self.world
         return chunk[self.rank * per : (self.rank + 1) * per]
 
@@ -117,12 +117,12 @@ class Trainer:
         (each loss scaled by 1/accumulate, so the gradient is the combined batch's)."""
         epoch = step // self.steps_per_epoch
         indices = self.batch_indices(step)
-        lr = learning_rate(step, self.total, self.s)
+        lr = learning_rate(step, self.total, self.settings)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
-        parts = self.s.accumulate
+        parts = self.settings.accumulate
         size = len(indices) // parts
         sums: dict[str, float] = {}
         for i in range(parts):
@@ -132,13 +132,13 @@ class Trainer:
             noise, t = step_noise([int(s.counts.sum()) for s in samples], chunk, self.seed, step, self.model)
             sync = self.net.no_sync() if self.world > 1 and i < parts - 1 else nullcontext()  # DDP: all-reduce on the last one
             with sync:
-                with autocast(self.s.precision, self.device):
+                with autocast(self.settings.precision, self.device):
                     terms = self.net(batch, noise.to(self.device), t.to(self.device))
                 self.scaler.scale(terms["loss"] / parts).backward()
             for key, value in terms.items():
                 sums[key] = sums.get(key, 0.0) + float(value.detach()) / parts
         self.scaler.unscale_(self.optimizer)
-        grad = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.s.grad_clip)
+        grad = torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.settings.grad_clip)
         self.scaler.step(self.optimizer)
         self.scaler.update()
         return {"lr": lr, "grad_norm": float(grad), **sums}
@@ -152,24 +152,24 @@ class Trainer:
                 self.scaler.load_state_dict(state["scaler"])
         loggers = self.loggers if self.rank == 0 else []
         for logger in loggers:
-            logger.open(self.run_dir, start, {"train": asdict(self.s), **self.meta})
+            logger.open(self.run_dir, start, {"train": asdict(self.settings), **self.meta})
         begun = time.time()
         try:
-            with _progress(self.progress and self.rank == 0, self.total, start, self.s.progress_seconds) as bar:
+            with _progress(self.progress and self.rank == 0, self.total, start, self.settings.progress_seconds) as bar:
                 step = start
                 while step < self.total:
                     row = self.train_step(step)
                     step += 1
                     row["time"] = round(time.time() - begun, 3)
-                    if step % self.s.log_every == 0 or step == self.total:
+                    if step % self.settings.log_every == 0 or step == self.total:
                         for logger in loggers:
                             logger.log(step, row)
                     bar.update(step, row)
-                    if self.rank == 0 and self.validator is not None and self.s.val_every and (step % self.s.val_every == 0 or step == self.total):
+                    if self.rank == 0 and self.validator is not None and self.settings.val_every and (step % self.settings.val_every == 0 or step == self.total):
                         self.validate(step, loggers)
-                    if self.rank == 0 and (step % self.s.checkpoint_every == 0 or step == self.total):
+                    if self.rank == 0 and (step % self.settings.checkpoint_every == 0 or step == self.total):
                         self.save(step)
-                    if self.s.max_minutes and (time.time() - begun) > 60 * self.s.max_minutes:
+                    if self.settings.max_minutes and (time.time() - begun) > 60 * self.settings.max_minutes:
                         if self.rank == 0:
                             self.save(step)
                         break
@@ -188,9 +188,9 @@ class Trainer:
         metrics = self.validator(self.model, self.device)
         for logger in loggers:
             logger.log(step, metrics, split="val")
-        value = metrics[self.s.best_metric]
+        value = metrics[self.settings.best_metric]
         if improves(value, None if self.best is None else self.best["value"], self.best_mode):
-            self.best = {"step": step, "metric": self.s.best_metric, "mode": self.best_mode, "value": value}
+            self.best = {"step": step, "metric": self.settings.best_metric, "mode": self.best_mode, "value": value}
             save_weights(self.run_dir / "best.safetensors", self.model, self.meta)
             atomic_write_text(self.run_dir / "best.json", json.dumps(self.best) + "\n")
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 
-from sare.data.dataset import FragmentDataset, object_rng
+from sare.data.dataset import VALIDATION_NOISE_STREAM, FragmentDataset, object_rng
 from sare.data.preprocess import collate
 from sare.errors import ConfigError
 from sare.eval.metrics import METRICS, STRUCTURE_TITLES
@@ -83,7 +83,7 @@ class Validator:
             samples = [self.dataset.get(i) for i in indices]
             noise, ts = [], []
             for s, index in zip(samples, indices):
-                g = torch.Generator().manual_seed(int(object_rng(self.seed, 7, index).integers(2**62)))
+                g = torch.Generator().manual_seed(int(object_rng(self.seed, VALIDATION_NOISE_STREAM, index).integers(2**62)))
                 ts.append(model.sample_t(1, g, torch.device("cpu")))
                 noise.append(torch.randn(int(s.counts.sum()), 3, generator=g))
             terms = model.loss(collate(samples).to(device), torch.cat(noise).to(device), torch.cat(ts).to(device))
