@@ -50,15 +50,20 @@ def check_rigid(T: np.ndarray, where: str) -> np.ndarray:
     return T
 
 
+def read_json(path: Path, what: str) -> object:
+    """The content of a JSON file; a missing or malformed one is a one-line :class:`PoseFileError`."""
+    if not path.is_file():
+        raise PoseFileError(f"{what} not found: {path}")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PoseFileError(f"{path}: not valid JSON ({exc})") from None
+
+
 def read_poses(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read a pose file into ``{name: (4, 4) array}`` in file order, validating every transform."""
     path = Path(path)
-    if not path.is_file():
-        raise PoseFileError(f"pose file not found: {path}")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise PoseFileError(f"{path}: not valid JSON ({exc})") from None
+    data = read_json(path, "pose file")
     entries = data.get("fragments") if isinstance(data, dict) else None
     if not isinstance(entries, list):
         raise PoseFileError(f'{path}: expected {{"fragments": [{{"name": ..., "transform": 4x4}}, ...]}}')

@@ -38,19 +38,14 @@ from typing import Any
 
 import numpy as np
 
-from sare.data.poses import PoseFileError, check_rigid, read_poses
+from sare.data.poses import PoseFileError, check_rigid, read_json, read_poses
 
 FORMATS = ("poses", "garf", "rpf")
 RPF_METRICS = {"PA": "part_accuracy", "CD": "object_chamfer", "RE": "rotation_error", "TE": "translation_error"}
 
 
 def _load_json(path: Path) -> dict[str, Any]:
-    if not path.is_file():
-        raise PoseFileError(f"prediction file not found: {path}")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise PoseFileError(f"{path}: not valid JSON ({exc})") from None
+    data = read_json(path, "prediction file")
     if not isinstance(data, dict):
         raise PoseFileError(f"{path}: expected a JSON object")
     return data
