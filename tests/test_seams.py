@@ -12,7 +12,7 @@ import pytest
 import torch
 from safetensors.numpy import load_file
 
-from sare import sweep
+from sare import stages, sweep
 from sare.cli.main import main
 from sare.config import expand, load_recipe
 from sare.data.poses import write_poses
@@ -220,3 +220,37 @@ def test_freezing_lives_in_the_encoder_base(name, registry, batch):
     if name == "shapevae":  # the constructor flag freezes through the same method
         frozen = registry.build("encoder", {"name": name, **params, "frozen": True}, key="model.encoder").train()
         assert frozen.frozen and not frozen.training and not frozen(batch).requires_grad
+
+
+def test_train_key_and_fingerprint_complete_nodes_alike():
+    """Spelling out a default changes neither the checkpoint's key nor the evaluation's
+    fingerprint; another value changes the fingerprint, and the key when it is a training node."""
+    registry = load_plugins().registry
+    key, mark = stages.train_key, stages.fingerprint
+
+    def recipe(*overrides: str):
+        return load_recipe("recipes/quickstart.yaml", list(overrides))
+
+    bare = recipe("eval.allocator={name: area}")
+    spelled = recipe("eval.allocator={name: area, min_per_part: 20}", "data.reader.fracture_glob='fractured_*,mode_*'")
+    assert key(bare, registry) == key(spelled, registry) and mark(bare, registry) == mark(spelled, registry)
+    other_eval = recipe("eval.allocator={name: area, min_per_part: 21}")
+    assert key(other_eval, registry) == key(bare, registry) and mark(other_eval, registry) != mark(bare, registry)
+    other_training = recipe("eval.allocator={name: area}", "data.allocator.min_per_part=17")
+    assert key(other_training, registry) != key(bare, registry) and mark(other_training, registry) != mark(bare, registry)
+
+
+def test_a_reader_of_absent_data_fails_the_dry_run_in_one_line(tmp_path, capsys):
+    missing = tmp_path / "nowhere.hdf5"
+    assert main(["run", "recipes/quickstart.yaml", f"run.out={tmp_path}", "data.generate=null", f"data.reader={{name: rpf_hdf5, path: {missing}}}",
+                 "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"sare: error: HDF5 file not found: {missing}"
+
+
+def test_a_job_sent_to_another_process_travels_without_the_plugin_set():
+    import pickle
+
+    job = sweep.PointJob("run: {}", "p", "eval", "/tmp/p", plugins_dir="/my/plugins", plugins=load_plugins())
+    sent = pickle.loads(pickle.dumps(job))
+    assert sent.plugins is None and sent.plugins_dir == "/my/plugins" and sent.label == "p" and job.plugins is not None
