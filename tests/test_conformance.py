@@ -14,7 +14,7 @@ from sare.batch import QueryBatch
 from sare.interfaces import INTERFACES, Guide
 from sare.plugins import load_plugins
 
-REGISTRY = load_plugins().registry
+REGISTRY = load_plugins().registry  # names only, for parametrising; each build uses a fresh plugin set
 
 
 def names(kind: str) -> list[str]:
@@ -22,10 +22,11 @@ def names(kind: str) -> list[str]:
 
 
 def build(kind: str, name: str, **runtime):
-    factory = REGISTRY.get(kind, name).load()
+    registry = load_plugins().registry
+    factory = registry.get(kind, name).load()
     pytest.importorskip(getattr(factory, "REQUIRES", "sare"))  # an optional package the component needs
     node = {"name": name, **getattr(factory, "TEST_CONFIG", {})}
-    return REGISTRY.build(kind, node, key=f"test.{kind}", **runtime)
+    return registry.build(kind, node, key=f"test.{kind}", **runtime)
 
 
 def test_every_kind_has_a_builtin():
@@ -111,7 +112,7 @@ def test_sampler_contract(name, batch):
     hard = batch.query_mask(batch.hard)
     assert torch.equal(x0[hard], batch.coord_in[hard]), "hard-clamped fragments must stay exactly in place"
     assert seen_t[0] == 1.0 and all(a > b for a, b in zip(seen_t, seen_t[1:]))
-    if not getattr(sampler, "rigid_projection", False):  # a constant field transports x1 to x1 - v exactly
+    if not sampler.rigid_projection:  # a constant field transports x1 to x1 - v exactly
         assert torch.allclose(x0[~hard], x1[~hard] - velocity, atol=1e-5)
     assert torch.equal(x0, sampler.sample(field, x1, batch)), "sampling must be deterministic"
     # guidance with alpha = 1 and a perfect reference returns the reference (samplers that use it)
