@@ -7,12 +7,14 @@ import pytest
 
 from sare.data.preprocess import CANONICAL, pca_frame, pose_object, sample_object
 from sare.geometry.rotations import random_rotation
+from sare.plugins import load_plugins
 
 
 @pytest.fixture(scope="module")
-def obj(registry):
+def obj():
     from conftest import fractured
 
+    registry = load_plugins().registry
     fs = fractured(registry, "blob", 4, seed=2, fracturer="voronoi")
     alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="a")
     return sample_object(fs, alloc, 96, np.random.default_rng(0), dense_per_query=3)
