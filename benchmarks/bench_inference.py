@@ -101,7 +101,7 @@ def random_sample(
         coord_gt=coord_gt, counts=counts, dense_coord=np.concatenate([0.2 * unit(int(d)) for d in dense_counts]),
         dense_normal=unit(int(dense_counts.sum())), dense_counts=dense_counts, anchor=0, hard=known.copy(), known=known,
         frac_label=(rng.random(int(counts.sum())) < 0.3).astype(np.float32), contact=contact, scale=1.0,
-        input_rot=np.tile(np.eye(3), (parts, 1, 1)), input_center=np.zeros((parts, 3)),
+        partner=np.full(int(counts.sum()), -1), input_rot=np.tile(np.eye(3), (parts, 1, 1)), input_center=np.zeros((parts, 3)),
     )
 
 

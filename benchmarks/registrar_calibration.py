@@ -1,10 +1,11 @@
 """Registrar on held-out fractures with ground-truth or no structure labels (no model needed).
 
-    python benchmarks/registrar_calibration.py --root data/quickstart [--labels oracle|none] [--limit N]
+    python benchmarks/registrar_calibration.py --root data/quickstart [--labels oracle_pairs|oracle|none] [--limit N]
 
 Prints PA (GARF threshold) per object and overall: the upper bound of the registrar when the
-structure heads are perfect (``oracle``), and the registrar without learned structure (``none``:
-every sample fracture, every pair in contact).
+structure heads are perfect, told which samples touch which neighbour (``oracle_pairs``) or only
+which samples are fracture surface (``oracle``), and the registrar without learned structure
+(``none``: every sample fracture, every pair in contact).
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from sare.registration import (
     constant_probability,
     densify,
     input_frame_surfaces,
+    fracture_of,
+    oracle_partner,
     oracle_probability,
 )
 
@@ -29,7 +32,7 @@ from sare.registration import (
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--root", default="data/quickstart")
-    ap.add_argument("--labels", choices=["oracle", "none"], default="oracle")
+    ap.add_argument("--labels", choices=["oracle_pairs", "oracle", "none"], default="oracle")
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--points", type=int, default=3000)
     ap.add_argument("--band", type=float, default=0.03)
@@ -49,13 +52,17 @@ def main() -> None:
         rng = object_rng(0, REGISTRATION_STREAM, index)
         surfaces = input_frame_surfaces(fs, s, args.points, rng)
         k = len(surfaces)
-        if args.labels == "oracle":
+        partner = oracle_partner(s, surfaces, args.band) if args.labels == "oracle_pairs" else None
+        if partner is not None:
+            field, contact = fracture_of(partner), s.contact
+        elif args.labels == "oracle":
             field, contact = oracle_probability(s, surfaces, args.band), s.contact
         else:
             field, contact = constant_probability(), np.ones((k, k))
         surfaces, probs = densify(fs, s, surfaces, field, args.extra, rng)
+        partners = None if partner is None else [partner(i, surf.points) for i, surf in enumerate(surfaces)]
         t0 = time.perf_counter()
-        reg = registrar.register(surfaces, probs, contact, s.anchor, seed=index)
+        reg = registrar.register(surfaces, probs, contact, s.anchor, seed=index, partner_prob=partners)
         times.append(time.perf_counter() - t0)
         m, _, _ = score_sample(s, reg.rotations, reg.translations, "garf")
         pas.append(m["PA"])

@@ -30,6 +30,7 @@ model:
   heads:                   # a larger share of the gradient than the paper's 0.01: at CPU scale the heads carry the rotation path
     - {name: fracture, weight: 0.1}
     - {name: contact, weight: 0.1}
+    - {name: partner, weight: 0.1}   # which neighbour each query touches: per-pair patches for the registrar
   head_layer: 2
   max_parts: 8
   fourier_freqs: 6

@@ -22,6 +22,7 @@ known                (P,)        bool, known-fragment indicator s_i (anchor, pin
 hard                 (P,)        bool, fragments hard-clamped at their supplied pose during sampling
 frac_label           (N,)        float 0/1 fracture-region label (zeros when unknown)
 contact              (B, K, K)   float 0/1 contact matrix, padded to K = max K_b
+partner              (N,)        long, fragment (index inside its object) each query touches, -1 none
 num_parts            (B,)        K_b
 scale                (B,)        normalisation scale: dataset units = normalised units * scale
 dense_coord          (S, 3)      dense surface samples, input frame (encoder keys/values)
@@ -56,6 +57,7 @@ class QueryBatch:
     hard: Tensor
     frac_label: Tensor
     contact: Tensor
+    partner: Tensor
     num_parts: Tensor
     scale: Tensor
     dense_coord: Tensor
@@ -74,6 +76,7 @@ class QueryBatch:
             part=torch.repeat_interleave(torch.arange(p), query_counts), offset_obj=torch.tensor([n]),
             offset_part=query_counts.cumsum(0), part_obj=torch.zeros(p, dtype=torch.long), part_local=torch.arange(p),
             anchor=first, known=first.clone(), hard=first.clone(), frac_label=torch.zeros(n), contact=torch.zeros(1, p, p),
+            partner=torch.full((n,), -1, dtype=torch.long),
             num_parts=torch.tensor([p]), scale=torch.ones(1), dense_coord=dense_coord, dense_normal=dense_normal,
             offset_dense=dense_counts.cumsum(0),
         )

@@ -159,7 +159,7 @@ class EvalSection:
     queries: int | None = bounded(None, ge=1)  # test-time budget; None = data.queries
     allocator: Any = None  # test-time allocator; None = data.allocator
     registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
-    registrar_labels: str = "predicted"  # predicted (the heads) | oracle (ground truth, an upper bound) | none (all points, all pairs)
+    registrar_labels: str = "predicted"  # predicted | predicted_fracture | predicted_contact (the heads) | oracle | oracle_fracture (ground truth, upper bounds) | none (all points, all pairs)
     batch_size: int = bounded(8, ge=1)
     gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder
     precision: str = "fp32"  # fp32 | bf16 | fp16: autocast of the inference forward passes (sare.precision)

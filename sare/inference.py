@@ -35,15 +35,22 @@ from sare.model.sare_gen import Prediction, SAReGen
 from sare.precision import autocast
 from sare.registration import (
     REGISTRATION_STREAM,
+    PartnerField,
+    ProbabilityField,
     constant_probability,
     densify,
+    fracture_of,
     input_frame_surfaces,
+    oracle_partner,
     oracle_probability,
+    query_partner,
     query_probability,
 )
 
-#: what the registrar is told about fracture surfaces and contacts
-LABELS = ("predicted", "oracle", "none")
+#: what the registrar is told about fracture surfaces and contacts: the heads' predictions (both,
+#: only where the fracture surfaces are, only which fragments touch), ground truth (which samples
+#: touch which neighbour, or only which are fracture surface), or nothing
+LABELS = ("predicted", "predicted_fracture", "predicted_contact", "oracle", "oracle_fracture", "none")
 #: RNG stream of the sampling noise
 NOISE_STREAM = 5
 #: draw offset of the second pass's noise
@@ -105,6 +112,7 @@ class Outcome:
     draw: int
     frac_prob: np.ndarray | None = None  # (M,) fracture probability per query
     contact_prob: np.ndarray | None = None  # (K, K)
+    partner_prob: np.ndarray | None = None  # (M, K) probability that a query touches fragment j
     registration: Registration | None = None
     verification: ObjectVerification | None = None
 
@@ -133,16 +141,29 @@ def object_noise(samples: list[Sample], indices: list[int], seed: int, draw: int
     return torch.cat(parts).to(device)
 
 
-def _split(batch: QueryBatch, pred: Prediction) -> list[tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]]:
-    """Per object: rotations, translations, fracture probabilities, contact probabilities."""
+@dataclass
+class ObjectPrediction:
+    """One object's slice of a :class:`Prediction` (numpy)."""
+
+    rotations: np.ndarray
+    translations: np.ndarray
+    frac_prob: np.ndarray | None
+    contact_prob: np.ndarray | None
+    partner_prob: np.ndarray | None
+
+
+def _split(batch: QueryBatch, pred: Prediction) -> list[ObjectPrediction]:
+    """Per object: poses and whatever the structure heads predicted."""
     out, start = [], 0
     ends = batch.offset_obj.tolist()
-    frac, contact = pred.structure.get("fracture"), pred.structure.get("contact")
+    frac, contact, partner = (pred.structure.get(key) for key in ("fracture", "contact", "partner"))
     for b, k in enumerate(batch.num_parts.tolist()):
         q0 = 0 if b == 0 else ends[b - 1]
-        out.append((pred.rotations[start : start + k].cpu().double().numpy(), pred.translations[start : start + k].cpu().double().numpy(),
-                    frac[q0 : ends[b]].float().cpu().numpy() if frac is not None else None,
-                    contact[b, :k, :k].float().cpu().numpy() if contact is not None else None))
+        out.append(ObjectPrediction(
+            pred.rotations[start : start + k].cpu().double().numpy(), pred.translations[start : start + k].cpu().double().numpy(),
+            frac[q0 : ends[b]].float().cpu().numpy() if frac is not None else None,
+            contact[b, :k, :k].float().cpu().numpy() if contact is not None else None,
+            partner[q0 : ends[b], :k].float().cpu().numpy() if partner is not None else None))
         start += k
     return out
 
@@ -159,21 +180,38 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     assert pipeline.registrar is not None
     rng = object_rng(seed, REGISTRATION_STREAM, index)
     surfaces = input_frame_surfaces(fs, sample, pipeline.points, rng) if fs is not None else model_surfaces(sample)
-    k = len(surfaces)
-    if pipeline.labels == "oracle":
-        field_, contact = oracle_probability(sample, surfaces, ORACLE_BAND), sample.contact
-    elif pipeline.labels == "none":
-        field_, contact = constant_probability(), np.ones((k, k))
-    else:
-        if outcome.frac_prob is None or outcome.contact_prob is None:
-            raise SareError("eval.registrar with predicted labels needs a model trained with the fracture and contact heads (model.heads)")
-        field_, contact = query_probability(sample, outcome.frac_prob), outcome.contact_prob
+    partner, field_, contact = _labels(pipeline.labels, sample, surfaces, outcome)
     if fs is not None:
         surfaces, probs = densify(fs, sample, surfaces, field_, pipeline.extra, rng)
     else:
         probs = [field_(i, s.points) for i, s in enumerate(surfaces)]
-    fixed = [i for i in range(k) if sample.hard[i] and i != sample.anchor]
-    return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index)
+    partners = None if partner is None else [partner(i, s.points) for i, s in enumerate(surfaces)]
+    fixed = [i for i in range(len(surfaces)) if sample.hard[i] and i != sample.anchor]
+    return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index, partner_prob=partners)
+
+
+def _labels(labels: str, sample: Sample, surfaces: list[SurfacePoints], outcome: Outcome) -> tuple[PartnerField | None, ProbabilityField, np.ndarray]:
+    """(partner field or None, fracture field, contact matrix) for ``eval.registrar_labels``."""
+    k = len(surfaces)
+    everything = np.ones((k, k)) - np.eye(k)
+    if labels == "oracle":
+        partner = oracle_partner(sample, surfaces, ORACLE_BAND)
+        return partner, fracture_of(partner), sample.contact
+    if labels == "oracle_fracture":
+        return None, oracle_probability(sample, surfaces, ORACLE_BAND), sample.contact
+    if labels == "none":
+        return None, constant_probability(), everything
+    if outcome.contact_prob is None or (outcome.frac_prob is None and outcome.partner_prob is None):
+        raise SareError(f"eval.registrar_labels '{labels}' needs a model trained with the contact head and the fracture or partner "
+                        "head (model.heads), or use registrar_labels: none")
+    contact = everything if labels == "predicted_fracture" else outcome.contact_prob
+    if labels == "predicted_contact":
+        return None, constant_probability(), contact
+    if outcome.partner_prob is not None:  # which neighbour each sample touches: per-pair patches
+        partner = query_partner(sample, outcome.partner_prob)
+        return partner, fracture_of(partner), contact
+    assert outcome.frac_prob is not None
+    return None, query_probability(sample, outcome.frac_prob), contact
 
 
 def infer(
@@ -198,10 +236,11 @@ def infer(
                 pred, reports = pipeline.refiner(model, batch, pred, object_noise(samples, indices, seed, SECOND_PASS_DRAW + draw, device))
                 verification = list(reports)
             scores = rigidity_residual(pred, batch).tolist()
-            for b, ((rot, trans, frac, contact), sc) in enumerate(zip(_split(batch, pred), scores)):
+            for b, (obj, sc) in enumerate(zip(_split(batch, pred), scores)):
                 current = best[b]
                 if current is None or sc < current.selection_score:
-                    best[b] = Outcome(rot, trans, sc, draw, frac, contact, verification=verification[b])
+                    best[b] = Outcome(obj.rotations, obj.translations, sc, draw, obj.frac_prob, obj.contact_prob, obj.partner_prob,
+                                      verification=verification[b])
         outcomes = [o for o in best if o is not None]
         if pipeline.registrar is not None:
             sets = fragment_sets or [None] * len(samples)
@@ -223,8 +262,8 @@ def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outco
     trans = torch.from_numpy(np.concatenate([o.translations for o in outcomes])).float().to(dev)
     reference = apply_segments(rot, trans, batch.coord_in, batch.offset_part)
     second = refiner.resample(model, batch, placed, reference, object_noise(samples, indices, seed, SECOND_PASS_DRAW, dev))
-    for outcome, (r2, t2, _, _) in zip(outcomes, _split(batch, second)):
+    for outcome, obj in zip(outcomes, _split(batch, second)):
         assert outcome.registration is not None
         keep = outcome.registration.placed
-        outcome.rotations = np.where(keep[:, None, None], outcome.rotations, r2)
-        outcome.translations = np.where(keep[:, None], outcome.translations, t2)
+        outcome.rotations = np.where(keep[:, None, None], outcome.rotations, obj.rotations)
+        outcome.translations = np.where(keep[:, None], outcome.translations, obj.translations)

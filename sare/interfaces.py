@@ -241,6 +241,8 @@ class Registrar(abc.ABC):
     ``surfaces[i]``: dense samples of fragment i in its input frame; ``frac_prob[i]``: (n_i,)
     fracture probability per sample; ``contact_prob``: (K, K); the anchor (and every ``fixed``
     fragment) keeps its input pose. Fragments it cannot place keep ``placed = False``.
+    ``partner_prob[i]`` (optional): (n_i, K) probability that a sample touches fragment j, which
+    says which part of the fracture region mates with which neighbour.
     """
 
     @abc.abstractmethod
@@ -252,6 +254,7 @@ class Registrar(abc.ABC):
         anchor: int,
         fixed: Sequence[int] = (),
         seed: int = 0,
+        partner_prob: Sequence[np.ndarray] | None = None,
     ) -> Registration: ...
 
 

@@ -20,6 +20,8 @@ from sare.interfaces import SurfacePoints
 
 #: ``field(fragment, points (n, 3) in its input frame) -> (n,)`` fracture probabilities
 ProbabilityField = Callable[[int, np.ndarray], np.ndarray]
+#: ``field(fragment i, points (n, 3)) -> (n, K)``: probability that a point touches fragment j
+PartnerField = Callable[[int, np.ndarray], np.ndarray]
 
 #: RNG stream id of the registration samples (kept apart from training / evaluation streams)
 REGISTRATION_STREAM = 7
@@ -95,9 +97,20 @@ def query_probability(sample: Sample, query_prob: np.ndarray) -> ProbabilityFiel
     return field
 
 
-def oracle_probability(sample: Sample, surfaces: list[SurfacePoints], band: float) -> ProbabilityField:
-    """Ground-truth fracture labels: a point is fracture if it lies within ``band`` (normalised
-    units) of another fragment's samples in the assembled frame."""
+def query_partner(sample: Sample, query_partner_prob: np.ndarray) -> PartnerField:
+    """A point takes the partner distribution (K columns) of its fragment's nearest query."""
+    coords, probs = split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(query_partner_prob))
+    trees = [cKDTree(c) for c in coords]
+
+    def field(i: int, points: np.ndarray) -> np.ndarray:
+        return probs[i][trees[i].query(points)[1]]
+
+    return field
+
+
+def oracle_partner(sample: Sample, surfaces: list[SurfacePoints], band: float) -> PartnerField:
+    """Ground-truth partners: a point touches the nearest other fragment whose samples lie within
+    ``band`` (normalised units) of it in the assembled frame (one-hot rows; zero rows elsewhere)."""
     if sample.gt_rel is None:
         raise ValueError(f"{sample.name}: oracle labels need ground-truth poses")
     gt = sample.gt_rel
@@ -105,13 +118,27 @@ def oracle_probability(sample: Sample, surfaces: list[SurfacePoints], band: floa
 
     def field(i: int, points: np.ndarray) -> np.ndarray:
         placed = points @ gt[i, :3, :3].T + gt[i, :3, 3]
-        label = np.zeros(len(points), bool)
+        dist = np.full((len(points), len(trees)), np.inf)
         for j, tree in enumerate(trees):
             if j != i:
-                label |= tree.query(placed, distance_upper_bound=band)[0] < band
-        return label.astype(np.float64)
+                dist[:, j] = tree.query(placed, distance_upper_bound=band)[0]
+        out = np.zeros_like(dist)
+        hit = np.isfinite(dist).any(1)
+        out[np.flatnonzero(hit), dist[hit].argmin(1)] = 1.0
+        return out
 
     return field
+
+
+def oracle_probability(sample: Sample, surfaces: list[SurfacePoints], band: float) -> ProbabilityField:
+    """Ground-truth fracture labels: a point is fracture if it lies within ``band`` (normalised
+    units) of another fragment's samples in the assembled frame."""
+    return fracture_of(oracle_partner(sample, surfaces, band))
+
+
+def fracture_of(partner: PartnerField) -> ProbabilityField:
+    """Fracture probability of a partner field: the chance of touching any other fragment."""
+    return lambda i, points: np.clip(partner(i, points).sum(1), 0.0, 1.0)
 
 
 def constant_probability(value: float = 1.0) -> ProbabilityField:

@@ -85,10 +85,18 @@ def test_head_contract(name, batch):
     head = build("head", name, width=16)
     h = torch.randn(batch.num_queries, 16, requires_grad=True)
     logits = head(h, batch)
-    expected = {"fracture": (batch.num_queries,), "contact": tuple(batch.contact.shape)}[head.target]
+    kmax = batch.contact.shape[-1]
+    expected = {"fracture": (batch.num_queries,), "contact": tuple(batch.contact.shape), "partner": (batch.num_queries, kmax + 1)}[head.target]
     assert logits.shape == expected
     if head.target == "contact":
         assert torch.allclose(logits, logits.transpose(1, 2)), "contact logits must be symmetric"
+    if head.target == "partner":  # a distribution over the other fragments of the object and "none"
+        probs = head.probabilities(logits)
+        assert torch.allclose(probs.sum(-1), torch.ones(batch.num_queries), atol=1e-5)
+        own = batch.part_local[batch.part]
+        assert probs.gather(1, own[:, None]).max() < 1e-6, "a query cannot touch its own fragment"
+        beyond = torch.arange(kmax)[None] >= batch.num_parts[batch.query_obj()][:, None]
+        assert probs[:, :kmax][beyond].sum() < 1e-5, "padding columns must get no mass"
     loss = head.loss(logits, batch)
     assert loss.ndim == 0 and torch.isfinite(loss)
     loss.backward()

@@ -83,7 +83,7 @@ def test_fragment_without_predicted_contact_is_left_unplaced(registry):
 class _PlaceAnchorOnly:
     """A registrar that places nothing but the anchor (fixed input) with a marker pose."""
 
-    def register(self, surfaces: list[SurfacePoints], frac_prob, contact_prob, anchor, fixed=(), seed=0):
+    def register(self, surfaces: list[SurfacePoints], frac_prob, contact_prob, anchor, fixed=(), seed=0, partner_prob=None):
         from sare.interfaces import Registration
 
         k = len(surfaces)

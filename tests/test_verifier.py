@@ -73,6 +73,7 @@ def make_batch(objects, rng) -> tuple[QueryBatch, torch.Tensor, torch.Tensor]:
         hard=torch.tensor([i == 0 for i in part_local]),
         frac_label=f32(frac),
         contact=torch.zeros(B, k, k),
+        partner=torch.full((len(part),), -1),
         num_parts=torch.tensor([len(o) for o in objects]),
         scale=torch.ones(B),
         dense_coord=f32(coord_in),

@@ -7,3 +7,4 @@ from sare.hookspecs import hookimpl
 def register_components(register):
     register("head", "fracture", "sare_heads.heads:FractureHead", "token MLP -> per-query fracture-region probability")
     register("head", "contact", "sare_heads.heads:ContactHead", "fragment pooling + pair scorer -> symmetric KxK contacts")
+    register("head", "partner", "sare_heads.heads:PartnerHead", "query x fragment scorer -> which neighbour each query touches (K + none)")

@@ -1,4 +1,5 @@
-"""The paper's two structural heads (§4.2), trained with BCE next to the flow loss."""
+"""The paper's two structural heads (§4.2), trained with BCE next to the flow loss, and a
+per-query partner head (an extension: which neighbour each query touches)."""
 
 from __future__ import annotations
 
@@ -64,6 +65,46 @@ class ContactHead(Head):
         mask = pair_mask(batch).to(logits.dtype)
         bce = F.binary_cross_entropy_with_logits(logits, batch.contact, reduction="none") * mask
         return (bce.sum((1, 2)) / mask.sum((1, 2)).clamp_min(1)).mean()
+
+
+class PartnerHead(Head):
+    """Per query, the fragment of its object it touches, or none: logits (N, K + 1) with K = the
+    batch's largest fragment count, the last column "none"; a query's own fragment and padding
+    columns are masked out. "Not none" is the fracture probability, and the columns tell which
+    part of a fracture region mates with which neighbour (what registration needs for K >= 3).
+
+    Scores are bilinear between a query token and its object's mean-pooled fragment tokens.
+    Loss: cross-entropy against ``partner``.
+    """
+
+    target = "partner"
+
+    def __init__(self, width: int, hidden: int = 128, weight: float = 0.01):
+        super().__init__()
+        self.query, self.node, self.none = _mlp(width, hidden, hidden), _mlp(width, hidden, hidden), _mlp(width, hidden, 1)
+        self.weight = weight
+
+    def forward(self, h: Tensor, batch: QueryBatch) -> Tensor:
+        u = self.query(h)
+        nodes = self.node(segment_offsets(h, batch.offset_part, reduce="mean"))  # (P, hidden)
+        k = int(batch.num_parts.max())
+        scores = u.new_full((len(h), k), -1e4)
+        part_end = torch.cumsum(batch.num_parts, 0).tolist()
+        query_end = batch.offset_obj.tolist()
+        for b, kb in enumerate(batch.num_parts.tolist()):  # objects are contiguous: one matmul each
+            q0, p0 = (query_end[b - 1], part_end[b - 1]) if b else (0, 0)
+            scores[q0 : query_end[b], :kb] = u[q0 : query_end[b]] @ nodes[p0 : p0 + kb].T / u.shape[-1] ** 0.5
+        own = batch.part_local[batch.part]
+        scores = scores.scatter(1, own[:, None], -1e4)
+        return torch.cat([scores, self.none(h)], -1)
+
+    def probabilities(self, logits: Tensor) -> Tensor:
+        return torch.softmax(logits.float(), -1)
+
+    def loss(self, logits: Tensor, batch: QueryBatch) -> Tensor:
+        none = logits.shape[-1] - 1
+        target = torch.where(batch.partner >= 0, batch.partner, torch.full_like(batch.partner, none))
+        return batch.object_mean(F.cross_entropy(logits.float(), target, reduction="none"))
 
 
 def pair_mask(batch: QueryBatch) -> Tensor:

@@ -1,8 +1,10 @@
 """``fracture_match``: poses from registering the predicted fracture patches of predicted contacts.
 
-1. Each fragment's dense samples are split into smooth patches at creases; patches whose mean
-   predicted fracture probability reaches ``fracture_threshold`` are its fracture patches (one per
-   neighbour, roughly), so a pair registers patch to patch rather than region to region.
+1. Given per-sample partner probabilities, a pair (i, j) registers the samples of i likely
+   touching j against those of j likely touching i. Without them, each fragment's dense samples
+   are split into smooth patches at creases; patches whose mean predicted fracture probability
+   reaches ``fracture_threshold`` are its fracture patches (one per neighbour, roughly), so a pair
+   registers patch to patch rather than region to region.
 2. Every pair whose predicted contact probability reaches ``contact_threshold`` is registered
    (:func:`sare_registrars.pairwise.register_pair`) and kept when the mating patches cover each
    other (``min_coverage``) without interpenetration (``max_penetration``).
@@ -24,6 +26,14 @@ import numpy as np
 from sare.interfaces import PairEvidence, Registrar, Registration, SurfacePoints
 from sare_registrars.assembly import joint_refine, placement_evidence, spanning_tree
 from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pair
+
+
+#: how per-pair patches are formed from partner probabilities: ``crease`` gives each sample of the
+#: crisp fracture surfaces (smooth patches inside the predicted band) to its likeliest partner;
+#: ``given`` takes the samples as the probabilities mark them (sharp labels, e.g. ground truth)
+PAIR_PATCHES = ("crease", "given")
+#: fewest samples on each side for a per-pair patch registration
+MIN_PAIR_SAMPLES = 30
 
 
 class FractureMatch(Registrar):
@@ -48,6 +58,7 @@ class FractureMatch(Registrar):
         max_penetration: float = 0.05,
         sweeps: int = 2,
         clear_margin: float = 0.1,
+        pair_patches: str = "crease",
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share)):
@@ -55,6 +66,9 @@ class FractureMatch(Registrar):
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
         if tolerance <= 0 or crease_angle <= 0:
             raise ValueError("tolerance and crease_angle must be positive")
+        if pair_patches not in PAIR_PATCHES:
+            raise ValueError(f"pair_patches must be one of {', '.join(PAIR_PATCHES)}, got '{pair_patches}'")
+        self.pair_patches = pair_patches
         self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
@@ -70,11 +84,17 @@ class FractureMatch(Registrar):
         anchor: int,
         fixed: Sequence[int] = (),
         seed: int = 0,
+        partner_prob: Sequence[np.ndarray] | None = None,
     ) -> Registration:
         k = len(surfaces)
         rng = np.random.default_rng(seed)
-        frags = [PreparedFragment.build(s.points, s.normals, np.asarray(p), self.fracture_threshold, self.crease_angle, self.min_patch_share)
-                 for s, p in zip(surfaces, frac_prob)]
+        touching = None if partner_prob is None else [self._pair_masks(np.asarray(p)[:, :k]) for p in partner_prob]
+        given = touching is not None and self.pair_patches == "given"
+        frags = [PreparedFragment.build(s.points, s.normals, np.asarray(p), self.fracture_threshold, self.crease_angle, self.min_patch_share,
+                                        touching[f].any(1) if given and touching is not None else None)
+                 for f, (s, p) in enumerate(zip(surfaces, frac_prob))]
+        if touching is not None and not given:  # crisp fracture surfaces, split among partners
+            touching = [t & frag.fracture[:, None] for t, frag in zip(touching, frags)]
         roots = sorted({anchor, *fixed})
         contact_sym = 0.5 * (np.asarray(contact_prob) + np.asarray(contact_prob).T)
         edges: list[PairEvidence] = []
@@ -86,7 +106,10 @@ class FractureMatch(Registrar):
                 if prob < self.contact_threshold:
                     edges.append(PairEvidence(i, j, False, "no predicted contact", contact_prob=prob))
                     continue
-                hyp = register_pair(frags[i], frags[j], self.pair, rng)
+                pair = None if touching is None else (np.flatnonzero(touching[i][:, j]), np.flatnonzero(touching[j][:, i]))
+                if pair is not None and min(len(pair[0]), len(pair[1])) < MIN_PAIR_SAMPLES:
+                    pair = None  # too little assigned to this pair: search the whole fracture regions
+                hyp = register_pair(frags[i], frags[j], self.pair, rng, pair)
                 if hyp is None:
                     edges.append(PairEvidence(i, j, False, "no fracture patch", contact_prob=prob))
                     continue
@@ -111,6 +134,14 @@ class FractureMatch(Registrar):
         for f, pose in poses.items():
             rotations[f], translations[f], placed[f] = pose[:3, :3], pose[:3, 3], True
         return Registration(rotations, translations, placed, confidence, edges, _components(k, poses, edges))
+
+    def _pair_masks(self, partner: np.ndarray) -> np.ndarray:
+        """(n, K) bool: per-pair patches, each sample given to its most likely partner when it is
+        likely fracture surface at all (the partners' total reaches ``fracture_threshold``)."""
+        out = np.zeros(partner.shape, bool)
+        fracture = np.flatnonzero(partner.sum(1) >= self.fracture_threshold)
+        out[fracture, partner[fracture].argmax(1)] = True
+        return out
 
 
 def _components(k: int, poses: dict[int, np.ndarray], edges: list[PairEvidence]) -> list[list[int]]:

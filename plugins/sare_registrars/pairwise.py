@@ -57,17 +57,22 @@ class PreparedFragment:
 
     @classmethod
     def build(
-        cls, points: np.ndarray, normals: np.ndarray, prob: np.ndarray, threshold: float, crease_deg: float, min_share: float
+        cls, points: np.ndarray, normals: np.ndarray, prob: np.ndarray, threshold: float, crease_deg: float, min_share: float,
+        mask: np.ndarray | None = None,
     ) -> PreparedFragment:
+        """``mask`` (n,) bool: the fracture samples as given (per-pair patches), no crease split."""
         normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
         tree = cKDTree(points)
         spacing = point_spacing(tree, points)
-        # Crisp fracture surfaces from a soft band: the smooth patches (split at creases) that lie
-        # mostly inside the predicted band. The outer surface extends far beyond the band.
-        patches = [p for p in smooth_patches(points, normals, tree, spacing, crease_deg, 10, MIN_PATCH_POINTS) if prob[p].mean() >= threshold]
-        fracture = np.zeros(len(points), bool)
-        for p in patches:
-            fracture[p] = True
+        if mask is not None:
+            patches, fracture = [], np.asarray(mask, bool)
+        else:
+            # Crisp fracture surfaces from a soft band: the smooth patches (split at creases) that
+            # lie mostly inside the predicted band. The outer surface extends far beyond the band.
+            patches = [p for p in smooth_patches(points, normals, tree, spacing, crease_deg, 10, MIN_PATCH_POINTS) if prob[p].mean() >= threshold]
+            fracture = np.zeros(len(points), bool)
+            for p in patches:
+                fracture[p] = True
         region = np.flatnonzero(fracture)
         region_tree = cKDTree(points[region] if len(region) else np.full((1, 3), FAR))
         outer = np.flatnonzero(~fracture)
@@ -125,19 +130,20 @@ def coarse_rotations(source_normal: np.ndarray, target_normal: np.ndarray, twist
     return np.concatenate(out) if out else np.eye(3)[None]
 
 
-def coarse_costs(rots: np.ndarray, trans: np.ndarray, src: np.ndarray, src_n: np.ndarray, dst: PreparedFragment, cap: float, shifts: int = 3) -> tuple[np.ndarray, np.ndarray]:
+def coarse_costs(
+    rots: np.ndarray, trans: np.ndarray, src: np.ndarray, src_n: np.ndarray, target: np.ndarray, target_n: np.ndarray, cap: float, shifts: int = 3
+) -> tuple[np.ndarray, np.ndarray]:
     """Per hypothesis: translation-only ICP steps from the given translations (patches that are
     only part of their mate are not centred on it), then the trimmed mean distance of ``src`` to
-    ``dst``'s fracture samples, non-opposed normals counting as ``cap``. Returns (costs (H,),
+    the ``target`` samples, non-opposed normals counting as ``cap``. Returns (costs (H,),
     translations (H, 3))."""
-    region = np.flatnonzero(dst.fracture)
-    target, target_n = dst.points[region], dst.normals[region]
+    tree = cKDTree(target)
     turned, turned_n = np.einsum("hij,mj->hmi", rots, src), np.einsum("hij,mj->hmi", rots, src_n)
     trans = trans.copy()
     keep = max(1, int(0.7 * len(src)))
     for step in range(shifts + 1):
         moved = turned + trans[:, None]
-        d, idx = dst.region_tree.query(moved.reshape(-1, 3))
+        d, idx = tree.query(moved.reshape(-1, 3))
         d, idx = d.reshape(len(rots), -1), idx.reshape(len(rots), -1)
         opp = np.einsum("hmi,hmi->hm", turned_n, target_n[idx])
         d = np.where(opp < OPPOSED, np.minimum(d, cap), cap)
@@ -288,46 +294,54 @@ class PairSettings:
     patch_pairs: int  # patch pairs refined per fragment pair, best coarse cost first
 
 
-def register_pair(fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings, rng: np.random.Generator) -> Hypothesis | None:
-    """Best mating pose of fragment j against fragment i over their fracture patch pairs."""
-    if fi.fracture.sum() < 8 or fj.fracture.sum() < 8:
+def register_pair(
+    fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings, rng: np.random.Generator, pair: tuple[np.ndarray, np.ndarray] | None = None
+) -> Hypothesis | None:
+    """Best mating pose of fragment j against fragment i: over their fracture patch pairs, or,
+    given ``pair`` (the samples of i that touch j, those of j that touch i), of that patch pair."""
+    if pair is None:
+        target, source = np.flatnonzero(fi.fracture), np.flatnonzero(fj.fracture)
+        candidates = [(p, q) for p in [target, *fi.patches] for q in [source, *fj.patches]]
+        starts_per_pair = cfg.refine_top
+    else:
+        target, source = pair
+        candidates, starts_per_pair = [pair], cfg.refine_top * cfg.patch_pairs
+    if len(target) < 8 or len(source) < 8:
         return None
     spacing = max(fi.spacing, fj.spacing)
     tol, cap = cfg.tolerance * spacing, 6 * cfg.tolerance * spacing
     coarse = []
-    whole_i, whole_j = np.flatnonzero(fi.fracture), np.flatnonzero(fj.fracture)
-    for p in [whole_i, *fi.patches]:
-        for q in [whole_j, *fj.patches]:
-            rots = coarse_rotations(fj.normals[q].mean(0), -fi.normals[p].mean(0), cfg.twists, cfg.tilt_deg, cfg.random_rotations, rng)
-            centre_p, centre_q = fi.points[p].mean(0), fj.points[q].mean(0)
-            trans = centre_p - rots @ centre_q
-            sub = rng.choice(q, size=min(cfg.subsample, len(q)), replace=False)
-            costs, trans = coarse_costs(rots, trans, fj.points[sub], fj.normals[sub], fi, cap)
-            best = np.argsort(costs)[: cfg.refine_top]
-            coarse.append((float(costs[best[0]]), p, q, [_matrix(rots[h], trans[h]) for h in best]))
+    for p, q in candidates:
+        rots = coarse_rotations(fj.normals[q].mean(0), -fi.normals[p].mean(0), cfg.twists, cfg.tilt_deg, cfg.random_rotations, rng)
+        centre_p, centre_q = fi.points[p].mean(0), fj.points[q].mean(0)
+        trans = centre_p - rots @ centre_q
+        sub = rng.choice(q, size=min(cfg.subsample, len(q)), replace=False)
+        costs, trans = coarse_costs(rots, trans, fj.points[sub], fj.normals[sub], fi.points[target], fi.normals[target], cap)
+        best = np.argsort(costs)[:starts_per_pair]
+        coarse.append((float(costs[best[0]]), p, q, [_matrix(rots[h], trans[h]) for h in best]))
     coarse.sort(key=lambda c: c[0])
     tried: list[Hypothesis] = []
     for _, p, q, starts in coarse[: cfg.patch_pairs]:
         for start in starts:
-            refined = mating_icp(fj.points[q], fj.normals[q], fi.points[fi.fracture], fi.normals[fi.fracture], start, cap, 3 * spacing, cfg.icp_iterations)
-            refined = mating_icp(fj.points[fj.fracture], fj.normals[fj.fracture], fi.points[fi.fracture], fi.normals[fi.fracture], refined, 3 * spacing, 1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
+            refined = mating_icp(fj.points[q], fj.normals[q], fi.points[target], fi.normals[target], start, cap, 3 * spacing, cfg.icp_iterations)
+            refined = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], refined, 3 * spacing, 1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
             tried.append(evaluate(fi, fj, p, q, refined, tol, cfg.penetration_weight))
-    if not tried:
-        return None
     best = max(tried, key=lambda h: h.score)
-    tried += _twisted_rivals(fi, fj, best, cap, spacing, tol, cfg)
+    tried += _twisted_rivals(fi, fj, best, target, source, cap, spacing, tol, cfg)
     rivals = [h.score for h in tried if not same_pose(h.transform, best.transform, 10.0, 5 * tol)]
     best.margin = best.score - max(rivals) if rivals else best.score
     return best
 
 
-def _twisted_rivals(fi: PreparedFragment, fj: PreparedFragment, best: Hypothesis, cap: float, spacing: float, tol: float, cfg: PairSettings) -> list[Hypothesis]:
+def _twisted_rivals(
+    fi: PreparedFragment, fj: PreparedFragment, best: Hypothesis, target: np.ndarray, source: np.ndarray, cap: float, spacing: float, tol: float,
+    cfg: PairSettings,
+) -> list[Hypothesis]:
     """The best pose turned by a quarter, half and three-quarter turn about the contact normal
     (through the contact centre), each refined: planar or symmetric cuts fit these as well, and
     a rival of nearly the same score means the pairing is ambiguous."""
     rot, t = best.transform[:3, :3], best.transform[:3, 3]
-    region = fj.fracture
-    moved, moved_n = fj.points[region] @ rot.T + t, fj.normals[region] @ rot.T
+    moved, moved_n = fj.points[source] @ rot.T + t, fj.normals[source] @ rot.T
     centre, axis = moved.mean(0), moved_n.mean(0)
     if np.linalg.norm(axis) < 1e-6:
         return []
@@ -336,8 +350,8 @@ def _twisted_rivals(fi: PreparedFragment, fj: PreparedFragment, best: Hypothesis
     for angle in (0.5 * np.pi, np.pi, 1.5 * np.pi):
         turn = Rotation.from_rotvec(axis * angle).as_matrix()
         start = _matrix(turn @ rot, turn @ (t - centre) + centre)
-        refined = mating_icp(fj.points[region], fj.normals[region], fi.points[fi.fracture], fi.normals[fi.fracture], start, cap, 2 * spacing, cfg.icp_iterations)
-        out.append(evaluate(fi, fj, np.flatnonzero(fi.fracture), np.flatnonzero(fj.fracture), refined, tol, cfg.penetration_weight))
+        refined = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], start, cap, 2 * spacing, cfg.icp_iterations)
+        out.append(evaluate(fi, fj, target, source, refined, tol, cfg.penetration_weight))
     return out
 
 

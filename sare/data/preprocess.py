@@ -48,6 +48,7 @@ class ObjectSamples:
     anchor: int  # the largest-area fragment
     tau: float
     eval_points: list[np.ndarray] | None = None  # per fragment, own frame (see evaluation_points)
+    partner: list[np.ndarray] | None = None  # per fragment (M_i,) nearest touching fragment, -1 none
 
 
 @dataclass
@@ -69,6 +70,7 @@ class Sample:
     frac_label: np.ndarray
     contact: np.ndarray
     scale: float
+    partner: np.ndarray  # (N,) fragment (in this sample's order) each query touches, -1 none
     input_rot: np.ndarray  # (K, 3, 3)   q_in = input_rot (p_own - input_center) / scale
     input_center: np.ndarray  # (K, 3)
     gt_rel: np.ndarray | None = None  # (K, 4, 4) normalised q_in -> q_gt
@@ -291,11 +293,13 @@ def sample_object(
     poses = fs.poses if fs.poses is not None else np.tile(np.eye(4), (k, 1, 1))
     tau = frac_tau if frac_tau is not None else fracture_tau(fs.fragments, areas, [_transform(T, d) for T, d in zip(poses, dense)])
     labels = [np.zeros(len(q), np.float32) for q in qidx]
+    partner = [np.full(len(q), -1, np.int64) for q in qidx]
     contact = np.zeros((k, k), np.float32)
     if fs.poses is not None:
-        labels, contact = _structure_labels(fs.poses, dense, qidx, tau, contact_min_queries)
+        labels, partner, contact = _structure_labels(fs.poses, dense, qidx, tau, contact_min_queries)
     evaluation = evaluation_points(fs.fragments, areas, eval_points, eval_seed) if eval_points > 0 else None
-    return ObjectSamples(fs.name, [f.name for f in fs.fragments], dense, dense_n, qidx, areas, fs.poses, labels, contact, anchor, tau, evaluation)
+    return ObjectSamples(fs.name, [f.name for f in fs.fragments], dense, dense_n, qidx, areas, fs.poses, labels, contact, anchor, tau, evaluation,
+                         partner)
 
 
 def _transform(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -304,31 +308,31 @@ def _transform(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 def _structure_labels(
     poses: np.ndarray, dense: list[np.ndarray], qidx: list[np.ndarray], tau: float, min_queries: int
-) -> tuple[list[np.ndarray], np.ndarray]:
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
     """Fracture label: a query lies within ``tau`` of another fragment in the assembled frame.
-    Contact: at least ``min_queries`` queries of either fragment are within ``tau`` of the other."""
+    Partner: the nearest such fragment (-1 for none). Contact: at least ``min_queries`` queries of
+    either fragment are within ``tau`` of the other."""
     from scipy.spatial import cKDTree
 
     k = len(dense)
     assembled = [_transform(poses[i], dense[i]) for i in range(k)]
     trees = [cKDTree(a) for a in assembled]
     near = np.zeros((k, k), np.int64)
-    labels = []
+    labels, partners = [], []
     for i in range(k):
         q = assembled[i][qidx[i]]
-        label = np.zeros(len(q), bool)
+        dist = np.full((len(q), k), np.inf)
         for j in range(k):
-            if i == j:
-                continue
-            d, _ = trees[j].query(q, k=1, distance_upper_bound=tau)
-            hit = d < tau
-            near[i, j] = int(hit.sum())
-            label |= hit
-        labels.append(label.astype(np.float32))
+            if i != j:
+                dist[:, j] = trees[j].query(q, k=1, distance_upper_bound=tau)[0]
+        hit = dist < tau
+        near[i] = hit.sum(0)
+        labels.append(hit.any(1).astype(np.float32))
+        partners.append(np.where(hit.any(1), dist.argmin(1), -1))
     both = np.maximum(near, near.T)
     contact = (both >= min_queries).astype(np.float32)
     np.fill_diagonal(contact, 0)
-    return labels, contact
+    return labels, partners, contact
 
 
 def pca_frame(points: np.ndarray) -> np.ndarray:
@@ -418,7 +422,8 @@ def pose_object(
         rel[:3, :3] = r_global @ r_i @ rots[i].T
         rel[:3, 3] = r_global @ (r_i @ centers[i] + t_i - anchor_center) / scale
         gt_rel[i] = rel
-    coord_in, normal_in, coord_gt, dense_c, dense_n, labels = [], [], [], [], [], []
+    coord_in, normal_in, coord_gt, dense_c, dense_n, labels, partners = [], [], [], [], [], [], []
+    position = np.argsort(order)  # fragment i's index in the sample's order
     for i in order:
         pts = (obj.dense[i] - centers[i]) @ rots[i].T / scale
         nrm = obj.dense_normal[i] @ rots[i].T
@@ -429,6 +434,8 @@ def pose_object(
         dense_c.append(pts)
         dense_n.append(nrm)
         labels.append(obj.frac_label[i])
+        own = obj.partner[i] if obj.partner is not None else np.full(len(q), -1)
+        partners.append(np.where(own >= 0, position[np.maximum(own, 0)], -1))
     hard = np.array([i in pinned for i in order])
     cat = lambda xs: np.concatenate(xs).astype(np.float32)  # noqa: E731
     return Sample(
@@ -447,6 +454,7 @@ def pose_object(
         frac_label=cat(labels),
         contact=obj.contact[np.ix_(order, order)],
         scale=scale,
+        partner=np.concatenate(partners).astype(np.int64),
         input_rot=rots[order],
         input_center=centers[order],
         gt_rel=gt_rel[order] if obj.poses is not None else None,
@@ -505,6 +513,7 @@ def collate(samples: list[Sample]) -> QueryBatch:
         hard=torch.from_numpy(np.concatenate([s.hard for s in samples])),
         frac_label=f32([s.frac_label for s in samples]),
         contact=contact,
+        partner=torch.from_numpy(np.concatenate([s.partner for s in samples])).long(),
         num_parts=torch.tensor(ks),
         scale=torch.tensor([s.scale for s in samples], dtype=torch.float32),
         dense_coord=f32([s.dense_coord for s in samples]),

@@ -1,0 +1,66 @@
+"""Per-pair structure: partner labels (which neighbour each query touches) and registration of
+per-pair patches, the route for K >= 3 where one fracture mask per fragment is ambiguous."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from sare.data.preprocess import collate, pose_object, sample_object
+from sare.registration import densify, fracture_of, input_frame_surfaces, oracle_partner
+from tests.conftest import fractured
+
+
+def _sample(registry, family: str, pieces: int, seed: int, shuffle: bool = True):
+    fs = fractured(registry, family, pieces, seed, fracturer="voronoi")
+    alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="test")
+    obj = sample_object(fs, alloc, 128, np.random.default_rng(seed), dense_per_query=3)
+    return fs, obj, pose_object(obj, np.random.default_rng([seed, 1]), rotate_parts=True, shuffle=shuffle)
+
+
+def test_partner_labels_name_the_nearest_touching_fragment_in_sample_order(registry):
+    _, obj, sample = _sample(registry, "blob", 4, 2)
+    assert (sample.partner >= 0).sum() > 0
+    np.testing.assert_array_equal(sample.partner >= 0, sample.frac_label > 0)
+    own = np.repeat(np.arange(len(sample.counts)), sample.counts)
+    assert not np.any(sample.partner == own)
+    dense_end = np.cumsum(sample.dense_counts)
+    trees = [cKDTree(sample.dense_coord[a:e] @ sample.gt_rel[i][:3, :3].T + sample.gt_rel[i][:3, 3])
+             for i, (a, e) in enumerate(zip(dense_end - sample.dense_counts, dense_end))]
+    # in the assembled frame the named partner is the closest other fragment's surface
+    for q in np.flatnonzero(sample.partner >= 0):
+        dist = [tree.query(sample.coord_gt[q])[0] if j != own[q] else np.inf for j, tree in enumerate(trees)]
+        assert sample.partner[q] == int(np.argmin(dist))
+    batch = collate([sample])
+    np.testing.assert_array_equal(batch.partner.numpy(), sample.partner)
+
+
+def test_per_pair_patches_assemble_a_three_piece_object(registry):
+    """Ground-truth partners (the samples of i touching j) register every pair of a 3-piece
+    object: each free fragment to < 1° and < 1e-3 of the extent."""
+    fs, _, sample = _sample(registry, "blob", 3, 5, shuffle=False)
+    rng = np.random.default_rng(3)
+    surfaces = input_frame_surfaces(fs, sample, 2500, rng)
+    partner = oracle_partner(sample, surfaces, 0.03)
+    surfaces, probs = densify(fs, sample, surfaces, fracture_of(partner), 1500, rng)
+    partners = [partner(i, s.points) for i, s in enumerate(surfaces)]
+    assert all(p.shape == (len(s.points), 3) and p.max(1).max() == 1.0 for p, s in zip(partners, surfaces))
+    reg = registry.build("registrar", {"name": "fracture_match"}, key="test").register(
+        surfaces, probs, sample.contact, sample.anchor, seed=0, partner_prob=partners)
+    extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
+    assert reg.placed.all()
+    for i in range(3):
+        gt = sample.gt_rel[i]
+        angle = np.degrees(Rotation.from_matrix(reg.rotations[i] @ gt[:3, :3].T).magnitude())
+        assert angle < 1.0, f"fragment {i}: {angle:.2f} degrees"
+        assert np.linalg.norm(reg.translations[i] - gt[:3, 3]) < 1e-3 * extent
+
+
+@pytest.mark.parametrize("labels", ["oracle", "oracle_fracture", "none", "predicted_fracture"])
+def test_label_modes_are_accepted(labels):
+    from sare.inference import LABELS, Pipeline
+
+    assert labels in LABELS
+    assert Pipeline(sampler=None, labels=labels).labels == labels  # type: ignore[arg-type]
