@@ -39,6 +39,12 @@ def main(args: list[str]) -> None:
         summary = json.loads((directory / "summary.json").read_text())
         print(_row(label, np.array([r["PA"] for r in rows]), ks, klist, summary["time_per_object"]))
     print(f"\nn = {len(first)} objects; K = " + ", ".join(f"{k}: {int((ks == k).sum())}" for k in klist))
+    families = np.array([r["name"].split("/")[1] if r["name"].count("/") >= 2 else "-" for r in first])
+    print("\nPA (%) by family: " + " | ".join(sorted(set(families))))
+    for label, directory in runs:
+        rows = [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
+        pa = np.array([r["PA"] for r in rows])
+        print(f"- {label}: " + ", ".join(f"{f} {100 * pa[families == f].mean():.0f}" for f in sorted(set(families))))
 
 
 if __name__ == "__main__":

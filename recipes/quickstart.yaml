@@ -44,4 +44,5 @@ train:
 eval:
   sampler: {name: euler, steps: 20, rigid_projection: true}
   registrar: {name: fracture_match}
+  structure_time: 1.0      # read the heads on the noise (shape only): the sampled assembly's rotations are wrong at this scale
   batch_size: 8

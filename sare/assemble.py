@@ -141,7 +141,7 @@ def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool,
         refiner = Refiner(registry.build("verifier", meta.get("verifier") or {"name": "voxel"}, key="eval.verifier"),
                           registry.build("sampler", refine_node, key="eval.refine_sampler"))
     reg = registry.build("registrar", registrar, key="--registrar") if registrar else None
-    return Pipeline(sampler, samples, refiner, reg)
+    return Pipeline(sampler, samples, refiner, reg, structure_time=float(meta.get("structure_time", 0.0)))
 
 
 def fragment_confidence(sample: Sample, outcome: Outcome) -> dict[str, float]:

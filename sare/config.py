@@ -159,6 +159,7 @@ class EvalSection:
     queries: int | None = bounded(None, ge=1)  # test-time budget; None = data.queries
     allocator: Any = None  # test-time allocator; None = data.allocator
     registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
+    structure_time: float = bounded(0.0, ge=0.0, le=1.0)  # flow time the structure heads are read at: 0 the sampled assembly (paper), 1 the noise (shape only)
     registrar_labels: str = "predicted"  # predicted | predicted_fracture | predicted_contact (the heads) | oracle | oracle_fracture (ground truth, upper bounds) | none (all points, all pairs)
     batch_size: int = bounded(8, ge=1)
     gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder
@@ -319,8 +320,8 @@ class SweepPoint:
 def format_value(value: Any) -> str:
     if isinstance(value, list):
         return "+".join(format_value(v) for v in value) or "none"
-    if isinstance(value, dict):
-        return str(value.get("name", "-"))
+    if isinstance(value, dict):  # a component by its name; a plain section by what it sets
+        return str(value["name"]) if "name" in value else "+".join(f"{k}={format_value(v)}" for k, v in value.items()) or "-"
     return str(value)
 
 

@@ -96,10 +96,13 @@ class Pipeline:
     points: int = 2000  # registration samples per fragment, plus ``extra`` on likely fracture faces
     extra: int = 1500
     precision: str = "fp32"
+    structure_time: float = 0.0  # flow time at which the structure heads are read (SAReGen.predict)
 
     def __post_init__(self) -> None:
         if self.labels not in LABELS:
             raise SareError(f"eval.registrar_labels: '{self.labels}' is not one of {', '.join(LABELS)}")
+        if not 0.0 <= self.structure_time <= 1.0:
+            raise SareError(f"eval.structure_time: {self.structure_time} must lie in [0, 1]")
 
 
 @dataclass
@@ -230,7 +233,7 @@ def infer(
     best: list[Outcome | None] = [None] * len(samples)
     with autocast(pipeline.precision, device):
         for draw in range(pipeline.samples):
-            pred = model.predict(batch, pipeline.sampler, object_noise(samples, indices, seed, draw, device))
+            pred = model.predict(batch, pipeline.sampler, object_noise(samples, indices, seed, draw, device), structure_time=pipeline.structure_time)
             verification: list[ObjectVerification | None] = [None] * len(samples)
             if pipeline.refiner is not None and pipeline.registrar is None:
                 pred, reports = pipeline.refiner(model, batch, pred, object_noise(samples, indices, seed, SECOND_PASS_DRAW + draw, device))

@@ -170,6 +170,7 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
         "sampler": container(recipe.eval.sampler),
         # how the checkpoint is evaluated, so `sare assemble` infers the same way by default
         "registrar": container(recipe.eval.registrar),
+        "structure_time": float(recipe.eval.structure_time),
         "verifier": container(recipe.eval.verifier),
         "refine_sampler": container(recipe.eval.refine_sampler),
         "sare_version": __version__,
@@ -274,7 +275,7 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     summary = evaluate(model, dataset, sampler, out_dir, protocol=str(e.protocol), buckets=[tuple(b) for b in container(e.buckets)],
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
                        device=device, subset=subset, progress=progress, gallery=int(e.gallery), registrar=registrar,
-                       registrar_labels=str(e.registrar_labels), precision=str(e.precision))
+                       registrar_labels=str(e.registrar_labels), precision=str(e.precision), structure_time=float(e.structure_time))
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe, registry)}) + "\n")
     return summary

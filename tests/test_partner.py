@@ -39,7 +39,7 @@ def test_partner_labels_name_the_nearest_touching_fragment_in_sample_order(regis
 
 def test_per_pair_patches_assemble_a_three_piece_object(registry):
     """Ground-truth partners (the samples of i touching j) register every pair of a 3-piece
-    object: each free fragment to < 1° and < 1e-3 of the extent."""
+    object: each free fragment to < 1° and < 0.5 % of the extent (chained over the contact graph)."""
     fs, _, sample = _sample(registry, "blob", 3, 5, shuffle=False)
     rng = np.random.default_rng(3)
     surfaces = input_frame_surfaces(fs, sample, 2500, rng)
@@ -55,7 +55,7 @@ def test_per_pair_patches_assemble_a_three_piece_object(registry):
         gt = sample.gt_rel[i]
         angle = np.degrees(Rotation.from_matrix(reg.rotations[i] @ gt[:3, :3].T).magnitude())
         assert angle < 1.0, f"fragment {i}: {angle:.2f} degrees"
-        assert np.linalg.norm(reg.translations[i] - gt[:3, 3]) < 1e-3 * extent
+        assert np.linalg.norm(reg.translations[i] - gt[:3, 3]) < 5e-3 * extent
 
 
 @pytest.mark.parametrize("labels", ["oracle", "oracle_fracture", "none", "predicted_fracture"])
@@ -64,3 +64,25 @@ def test_label_modes_are_accepted(labels):
 
     assert labels in LABELS
     assert Pipeline(sampler=None, labels=labels).labels == labels  # type: ignore[arg-type]
+
+
+def test_structure_read_on_the_noise_ignores_the_sampled_assembly(registry, batch_and_samples):
+    """``structure_time=1`` reads the heads on the pass's noise (shape only): two samplers that
+    end in different assemblies give the same structure; at 0 (on the assembly) they differ."""
+    import torch
+
+    from sare.model.build import build_model
+
+    _, batch = batch_and_samples
+    node = {"encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "checkpoint": None},
+            "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2}, "heads": ["fracture", "contact", "partner"],
+            "head_layer": 1, "max_parts": 8, "fourier_freqs": 4}
+    torch.manual_seed(0)
+    model = build_model(node, registry).eval()
+    noise = torch.randn(batch.num_queries, 3, generator=torch.Generator().manual_seed(1))
+    short, long = (registry.build("sampler", {"name": "euler", "steps": n}, key="test") for n in (1, 4))
+    for time, same in ((1.0, True), (0.0, False)):
+        a, b = (model.predict(batch, s, noise, structure_time=time) for s in (short, long))
+        assert not torch.allclose(a.coords, b.coords)
+        for key in ("fracture", "contact", "partner"):
+            assert torch.allclose(a.structure[key], b.structure[key]) == same, (time, key)

@@ -3,6 +3,7 @@ per-query partner head (an extension: which neighbour each query touches)."""
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -73,7 +74,9 @@ class PartnerHead(Head):
     columns are masked out. "Not none" is the fracture probability, and the columns tell which
     part of a fracture region mates with which neighbour (what registration needs for K >= 3).
 
-    Scores are bilinear between a query token and its object's mean-pooled fragment tokens.
+    A query's score for fragment j is how well it matches j's best queries: a soft maximum
+    (log-mean-exp) of learned descriptor similarities over j's queries, so mating surfaces
+    can be found point to point rather than through one pooled token per fragment.
     Loss: cross-entropy against ``partner``.
     """
 
@@ -81,19 +84,23 @@ class PartnerHead(Head):
 
     def __init__(self, width: int, hidden: int = 128, weight: float = 0.01):
         super().__init__()
-        self.query, self.node, self.none = _mlp(width, hidden, hidden), _mlp(width, hidden, hidden), _mlp(width, hidden, 1)
+        self.query, self.key, self.none = _mlp(width, hidden, hidden), _mlp(width, hidden, hidden), _mlp(width, hidden, 1)
         self.weight = weight
 
     def forward(self, h: Tensor, batch: QueryBatch) -> Tensor:
-        u = self.query(h)
-        nodes = self.node(segment_offsets(h, batch.offset_part, reduce="mean"))  # (P, hidden)
+        u, v = self.query(h), self.key(h) / h.new_tensor(self.key[-1].out_features) ** 0.5
         k = int(batch.num_parts.max())
         scores = u.new_full((len(h), k), -1e4)
-        part_end = torch.cumsum(batch.num_parts, 0).tolist()
-        query_end = batch.offset_obj.tolist()
-        for b, kb in enumerate(batch.num_parts.tolist()):  # objects are contiguous: one matmul each
-            q0, p0 = (query_end[b - 1], part_end[b - 1]) if b else (0, 0)
-            scores[q0 : query_end[b], :kb] = u[q0 : query_end[b]] @ nodes[p0 : p0 + kb].T / u.shape[-1] ** 0.5
+        part_end = batch.offset_part.tolist()
+        query_end, first_part = batch.offset_obj.tolist(), 0
+        for b, kb in enumerate(batch.num_parts.tolist()):  # objects are contiguous: one block each
+            q0 = query_end[b - 1] if b else 0
+            sim = u[q0 : query_end[b]] @ v[q0 : query_end[b]].T
+            for j in range(kb):
+                start = part_end[first_part + j - 1] if first_part + j else 0
+                cols = sim[:, start - q0 : part_end[first_part + j] - q0]
+                scores[q0 : query_end[b], j] = torch.logsumexp(cols, 1) - float(np.log(cols.shape[1]))
+            first_part += kb
         own = batch.part_local[batch.part]
         scores = scores.scatter(1, own[:, None], -1e4)
         return torch.cat([scores, self.none(h)], -1)

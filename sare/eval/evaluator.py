@@ -110,13 +110,14 @@ def evaluate(
     registrar: Registrar | None = None,
     registrar_labels: str = "predicted",
     precision: str = "fp32",
+    structure_time: float = 0.0,
 ) -> dict[str, Any]:
     """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
     and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`)."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
-    pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision)
+    pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time)
     rows: list[dict[str, Any]] = []
     structure: list[dict[str, Any]] = []
     elapsed = 0.0

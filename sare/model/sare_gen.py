@@ -20,7 +20,7 @@ class Prediction:
     coords: Tensor  # (N, 3) assembled query positions
     rotations: Tensor  # (P, 3, 3) input frame -> assembled frame (normalised units)
     translations: Tensor  # (P, 3)
-    structure: dict[str, Tensor]  # head target -> probabilities, from the final state at t=0
+    structure: dict[str, Tensor]  # head target -> probabilities (read at ``structure_time``)
     noise: Tensor  # (N, 3) the noise endpoint the pass started from
 
 
@@ -42,7 +42,7 @@ class SAReGen(nn.Module):
         if prediction not in ("velocity", "x0"):
             raise ValueError(f"prediction must be 'velocity' or 'x0', got '{prediction}'")
         self.prediction = prediction
-        if getattr(backbone, "output", "points") == "rigid" and prediction != "x0":
+        if backbone.output == "rigid" and prediction != "x0":
             raise ValueError("a backbone with output 'rigid' predicts the clean assembly: set model.prediction: x0")
         if heads and not 1 <= head_layer <= backbone.num_layers:
             raise ValueError(f"head_layer {head_layer} must be in 1..{backbone.num_layers} (the backbone's layers)")
@@ -108,8 +108,11 @@ class SAReGen(nn.Module):
     # -- inference ----------------------------------------------------------------------------
     @torch.no_grad()
     def predict(
-        self, batch: QueryBatch, sampler: Sampler, noise: Tensor, guide: Guide | None = None
+        self, batch: QueryBatch, sampler: Sampler, noise: Tensor, guide: Guide | None = None, structure_time: float = 0.0
     ) -> Prediction:
+        """Sample the assembly; the heads are read at flow time ``structure_time`` on the way
+        back from the sample to this pass's noise: 0 on the sampled assembly, 1 on the noise
+        alone (shape only, which does not inherit a wrong assembly)."""
         cond = self.condition(batch)
 
         def field(x: Tensor, t: Tensor) -> Tensor:
@@ -119,7 +122,9 @@ class SAReGen(nn.Module):
             return out
 
         coords = sampler.sample(field, noise, batch, guide)
-        final = self.backbone(coords, torch.zeros(batch.num_objects, device=coords.device), cond, batch, self._layers())
+        hard = batch.query_mask(batch.hard)[:, None]
+        x_s = torch.where(hard, coords, (1 - structure_time) * coords + structure_time * noise)
+        final = self.backbone(x_s, torch.full((batch.num_objects,), structure_time, device=coords.device), cond, batch, self._layers())
         structure = {
             head.target: head.probabilities(head(final.hidden[self.head_layer], batch)) for head in self.heads.values()
         }

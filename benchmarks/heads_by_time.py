@@ -1,0 +1,52 @@
+"""Structure heads read at different flow times: partner top-1 accuracy on ground-truth fracture
+queries and fracture AUROC of "not none", on the first 16 held-out objects, 4 noise draws each.
+
+    python benchmarks/heads_by_time.py CHECKPOINT [--root data/quickstart] [--objects 16]
+
+At flow time t the heads see ``(1 - t) * q_in + t * noise`` (the fragments where they were
+supplied, no assembly); t = 1 is what ``eval.structure_time: 1.0`` reads (shape only).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from sare import stages
+from sare.config import load_recipe
+from sare.data.preprocess import collate
+from sare.eval.metrics import auroc
+from sare.model.checkpoint import load_checkpoint
+from sare.plugins import load_plugins
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("checkpoint")
+    ap.add_argument("--root", default="data/quickstart")
+    ap.add_argument("--objects", type=int, default=16)
+    args = ap.parse_args()
+    recipe = load_recipe(Path("recipes/quickstart.yaml"), [f"data.root={args.root}"])
+    registry = load_plugins().registry
+    model, _ = load_checkpoint(Path(args.checkpoint), registry)
+    dataset = stages.make_dataset(recipe, registry, "val", train=False)
+    batch = collate([dataset.get(i) for i in range(min(args.objects, len(dataset)))])
+    touching = batch.partner >= 0
+    head = model.heads["partner"]
+    generator = torch.Generator().manual_seed(0)
+    with torch.no_grad():
+        cond = model.condition(batch)
+        for t in (0.0, 0.3, 0.6, 0.9, 1.0):
+            probs = 0.0
+            for _ in range(4):
+                x = (1 - t) * batch.coord_in + t * torch.randn(batch.num_queries, 3, generator=generator)
+                out = model.backbone(x, torch.full((batch.num_objects,), t), cond, batch, (model.head_layer,))
+                probs = probs + head.probabilities(head(out.hidden[model.head_layer], batch)) / 4
+            top1 = (probs[touching, :-1].argmax(1) == batch.partner[touching]).float().mean()
+            print(f"t = {t}: partner top-1 {top1:.3f}, fracture AUROC {auroc((1 - probs[:, -1]).numpy(), touching.numpy()):.3f}")
+
+
+if __name__ == "__main__":
+    main()
