@@ -222,7 +222,8 @@ def make_validator(recipe: DictConfig, registry: Registry, directory: Path) -> V
     t, e = recipe.train, recipe.eval
     dataset = make_dataset(recipe, registry, str(t.val_split), train=False, queries=e.queries, allocator=e.allocator, limit=int(t.val_objects))
     sampler = registry.build("sampler", e.sampler, key="eval.sampler")
-    return Validator(dataset, sampler, directory, protocol=str(e.protocol), batch_size=int(e.batch_size), seed=int(recipe.run.seed), precision=str(e.precision))
+    return Validator(dataset, sampler, directory, protocol=str(e.protocol), batch_size=int(e.batch_size), seed=int(recipe.run.seed), precision=str(e.precision),
+                     structure_time=float(e.structure_time))
 
 
 def _train_distributed(recipe: DictConfig, train_dir: Path, plugins: Plugins, processes: int, progress: bool) -> Path:

@@ -47,7 +47,7 @@ def test_assemble_with_true_assembly_scores_perfectly(registry, scrambled, tmp_p
 
     import sare.assemble as assemble_mod
 
-    def true_assembly(self, batch, sampler, noise, guide=None):
+    def true_assembly(self, batch, sampler, noise, guide=None, structure_time=0.0):
         """coords = the GT placement of every query relative to the anchor's given pose."""
         from sare.geometry.kabsch import kabsch_segments
         from sare.model.sare_gen import Prediction

@@ -49,12 +49,20 @@ def test_config_prints_the_resolved_recipe_with_overrides(capsys):
 
 
 def test_dry_run_lists_points_from_recipe_and_multi(tmp_path, capsys):
-    assert main(["run", "recipes/ablation_heads.yaml", f"run.out={tmp_path}", "--dry-run", "-m", "run.seed=0,1"]) == 0
+    assert main(["run", "recipes/ablation_layer.yaml", f"run.out={tmp_path}", "--dry-run", "-m", "run.seed=0,1"]) == 0
     out = capsys.readouterr().out
-    for label in ("heads=none,seed=0", "heads=fracture+contact,seed=1"):
+    for label in ("head_layer=1,seed=0", "head_layer=4,seed=1"):
         assert label in out
     assert "8 points, 8 trainings" in out
-    assert not (tmp_path / "ablation_heads").exists()
+    assert not (tmp_path / "ablation_layer").exists()
+
+
+def test_eval_only_sweep_shares_one_training(tmp_path, capsys):
+    """ablation_heads: five evaluations of one checkpoint, labelled by what each sets."""
+    assert main(["run", "recipes/ablation_heads.yaml", f"run.out={tmp_path}", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "5 points, 1 trainings" in out
+    assert "registrar_labels=predicted_contact" in out
 
 
 def test_bad_jobs_is_an_argparse_error(capsys):

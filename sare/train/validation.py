@@ -60,13 +60,15 @@ class Validator:
     batch_size: int = 8
     seed: int = 0
     precision: str = "fp32"
+    structure_time: float = 0.0
 
     def __call__(self, model: SAReGen, device: torch.device) -> dict[str, float]:
         from sare.eval.evaluator import evaluate
 
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
             summary = evaluate(model, self.dataset, self.sampler, self.directory, protocol=self.protocol, batch_size=self.batch_size,
-                               seed=self.seed, device=device, progress=False, precision=self.precision)
+                               seed=self.seed, device=device, progress=False, precision=self.precision,
+                               structure_time=self.structure_time)
             with autocast(self.precision, device):
                 losses = self.losses(model, device)
         found = {**summary["overall"], **summary.get("structure", {}).get("all", {})}
