@@ -1,10 +1,10 @@
 """Markdown table of several evaluations of the same held-out objects: PA with a bootstrap 95 %
 interval over objects, PA per fragment count K, seconds per object.
 
-    python benchmarks/rotation_table.py "flow only=runs/x/summary_dir" "registrar=..." ...
+    python benchmarks/rotation_table.py "flow only" runs/x/point_dir "registrar" runs/y/point_dir ...
 
-Each argument is ``label=directory`` holding an evaluator's ``results.jsonl`` and ``summary.json``;
-the leave-in-place row comes from the first directory's ``baseline_PA``.
+Arguments come in pairs: a row label, then a directory holding an evaluator's ``results.jsonl``
+and ``summary.json``; the leave-in-place row comes from the first directory's ``baseline_PA``.
 """
 
 from __future__ import annotations
@@ -26,7 +26,9 @@ def _row(label: str, pa: np.ndarray, ks: np.ndarray, klist: list[int], seconds: 
 
 
 def main(args: list[str]) -> None:
-    runs = [(a.rsplit("=", 1)[0], Path(a.rsplit("=", 1)[1])) for a in args]
+    if len(args) % 2:
+        sys.exit("rotation_table.py: give LABEL DIRECTORY pairs")
+    runs = [(label, Path(directory)) for label, directory in zip(args[::2], args[1::2])]
     first = [json.loads(line) for line in (runs[0][1] / "results.jsonl").read_text().splitlines()]
     ks = np.array([r["K"] for r in first])
     klist = sorted(set(ks.tolist()))
