@@ -22,8 +22,8 @@ from sare.registration import (
     REGISTRATION_STREAM,
     constant_probability,
     densify,
-    input_frame_surfaces,
     fracture_of,
+    input_frame_surfaces,
     oracle_partner,
     oracle_probability,
 )

@@ -41,10 +41,9 @@ from sare.registration import (
     densify,
     fracture_of,
     input_frame_surfaces,
+    nearest_query,
     oracle_partner,
     oracle_probability,
-    query_partner,
-    query_probability,
 )
 
 #: what the registrar is told about fracture surfaces and contacts: the heads' predictions (both,
@@ -211,10 +210,10 @@ def _labels(labels: str, sample: Sample, surfaces: list[SurfacePoints], outcome:
     if labels == "predicted_contact":
         return None, constant_probability(), contact
     if outcome.partner_prob is not None:  # which neighbour each sample touches: per-pair patches
-        partner = query_partner(sample, outcome.partner_prob)
+        partner = nearest_query(sample, outcome.partner_prob)
         return partner, fracture_of(partner), contact
     assert outcome.frac_prob is not None
-    return None, query_probability(sample, outcome.frac_prob), contact
+    return None, nearest_query(sample, outcome.frac_prob), contact
 
 
 def infer(

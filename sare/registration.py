@@ -86,24 +86,14 @@ def split_queries(sample: Sample, values: np.ndarray) -> list[np.ndarray]:
     return [values[a:e] for a, e in zip(ends - sample.counts, ends)]
 
 
-def query_probability(sample: Sample, query_prob: np.ndarray) -> ProbabilityField:
-    """A point takes the fracture probability of its fragment's nearest query (input frame)."""
-    coords, probs = split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(query_prob))
+def nearest_query(sample: Sample, per_query: np.ndarray) -> Callable[[int, np.ndarray], np.ndarray]:
+    """A point takes the value (a fracture probability, or a row of K partner probabilities) of
+    its fragment's nearest query (input frame)."""
+    coords, values = split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(per_query))
     trees = [cKDTree(c) for c in coords]
 
     def field(i: int, points: np.ndarray) -> np.ndarray:
-        return probs[i][trees[i].query(points)[1]]
-
-    return field
-
-
-def query_partner(sample: Sample, query_partner_prob: np.ndarray) -> PartnerField:
-    """A point takes the partner distribution (K columns) of its fragment's nearest query."""
-    coords, probs = split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(query_partner_prob))
-    trees = [cKDTree(c) for c in coords]
-
-    def field(i: int, points: np.ndarray) -> np.ndarray:
-        return probs[i][trees[i].query(points)[1]]
+        return values[i][trees[i].query(points)[1]]
 
     return field
 

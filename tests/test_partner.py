@@ -86,3 +86,39 @@ def test_structure_read_on_the_noise_ignores_the_sampled_assembly(registry, batc
         assert not torch.allclose(a.coords, b.coords)
         for key in ("fracture", "contact", "partner"):
             assert torch.allclose(a.structure[key], b.structure[key]) == same, (time, key)
+
+
+def test_predicted_partners_reach_the_registrar_per_sample(registry, batch_and_samples):
+    """With a partner head, the inference path hands the registrar (n_i, K) partner probabilities
+    for every dense sample, each row the nearest query's distribution over the other fragments."""
+    import torch
+
+    from sare.inference import Pipeline, infer
+    from sare.interfaces import Registration
+    from sare.model.build import build_model
+
+    seen = []
+
+    class Recording:
+        def register(self, surfaces, frac_prob, contact_prob, anchor, fixed=(), seed=0, partner_prob=None):
+            seen.append((surfaces, frac_prob, partner_prob))
+            k = len(surfaces)
+            placed = np.arange(k) == anchor
+            return Registration(np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)), placed, placed.astype(float), [], [[anchor]])
+
+    samples, batch = batch_and_samples
+    node = {"encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "checkpoint": None},
+            "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2}, "heads": ["contact", "partner"],
+            "head_layer": 1, "max_parts": 8, "fourier_freqs": 4}
+    torch.manual_seed(0)
+    model = build_model(node, registry).eval()
+    sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
+    infer(model, batch, samples, Pipeline(sampler, registrar=Recording(), structure_time=1.0), seed=0, indices=list(range(len(samples))))
+    assert len(seen) == len(samples)
+    for (surfaces, frac_prob, partner_prob), sample in zip(seen, samples):
+        k = len(sample.counts)
+        assert partner_prob is not None and len(partner_prob) == k
+        for i, (surf, frac, partner) in enumerate(zip(surfaces, frac_prob, partner_prob)):
+            assert partner.shape == (len(surf.points), k)
+            assert np.all(partner[:, i] < 1e-6) and np.all(partner.sum(1) <= 1 + 1e-5)
+            np.testing.assert_allclose(frac, partner.sum(1), atol=1e-6)  # fracture = "not none"

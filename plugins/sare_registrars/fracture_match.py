@@ -27,7 +27,6 @@ from sare.interfaces import PairEvidence, Registrar, Registration, SurfacePoints
 from sare_registrars.assembly import joint_refine, placement_evidence, spanning_tree
 from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pair
 
-
 #: how per-pair patches are formed from partner probabilities: ``crease`` gives each sample of the
 #: crisp fracture surfaces (smooth patches inside the predicted band) to its likeliest partner;
 #: ``given`` takes the samples as the probabilities mark them (sharp labels, e.g. ground truth)
