@@ -62,7 +62,7 @@ def test_assemble_with_true_assembly_scores_perfectly(registry, scrambled, tmp_p
             q = sample.coord_in[start:end].astype(np.float64)
             own = q @ sample.input_rot[i] * sample.scale + sample.input_center[i]
             placed = own @ rel[:3, :3].T + rel[:3, 3]
-            coords.append((placed - np.asarray(sample.meta["anchor_center"])) / sample.scale)
+            coords.append((placed - sample.anchor_center) / sample.scale)
         c = torch.tensor(np.concatenate(coords), dtype=torch.float32)
         rot, trans = kabsch_segments(batch.coord_in, c, batch.offset_part)
         return Prediction(c, rot, trans, {}, noise)

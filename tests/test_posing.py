@@ -48,7 +48,7 @@ def test_pca_parts_keeps_the_object_frame_and_ignores_how_parts_arrive(obj):
     # the anchor (and so the assembled frame) stays in the object's frame, only centred and scaled
     start = int(a.counts[: a.anchor].sum())
     anchor_gt = _apply(obj.poses[obj.anchor], obj.dense[obj.anchor][obj.query_idx[obj.anchor]])
-    expected = (anchor_gt - np.asarray(a.meta["anchor_center"])) / a.scale
+    expected = (anchor_gt - a.anchor_center) / a.scale
     np.testing.assert_allclose(a.coord_in[start : start + a.counts[a.anchor]], expected, atol=1e-5)
 
 

@@ -76,7 +76,8 @@ class Sample:
     gt_rel: np.ndarray | None = None  # (K, 4, 4) normalised q_in -> q_gt
     eval_points: list[np.ndarray] | None = None  # per fragment, own frame, dataset units
     gt_poses: np.ndarray | None = None  # (K, 4, 4) own -> assembled as given (dataset units), None when unknown
-    meta: dict = field(default_factory=dict)
+    anchor_center: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the anchor's centroid, assembled frame (dataset units)
+    global_rotation: np.ndarray = field(default_factory=lambda: np.eye(3))  # the whole object's turn (input frames of pinned fragments)
 
 
 #: largest |normal · direction| of a neighbour through which orientation propagates (about 15°)
@@ -460,15 +461,15 @@ def pose_object(
         gt_rel=gt_rel[order] if obj.poses is not None else None,
         eval_points=[obj.eval_points[i] for i in order] if obj.eval_points is not None else None,
         gt_poses=obj.poses[order] if obj.poses is not None else None,
-        meta={"order": order.tolist(), "tau": obj.tau, "anchor_center": anchor_center.tolist(), "global_rotation": r_global.tolist()},
+        anchor_center=anchor_center,
+        global_rotation=r_global,
     )
 
 
 def own_frame_poses(sample: Sample, rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
     """(K, 4, 4) maps from each fragment's own (file) frame to the assembled frame in dataset units,
     given normalised input->assembled poses ``rot`` (K, 3, 3), ``trans`` (K, 3)."""
-    s, center = sample.scale, np.asarray(sample.meta["anchor_center"])
-    r_global = np.asarray(sample.meta["global_rotation"])
+    s, center, r_global = sample.scale, sample.anchor_center, sample.global_rotation
     out = np.tile(np.eye(4), (len(rot), 1, 1))
     for i in range(len(rot)):
         r = r_global.T @ rot[i] @ sample.input_rot[i]
