@@ -133,8 +133,8 @@ class Sampler(abc.ABC):
 
 @dataclass
 class EdgeDecision:
-    i: int
-    j: int
+    first: int
+    second: int
     score: float
     kept: bool
     reason: str
@@ -149,9 +149,9 @@ class ObjectVerification:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "candidates": [[e.i, e.j, round(e.score, 4)] for e in self.edges],
-            "kept": [[e.i, e.j] for e in self.edges if e.kept],
-            "rejected": [{"edge": [e.i, e.j], "reason": e.reason} for e in self.edges if not e.kept],
+            "candidates": [[e.first, e.second, round(e.score, 4)] for e in self.edges],
+            "kept": [[e.first, e.second] for e in self.edges if e.kept],
+            "rejected": [{"edge": [e.first, e.second], "reason": e.reason} for e in self.edges if not e.kept],
             "stable": self.stable,
         }
 
@@ -189,15 +189,15 @@ class SurfacePoints:
 
 @dataclass
 class PairEvidence:
-    """What registering fragment ``j`` onto fragment ``i`` found (local indices, normalised units).
+    """What registering fragment ``second`` onto fragment ``first`` found (local indices, normalised units).
 
     ``fit``: fraction of the mating patch points within tolerance; ``rmse``: their RMS distance;
     ``penetration``: fraction of the smaller fragment's points inside the other; ``coverage``: the
-    mated share of the smaller fracture patch; ``transform`` (4, 4) maps j's input frame to i's.
+    mated share of the smaller fracture patch; ``transform`` (4, 4) maps second's input frame to first's.
     """
 
-    i: int
-    j: int
+    first: int
+    second: int
     kept: bool
     reason: str
     fit: float = 0.0

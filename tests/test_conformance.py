@@ -137,7 +137,7 @@ def test_verifier_contract(name, batch):
     assert len(reports) == batch.num_objects
     for rep, k in zip(reports, batch.num_parts.tolist()):
         assert all(0 <= i < k for i in rep.stable)
-        assert all(0 <= e.i < k and 0 <= e.j < k and e.reason for e in rep.edges)
+        assert all(0 <= e.first < k and 0 <= e.second < k and e.reason for e in rep.edges)
 
 
 @pytest.mark.parametrize("name", names("allocator"))
@@ -206,7 +206,7 @@ def test_registrar_contract(name, batch_and_samples):
     np.testing.assert_allclose(reg.rotations @ reg.rotations.transpose(0, 2, 1), np.tile(np.eye(3), (k, 1, 1)), atol=1e-6)
     assert np.all(np.linalg.det(reg.rotations) > 0)
     assert np.all((reg.confidence >= 0) & (reg.confidence <= 1))
-    assert all(0 <= e.i < k and 0 <= e.j < k and e.i != e.j for e in reg.edges)
+    assert all(0 <= e.first < k and 0 <= e.second < k and e.first != e.second for e in reg.edges)
     assert sorted(f for group in reg.subassemblies for f in group) == sorted(np.flatnonzero(reg.placed).tolist())
     again = registrar.register(surfaces, probs, contact, sample.anchor, seed=3)
     np.testing.assert_array_equal(again.rotations, reg.rotations)

@@ -77,7 +77,7 @@ def test_fragment_without_predicted_contact_is_left_unplaced(registry):
     reg = registry.build("registrar", {"name": "fracture_match"}, key="test").register(surfaces, probs, contact, sample.anchor)
     assert not reg.placed[lonely]
     assert reg.placed[sample.anchor]
-    assert all(e.reason == "no predicted contact" for e in reg.edges if lonely in (e.i, e.j))
+    assert all(e.reason == "no predicted contact" for e in reg.edges if lonely in (e.first, e.second))
 
 
 class _PlaceAnchorOnly:

@@ -107,7 +107,7 @@ def test_mating_kept_pushed_in_and_separated_rejected(slabs):
     contact[1, :2, :2] = contact[2, :2, :2] = torch.tensor([[0, 0.9], [0.9, 0]])
     verifier = VoxelVerifier()
     out = verifier.verify(coords, frac_prob, contact, batch)
-    first = {(e.i, e.j): e for e in out[0].edges}
+    first = {(e.first, e.second): e for e in out[0].edges}
     assert list(first) == [(0, 1), (1, 2), (0, 2)]  # all candidates (top_k=2), best score first
     assert first[(0, 1)].kept and first[(1, 2)].kept and first[(0, 1)].reason == "kept"
     assert first[(0, 1)].overlap < 0.1 and first[(0, 1)].fracture_match > 0.8
@@ -209,17 +209,17 @@ def test_warped_voronoi_object_at_gt_and_with_a_fragment_moved_inside_another():
     everything = torch.ones_like(batch.contact)
     gt = batch.contact[0]
     out = VoxelVerifier(threshold=0.0).verify(batch.coord_gt, batch.frac_label, everything, batch)[0]
-    true_kept = [e.kept for e in out.edges if gt[e.i, e.j] > 0]
+    true_kept = [e.kept for e in out.edges if gt[e.first, e.second] > 0]
     assert sum(true_kept) >= 0.8 * len(true_kept) and len(true_kept) >= 4
-    assert not any(e.kept for e in out.edges if gt[e.i, e.j] == 0)
+    assert not any(e.kept for e in out.edges if gt[e.first, e.second] == 0)
     assert out.stable == [0, 1, 2, 3, 4]
     # move a contact partner's centroid onto fragment i's: the pair must be rejected as interpenetrating
     e = next(e for e in out.edges if e.kept)
     ends = batch.offset_part
     starts = ends - batch.part_counts()
     coords = batch.coord_gt.clone()
-    si, sj = slice(int(starts[e.i]), int(ends[e.i])), slice(int(starts[e.j]), int(ends[e.j]))
+    si, sj = slice(int(starts[e.first]), int(ends[e.first])), slice(int(starts[e.second]), int(ends[e.second]))
     coords[sj] += coords[si].mean(0) - coords[sj].mean(0)
     moved_out = VoxelVerifier(threshold=0.0).verify(coords, batch.frac_label, everything, batch)[0]
-    pair = next(d for d in moved_out.edges if (d.i, d.j) == (e.i, e.j))
+    pair = next(d for d in moved_out.edges if (d.first, d.second) == (e.first, e.second))
     assert not pair.kept and pair.reason.startswith("interpenetration") and pair.overlap > 0.5

@@ -20,15 +20,15 @@ def spanning_tree(k: int, roots: list[int], edges: list[PairEvidence]) -> tuple[
     adjacency: dict[int, list[PairEvidence]] = {i: [] for i in range(k)}
     for e in edges:
         if e.kept and e.transform is not None:
-            adjacency[e.i].append(e)
-            adjacency[e.j].append(e)
+            adjacency[e.first].append(e)
+            adjacency[e.second].append(e)
     heap: list[tuple[float, int, int]] = []
     counter = 0
 
     def push(node: int) -> None:
         nonlocal counter
         for e in adjacency[node]:
-            other = e.j if e.i == node else e.i
+            other = e.second if e.first == node else e.first
             if other not in poses:
                 heapq.heappush(heap, (-e.score, counter, edges.index(e)))
                 counter += 1
@@ -38,13 +38,13 @@ def spanning_tree(k: int, roots: list[int], edges: list[PairEvidence]) -> tuple[
     while heap:
         _, _, index = heapq.heappop(heap)
         e = edges[index]
-        if e.i in poses and e.j in poses:
+        if e.first in poses and e.second in poses:
             continue
         assert e.transform is not None
-        if e.i in poses:  # transform maps j's frame into i's
-            new, pose = e.j, poses[e.i] @ e.transform
+        if e.first in poses:  # transform maps second's frame into first's
+            new, pose = e.second, poses[e.first] @ e.transform
         else:
-            new, pose = e.i, poses[e.j] @ np.linalg.inv(e.transform)
+            new, pose = e.first, poses[e.second] @ np.linalg.inv(e.transform)
         poses[new], via[new] = pose, e
         push(new)
     return poses, via

@@ -153,8 +153,8 @@ def _components(k: int, poses: dict[int, np.ndarray], edges: list[PairEvidence])
         return x
 
     for e in edges:
-        if e.kept and e.i in poses and e.j in poses:
-            label[root(e.i)] = root(e.j)
+        if e.kept and e.first in poses and e.second in poses:
+            label[root(e.first)] = root(e.second)
     groups: dict[int, list[int]] = {}
     for f in sorted(poses):
         groups.setdefault(root(f), []).append(f)

@@ -195,7 +195,7 @@ class VoxelVerifier(Verifier):
                 self.check_pair(frags[i], frags[j], float(scores[i, j]), i, j)
                 for i, j in candidate_edges(scores, self.threshold, self.top_k)
             ]
-            kept = [(e.i, e.j) for e in edges if e.kept]
+            kept = [(e.first, e.second) for e in edges if e.kept]
             stable = sorted(x for c in components(k, kept) if len(c) >= self.min_component for x in c)
             results.append(ObjectVerification(edges=edges, stable=stable))
         return results

@@ -24,8 +24,8 @@ KEPT_COLOR, REJECTED_COLOR, UNDECIDED_COLOR = "#1b7837", "#b2182b", "#4d4d4d"
 
 @dataclass
 class Edge:
-    i: int
-    j: int
+    first: int
+    second: int
     kept: bool | None  # None: no stage decided on it (predicted contacts only)
     reason: str
     prob: float | None
@@ -67,7 +67,7 @@ def _draw(ax: Any, names: Sequence[str], edges: list[Edge], title: str, stable: 
     angle = np.pi / 2 - 2 * np.pi * np.arange(k) / k
     xy = np.stack([np.cos(angle), np.sin(angle)], 1)
     for e in edges:
-        (x0, y0), (x1, y1) = xy[e.i], xy[e.j]
+        (x0, y0), (x1, y1) = xy[e.first], xy[e.second]
         width = 0.8 + 5.0 * (e.prob if e.prob is not None else 0.3)
         color = UNDECIDED_COLOR if e.kept is None else KEPT_COLOR if e.kept else REJECTED_COLOR
         ax.plot([x0, x1], [y0, y1], color=color, linestyle=(0, (4, 3)) if e.kept is False else "-",
