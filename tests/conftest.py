@@ -62,3 +62,16 @@ def batch(batch_and_samples):
 @pytest.fixture(autouse=True)
 def _seed():
     torch.manual_seed(0)
+
+
+def tiny_model(registry: Registry, heads: list[str]):
+    """A randomly initialised, tiny SARe-Gen (seeded) with the given structure heads, in eval mode."""
+    import torch
+
+    from sare.model.build import build_model
+
+    node = {"encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "checkpoint": None},
+            "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2}, "heads": heads,
+            "head_layer": 1, "max_parts": 8, "fourier_freqs": 4}
+    torch.manual_seed(0)
+    return build_model(node, registry).eval()

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from sare.data.preprocess import collate, pose_object, sample_object
 from sare.registration import densify, fracture_of, input_frame_surfaces, oracle_partner
-from tests.conftest import fractured
+from tests.conftest import fractured, tiny_model
 
 
 def _sample(registry, family: str, pieces: int, seed: int, shuffle: bool = True):
@@ -71,14 +71,9 @@ def test_structure_read_on_the_noise_ignores_the_sampled_assembly(registry, batc
     end in different assemblies give the same structure; at 0 (on the assembly) they differ."""
     import torch
 
-    from sare.model.build import build_model
 
     _, batch = batch_and_samples
-    node = {"encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "checkpoint": None},
-            "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2}, "heads": ["fracture", "contact", "partner"],
-            "head_layer": 1, "max_parts": 8, "fourier_freqs": 4}
-    torch.manual_seed(0)
-    model = build_model(node, registry).eval()
+    model = tiny_model(registry, ["fracture", "contact", "partner"])
     noise = torch.randn(batch.num_queries, 3, generator=torch.Generator().manual_seed(1))
     short, long = (registry.build("sampler", {"name": "euler", "steps": n}, key="test") for n in (1, 4))
     for time, same in ((1.0, True), (0.0, False)):
@@ -91,11 +86,9 @@ def test_structure_read_on_the_noise_ignores_the_sampled_assembly(registry, batc
 def test_predicted_partners_reach_the_registrar_per_sample(registry, batch_and_samples):
     """With a partner head, the inference path hands the registrar (n_i, K) partner probabilities
     for every dense sample, each row the nearest query's distribution over the other fragments."""
-    import torch
 
     from sare.inference import Pipeline, infer
     from sare.interfaces import Registration
-    from sare.model.build import build_model
 
     seen = []
 
@@ -107,11 +100,7 @@ def test_predicted_partners_reach_the_registrar_per_sample(registry, batch_and_s
             return Registration(np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)), placed, placed.astype(float), [], [[anchor]])
 
     samples, batch = batch_and_samples
-    node = {"encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "checkpoint": None},
-            "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2}, "heads": ["contact", "partner"],
-            "head_layer": 1, "max_parts": 8, "fourier_freqs": 4}
-    torch.manual_seed(0)
-    model = build_model(node, registry).eval()
+    model = tiny_model(registry, ["contact", "partner"])
     sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
     infer(model, batch, samples, Pipeline(sampler, registrar=Recording(), structure_time=1.0), seed=0, indices=list(range(len(samples))))
     assert len(seen) == len(samples)

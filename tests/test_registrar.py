@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 from scipy.spatial.transform import Rotation
 
 from sare.data.preprocess import pose_object, sample_object
 from sare.inference import Pipeline, infer
 from sare.interfaces import SurfacePoints
 from sare.registration import densify, input_frame_surfaces, oracle_probability
-from tests.conftest import fractured
+from tests.conftest import fractured, tiny_model
 
 
 def _instance(registry, family: str, pieces: int, seed: int, fracturer: str = "voronoi"):
@@ -94,14 +93,9 @@ class _PlaceAnchorOnly:
 
 def test_unplaced_fragments_take_the_generative_pose(registry, batch_and_samples):
     """The inference path keeps the flow's pose for every fragment the registrar did not place."""
-    from sare.model.build import build_model
 
     samples, batch = batch_and_samples
-    node = {"encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "checkpoint": None},
-            "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2}, "heads": ["fracture", "contact"],
-            "head_layer": 1, "max_parts": 8, "fourier_freqs": 4}
-    torch.manual_seed(0)
-    model = build_model(node, registry).eval()
+    model = tiny_model(registry, ["fracture", "contact"])
     sampler = registry.build("sampler", {"name": "euler", "steps": 3}, key="test")
     flow, _ = infer(model, batch, samples, Pipeline(sampler), seed=0, indices=list(range(len(samples))))
     with_reg, _ = infer(model, batch, samples, Pipeline(sampler, registrar=_PlaceAnchorOnly()), seed=0, indices=list(range(len(samples))))
