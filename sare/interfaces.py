@@ -212,7 +212,7 @@ class PairEvidence:
     def to_dict(self) -> dict[str, Any]:
         keys = ("fit", "rmse", "penetration", "coverage", "contact_prob", "score", "margin")
         finite = {k: (round(float(getattr(self, k)), 5) if np.isfinite(getattr(self, k)) else None) for k in keys}
-        return {"edge": [self.i, self.j], "kept": self.kept, "reason": self.reason, **finite}
+        return {"edge": [self.first, self.second], "kept": self.kept, "reason": self.reason, **finite}
 
 
 @dataclass
