@@ -3,7 +3,8 @@ per-query partner head (an extension: which neighbour each query touches)."""
 
 from __future__ import annotations
 
-import numpy as np
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -89,18 +90,17 @@ class PartnerHead(Head):
 
     def forward(self, h: Tensor, batch: QueryBatch) -> Tensor:
         u, v = self.query(h), self.key(h) / h.new_tensor(self.key[-1].out_features) ** 0.5
-        k = int(batch.num_parts.max())
-        scores = u.new_full((len(h), k), -1e4)
-        part_end = batch.offset_part.tolist()
-        query_end, first_part = batch.offset_obj.tolist(), 0
-        for b, kb in enumerate(batch.num_parts.tolist()):  # objects are contiguous: one block each
-            q0 = query_end[b - 1] if b else 0
-            sim = u[q0 : query_end[b]] @ v[q0 : query_end[b]].T
-            for j in range(kb):
-                start = part_end[first_part + j - 1] if first_part + j else 0
-                cols = sim[:, start - q0 : part_end[first_part + j] - q0]
-                scores[q0 : query_end[b], j] = torch.logsumexp(cols, 1) - float(np.log(cols.shape[1]))
-            first_part += kb
+        scores = u.new_full((len(h), int(batch.num_parts.max())), -1e4)
+        obj_end, part_end = batch.offset_obj.tolist(), batch.offset_part.tolist()
+        part_obj, part_local = batch.part_obj.tolist(), batch.part_local.tolist()
+        sim, q0 = None, 0
+        for p, (b, j) in enumerate(zip(part_obj, part_local)):  # objects and their fragments are contiguous
+            if j == 0:  # a new object: its query-to-query similarities
+                q0 = obj_end[b - 1] if b else 0
+                sim = u[q0 : obj_end[b]] @ v[q0 : obj_end[b]].T
+            assert sim is not None
+            cols = sim[:, (part_end[p - 1] if p else 0) - q0 : part_end[p] - q0]
+            scores[q0 : obj_end[b], j] = torch.logsumexp(cols, 1) - math.log(cols.shape[1])
         own = batch.part_local[batch.part]
         scores = scores.scatter(1, own[:, None], -1e4)
         return torch.cat([scores, self.none(h)], -1)

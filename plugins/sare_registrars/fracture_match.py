@@ -88,11 +88,11 @@ class FractureMatch(Registrar):
         k = len(surfaces)
         rng = np.random.default_rng(seed)
         touching = None if partner_prob is None else [self._pair_masks(np.asarray(p)[:, :k]) for p in partner_prob]
-        given = touching is not None and self.pair_patches == "given"
+        given = touching if self.pair_patches == "given" else None  # fracture masks as the partners mark them
         frags = [PreparedFragment.build(s.points, s.normals, np.asarray(p), self.fracture_threshold, self.crease_angle, self.min_patch_share,
-                                        touching[f].any(1) if given and touching is not None else None)
+                                        None if given is None else given[f].any(1))
                  for f, (s, p) in enumerate(zip(surfaces, frac_prob))]
-        if touching is not None and not given:  # crisp fracture surfaces, split among partners
+        if touching is not None and given is None:  # crisp fracture surfaces, split among partners
             touching = [t & frag.fracture[:, None] for t, frag in zip(touching, frags)]
         roots = sorted({anchor, *fixed})
         contact_sym = 0.5 * (np.asarray(contact_prob) + np.asarray(contact_prob).T)
