@@ -294,6 +294,32 @@ def check_values(node: DictConfig, origin: str) -> None:
     except OmegaConfBaseException as exc:
         raise ConfigError(_describe(exc, origin)) from None
     check_bounds(values, Recipe, origin)
+    _check_structure(values, origin)
+
+
+#: the heads each ``eval.registrar_labels`` reads: every set listed must meet the model's heads
+STRUCTURE_NEEDS: dict[str, tuple[frozenset[str], ...]] = {
+    "predicted": (frozenset({"contact"}), frozenset({"fracture", "partner"})),
+    "predicted_fracture": (frozenset({"fracture", "partner"}),),
+    "predicted_contact": (frozenset({"contact"}),),
+}
+
+
+def missing_structure(labels: str, heads: set[str]) -> str | None:
+    """Why a registrar told ``labels`` cannot read a model with ``heads`` (None: it can)."""
+    for need in STRUCTURE_NEEDS.get(labels, ()):
+        if not need & heads:
+            return f"eval.registrar_labels '{labels}' reads the {' or '.join(sorted(need))} head, but the model has heads {sorted(heads) or '[]'}"
+    return None
+
+
+def _check_structure(values: dict[str, Any], origin: str) -> None:
+    ev, model = values.get("eval") or {}, values.get("model") or {}
+    if not ev.get("registrar"):
+        return
+    why = missing_structure(str(ev.get("registrar_labels", "predicted")), {h if isinstance(h, str) else str(h.get("name")) for h in model.get("heads") or []})
+    if why:
+        raise ConfigError(f"{origin}: {why}: add it to model.heads, or set eval.registrar=null (flow only) or eval.registrar_labels=none")
 
 
 def sweep_axes(recipe: DictConfig, multi: list[str] | None = None) -> dict[str, list[Any]]:

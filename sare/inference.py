@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from sare.batch import QueryBatch
+from sare.config import missing_structure
 from sare.data.dataset import object_rng
 from sare.data.fragments import FragmentSet
 from sare.data.preprocess import Sample
@@ -203,9 +204,11 @@ def _labels(labels: str, sample: Sample, surfaces: list[SurfacePoints], outcome:
         return None, oracle_probability(sample, surfaces, ORACLE_BAND), sample.contact
     if labels == "none":
         return None, constant_probability(), everything
-    if outcome.contact_prob is None or (outcome.frac_prob is None and outcome.partner_prob is None):
-        raise SareError(f"eval.registrar_labels '{labels}' needs a model trained with the contact head and the fracture or partner "
-                        "head (model.heads), or use registrar_labels: none")
+    heads = {name for name, value in (("contact", outcome.contact_prob), ("fracture", outcome.frac_prob), ("partner", outcome.partner_prob))
+             if value is not None}
+    why = missing_structure(labels, heads)
+    if why:
+        raise SareError(f"{why}: use a checkpoint trained with it (model.heads), or registrar_labels: none")
     contact = everything if labels == "predicted_fracture" else outcome.contact_prob
     if labels == "predicted_contact":
         return None, constant_probability(), contact

@@ -41,7 +41,7 @@ def test_unknown_recipe_key_names_key_and_fix(capsys):
 
 
 def test_config_prints_the_resolved_recipe_with_overrides(capsys):
-    assert main(["config", "recipes/ablation_layer.yaml", "train.lr=0.25", "model.heads=[contact]"]) == 0
+    assert main(["config", "recipes/ablation_layer.yaml", "train.lr=0.25", "model.heads=[contact]", "eval.registrar_labels=predicted_contact"]) == 0
     doc = yaml.safe_load(capsys.readouterr().out)
     assert doc["train"]["lr"] == 0.25 and doc["model"]["heads"] == ["contact"]
     assert doc["train"]["max_steps"] == 2400 and doc["data"]["queries"] == 128  # both inherited from quickstart.yaml

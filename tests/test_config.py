@@ -16,13 +16,13 @@ def write(path: Path, text: str) -> Path:
 
 
 def test_base_chain_own_keys_win_and_lists_replace(tmp_path):
-    child = write(tmp_path / "child.yaml", "base: quickstart.yaml\nrun: {name: child}\nmodel: {heads: [contact]}\ntrain: {lr: 0.5}\n")
+    child = write(tmp_path / "child.yaml", "base: quickstart.yaml\nrun: {name: child}\nmodel: {heads: [contact, fracture]}\ntrain: {lr: 0.5}\n")
     r = load_recipe(child)
     assert r.run.name == "child"
     assert r.train.lr == 0.5  # own key
     assert r.data.queries == 128  # from quickstart.yaml
     assert r.train.epochs == 200  # from sare_gen.yaml, quickstart's base
-    assert list(r.model.heads) == ["contact"]  # lists replace, they do not merge
+    assert list(r.model.heads) == ["contact", "fracture"]  # lists replace, they do not merge
     assert r.model.encoder.width == 64  # component node inherited as a whole
 
 
@@ -54,15 +54,15 @@ def test_wrong_type_is_a_config_error():
 
 
 def test_overrides_parse_yaml_values():
-    r = load_recipe("recipes/quickstart.yaml", ["model.heads=[]", "eval.queries=256", "data.frac_tau=null", "model.encoder.name=ptv3"])
+    r = load_recipe("recipes/quickstart.yaml", ["model.heads=[]", "eval.registrar=null", "eval.queries=256", "data.frac_tau=null", "model.encoder.name=ptv3"])
     assert list(r.model.heads) == [] and r.eval.queries == 256 and r.data.frac_tau is None
     assert dict(r.model.encoder) == {"name": "ptv3"}  # another name replaces the node (tests/test_seams.py: the merge rule)
 
 
 def test_recipe_sweep_and_multi_give_the_same_points(tmp_path):
-    swept = write(tmp_path / "s.yaml", "base: quickstart.yaml\nsweep:\n  model.head_layer: [1, 3]\n  model.heads: [[], [fracture, contact]]\n")
+    swept = write(tmp_path / "s.yaml", "base: quickstart.yaml\neval: {registrar: null}\nsweep:\n  model.head_layer: [1, 3]\n  model.heads: [[], [fracture, contact]]\n")
     a = expand(load_recipe(swept))
-    b = expand(load_recipe("recipes/quickstart.yaml"), ["model.head_layer=1,3", "model.heads=[],[fracture,contact]"])
+    b = expand(load_recipe("recipes/quickstart.yaml", ["eval.registrar=null"]), ["model.head_layer=1,3", "model.heads=[],[fracture,contact]"])
     assert [p.overrides for p in a] == [p.overrides for p in b]
     assert [p.label for p in a] == ["head_layer=1,heads=none", "head_layer=1,heads=fracture+contact",
                                     "head_layer=3,heads=none", "head_layer=3,heads=fracture+contact"]
@@ -76,7 +76,7 @@ def test_sweeping_a_component_node_replaces_it_whole():
     encoders = [dict(p.recipe.model.encoder) for p in points]
     assert encoders[2] == {"name": "ptv3"}  # no shapevae keys leak into the ptv3 node
     assert encoders[0]["width"] == 64
-    assert [p.label for p in points][2:] == ["encoder=ptv3,heads=none", "encoder=ptv3,heads=fracture+contact"]
+    assert [p.label for p in points][2:] == ["encoder=ptv3,eval=registrar=None", "encoder=ptv3,eval=registrar_labels=predicted"]
 
 
 def test_multi_on_an_unknown_key_fails():
@@ -87,3 +87,13 @@ def test_multi_on_an_unknown_key_fails():
 def test_point_label_of_no_overrides():
     assert point_label({}) == "default"
     assert len(expand(load_recipe("recipes/quickstart.yaml"))) == 1
+
+
+def test_a_registrar_reading_heads_the_model_lacks_fails_at_load():
+    with pytest.raises(ConfigError, match=r"registrar_labels 'predicted' reads the contact head.*eval\.registrar=null"):
+        load_recipe("recipes/quickstart.yaml", ["model.heads=[fracture]"])
+    with pytest.raises(ConfigError, match=r"'predicted_fracture' reads the fracture or partner head"):
+        load_recipe("recipes/quickstart.yaml", ["model.heads=[contact]", "eval.registrar_labels=predicted_fracture"])
+    for fine in (["model.heads=[contact]", "eval.registrar_labels=predicted_contact"], ["model.heads=[]", "eval.registrar_labels=none"],
+                 ["model.heads=[partner, contact]"]):
+        load_recipe("recipes/quickstart.yaml", fine)

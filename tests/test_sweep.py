@@ -63,7 +63,7 @@ class FakeStages:
 @pytest.fixture
 def recipe(tmp_path):
     path = tmp_path / "sweep.yaml"
-    path.write_text(f"base: quickstart.yaml\nrun: {{name: s, out: {tmp_path / 'runs'}}}\ndata: {{root: {tmp_path / 'data'}}}\n")
+    path.write_text(f"base: quickstart.yaml\nrun: {{name: s, out: {tmp_path / 'runs'}}}\ndata: {{root: {tmp_path / 'data'}}}\neval: {{registrar: null}}\n")
     return path
 
 
