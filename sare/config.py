@@ -142,6 +142,9 @@ class ModelSection:
     head_layer: int = 4
     fourier_freqs: int = 10
     prediction: str = "velocity"  # velocity (paper) | x0: the network outputs the clean assembly
+    # flow time of a separate, shape-only pass the heads are trained on (1.0: the noise alone, what
+    # eval.structure_time 1.0 reads); null: the heads read the flow pass, as in the paper
+    head_time: float | None = bounded(None, ge=0.0, le=1.0)
     max_parts: int = bounded(64, ge=2)
 
 

@@ -106,6 +106,24 @@ def test_gradients_reach_backbone_heads_and_trainable_encoder(registry, batch):
     assert all(p.grad is None for p in frozen.encoder.parameters())
 
 
+def test_heads_trained_on_their_own_pass_at_head_time(registry, batch):
+    """model.head_time: the head losses come from a pass at that flow time, whatever the flow's t;
+    the flow term is unchanged. Without it the heads read the flow pass, so they follow t."""
+    noise = torch.randn(batch.num_queries, 3, generator=torch.Generator().manual_seed(0))
+    early, late = torch.full((batch.num_objects,), 0.1), torch.full((batch.num_objects,), 0.9)
+    shared = build_model(TINY, registry)
+    own = build_model({**TINY, "head_time": 1.0}, registry)
+    own.load_state_dict(shared.state_dict())
+    with torch.no_grad():
+        a, b = own(batch, noise, early), own(batch, noise, late)
+        c, d = shared(batch, noise, early), shared(batch, noise, late)
+        at_one = shared(batch, noise, torch.ones(batch.num_objects))
+    for head in ("fracture", "contact"):
+        assert torch.equal(a[head], b[head]) and torch.allclose(a[head], at_one[head], atol=1e-6)
+        assert not torch.allclose(c[head], d[head])
+    assert torch.equal(a["flow"], c["flow"]) and torch.equal(b["flow"], d["flow"])
+
+
 def test_anchor_never_moves_during_sampling(registry, batch):
     model = build_model(TINY, registry).eval()
     visited = []

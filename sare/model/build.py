@@ -32,6 +32,6 @@ def build_model(model: DictConfig | dict[str, Any], registry: Registry, timestep
         heads[head.target] = head
     try:
         return SAReGen(encoder, backbone, heads, int(cfg.head_layer), int(cfg.max_parts), int(cfg.fourier_freqs), timestep,
-                       str(cfg.get("prediction", "velocity")))
+                       str(cfg.get("prediction", "velocity")), cfg.get("head_time"))
     except ValueError as exc:
         raise ConfigError(f"model: {exc}") from None

@@ -37,6 +37,7 @@ class SAReGen(nn.Module):
         fourier_freqs: int = 10,
         timestep: str = "uniform",
         prediction: str = "velocity",
+        head_time: float | None = None,
     ):
         super().__init__()
         if prediction not in ("velocity", "x0"):
@@ -51,6 +52,8 @@ class SAReGen(nn.Module):
         self.encoder, self.backbone = encoder, backbone
         self.heads = nn.ModuleDict(heads)
         self.head_layer, self.max_parts, self.timestep = head_layer, max_parts, timestep
+        #: None: the heads read the flow pass; a flow time: they are trained on a pass of their own there
+        self.head_time = head_time
         self.fourier = Fourier(fourier_freqs)
         width = backbone.width
         self.phi = nn.Linear(encoder.latent_dim + 2 * self.fourier.out_dim(3), width)
@@ -87,15 +90,21 @@ class SAReGen(nn.Module):
         tq = t[batch.query_obj()][:, None]
         x_t = torch.where(hard, x0, (1 - tq) * x0 + tq * noise)
         target = torch.where(hard, torch.zeros_like(x0), noise - x0)
-        out = self.backbone(x_t, t, self.condition(batch), batch, self._layers())
+        cond = self.condition(batch)
+        out = self.backbone(x_t, t, cond, batch, self._layers() if self.head_time is None else ())
         if self.prediction == "x0":  # the network output is the clean assembly; v follows from it
             per_query = ((torch.where(hard, x0, out.velocity) - x0) ** 2).mean(-1)
         else:
             per_query = ((out.velocity - target) ** 2).mean(-1)
         terms = {"flow": batch.object_mean(per_query)}
         total = terms["flow"]
+        hidden = out.hidden
+        if self.heads and self.head_time is not None:  # the heads' own pass, where they are read
+            s = self.head_time
+            x_s = torch.where(hard, x0, (1 - s) * x0 + s * noise)
+            hidden = self.backbone(x_s, torch.full_like(t, s), cond, batch, self._layers()).hidden
         for name, head in self.heads.items():
-            logits = head(out.hidden[self.head_layer], batch)
+            logits = head(hidden[self.head_layer], batch)
             terms[name] = head.loss(logits, batch)
             total = total + head.weight * terms[name]
         terms["loss"] = total
