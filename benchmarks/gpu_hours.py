@@ -7,8 +7,8 @@ One paper-size (``recipes/sare_gen.yaml``, random weights) training step on one 
 (``--parts`` fragments, ``--queries`` queries) is counted by ``torch.utils.flop_counter`` (the
 CPU attention kernel with torch's CUDA formula, as in ``bench_inference.py``): forward, and
 forward + backward. A training is ``epochs x train-fractures`` such object-steps; an evaluation
-point samples every validation fracture with the recipe's Euler steps (one forward per step plus
-the final head pass; the encoder is counted each time, an over-estimate). Each sweep's
+point samples every validation fracture with the recipe's Euler steps: the encoder once, the
+rest of the forward once per step plus the final head pass. Each sweep's
 trainings are its distinct training keys, its evaluations its points (the paper-size variants
 sweep the same axes; `ablation_layer` at paper size sweeps 6 layers instead of 4, noted).
 GPU-hours = FLOPs / (peak x utilisation): the defaults are an A100's dense bf16 peak and a
@@ -38,8 +38,8 @@ SWEEPS = ("ablation_layer", "ablation_heads", "ablation_allocation", "ablation_e
 PAPER_POINTS = {"ablation_layer": (6, 6)}  # (trainings, evaluations): head_layer 1-6
 
 
-def step_flops(queries: int, parts: int) -> tuple[float, float]:
-    """(forward, forward + backward) GFLOP of one paper-size training step on one object."""
+def step_flops(queries: int, parts: int) -> tuple[float, float, float]:
+    """(encoder, forward, forward + backward) GFLOP of one paper-size training step on one object."""
     recipe = load_recipe(ROOT.parent / "recipes" / "sare_gen.yaml", ["model.encoder.checkpoint=null"])
     registry = load_plugins().registry
     torch.manual_seed(0)
@@ -48,9 +48,10 @@ def step_flops(queries: int, parts: int) -> tuple[float, float]:
     noise, t = torch.randn(batch.coord_in.shape), torch.full((1,), 0.5)
     register_cpu_attention_flops()
     with torch.no_grad():
+        encoder, _ = count_flops(lambda: model.condition(batch))
         forward, _ = count_flops(lambda: model(batch, noise, t)["loss"])
     total, _ = count_flops(lambda: model(batch, noise, t)["loss"].backward())
-    return forward / 1e9, total / 1e9
+    return encoder / 1e9, forward / 1e9, total / 1e9
 
 
 def sweep_counts(name: str) -> tuple[int, int]:
@@ -72,15 +73,18 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=50, help="Euler steps of the paper's sampler")
     ap.add_argument("--peak-tflops", type=float, default=312.0, help="A100 dense bf16")
     ap.add_argument("--utilisation", type=float, default=0.3)
+    ap.add_argument("--flops-encoder", type=float, default=None, help="GFLOP; skips the count")
     ap.add_argument("--flops-forward", type=float, default=None, help="GFLOP; skips the count")
     ap.add_argument("--flops-train", type=float, default=None, help="GFLOP; skips the count")
     args = ap.parse_args()
-    if args.flops_forward is None or args.flops_train is None:
-        args.flops_forward, args.flops_train = step_flops(args.queries, args.parts)
+    if None in (args.flops_encoder, args.flops_forward, args.flops_train):
+        args.flops_encoder, args.flops_forward, args.flops_train = step_flops(args.queries, args.parts)
     rate = args.peak_tflops * 1e12 * args.utilisation
     train_h = args.epochs * args.train_fractures * args.flops_train * 1e9 / rate / 3600
-    eval_h = args.val_fractures * (args.steps + 1) * args.flops_forward * 1e9 / rate / 3600
-    print(f"one object-step at M = {args.queries}, {args.parts} fragments: forward {args.flops_forward:.0f} GFLOP, "
+    per_object = args.flops_encoder + (args.steps + 1) * (args.flops_forward - args.flops_encoder)
+    eval_h = args.val_fractures * per_object * 1e9 / rate / 3600
+    print(f"one object-step at M = {args.queries}, {args.parts} fragments: forward {args.flops_forward:.0f} GFLOP "
+          f"(encoder {args.flops_encoder:.0f}), "
           f"forward + backward {args.flops_train:.0f} GFLOP")
     print(f"one training: {train_h:.1f} GPU-h; one evaluation of {args.val_fractures} fractures: {eval_h:.2f} GPU-h "
           f"({args.peak_tflops:g} TFLOP/s peak x {args.utilisation:g})\n")
