@@ -76,11 +76,19 @@ def _digest(parts: dict[str, Any]) -> str:
     return hashlib.sha1(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:10]
 
 
+#: options added after checkpoints were trained with them off: left out of the key while unset,
+#: so those checkpoints keep their keys
+UNSET_NOT_HASHED = (("model", "head_time"),)
+
+
 def train_key(recipe: DictConfig, registry: Registry) -> str:
     """Hash of everything that determines a checkpoint (eval settings excluded), nodes completed."""
     doc = completed(recipe, registry)
     parts = {k: doc[k] for k in TRAIN_KEYS}
     parts["data"].pop("max_eval_objects", None)
+    for section, key in UNSET_NOT_HASHED:
+        if parts[section].get(key) is None:
+            parts[section].pop(key, None)
     parts["train"] = weight_settings(parts["train"])
     parts["seed"] = int(recipe.run.seed)
     return _digest(parts)
