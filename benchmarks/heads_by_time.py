@@ -16,14 +16,19 @@ import torch
 
 from sare import stages
 from sare.config import load_recipe
-from sare.data.preprocess import collate
+from sare.data.dataset import FragmentDataset
+from sare.data.preprocess import Sample, collate
 from sare.eval.metrics import auroc
 from sare.model.checkpoint import load_checkpoint
+from sare.model.sare_gen import SAReGen
 from sare.plugins import load_plugins
+from sare.registry import Registry
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def held_out(description: str) -> tuple[SAReGen, Registry, FragmentDataset, list[Sample]]:
+    """From ``CHECKPOINT [--root] [--objects]`` on the command line: the model, the plugin
+    registry, the held-out split of the quickstart data and its first ``--objects`` samples."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("checkpoint")
     ap.add_argument("--root", default="data/quickstart")
     ap.add_argument("--objects", type=int, default=16)
@@ -32,7 +37,12 @@ def main() -> None:
     registry = load_plugins().registry
     model, _ = load_checkpoint(Path(args.checkpoint), registry)
     dataset = stages.make_dataset(recipe, registry, "val", train=False)
-    batch = collate([dataset.get(i) for i in range(min(args.objects, len(dataset)))])
+    return model, registry, dataset, [dataset.get(i) for i in range(min(args.objects, len(dataset)))]
+
+
+def main() -> None:
+    model, _, _, samples = held_out(__doc__.splitlines()[0])
+    batch = collate(samples)
     touching = batch.partner >= 0
     head = model.heads["partner"]
     generator = torch.Generator().manual_seed(0)

@@ -12,22 +12,28 @@ ground-truth fracture region.
 
 from __future__ import annotations
 
-import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
+from sare_registrars.pairwise import PreparedFragment
 
-from sare import stages
 from sare.batch import QueryBatch
-from sare.config import load_recipe
 from sare.data.dataset import object_rng
 from sare.data.preprocess import collate
 from sare.inference import ORACLE_BAND, model_surfaces
-from sare.model.checkpoint import load_checkpoint
-from sare.plugins import load_plugins
-from sare.registration import REGISTRATION_STREAM, densify, fracture_of, input_frame_surfaces, nearest_query, oracle_partner
-from sare_registrars.pairwise import PreparedFragment
+from sare.registration import (
+    REGISTRATION_STREAM,
+    densify,
+    fracture_of,
+    input_frame_surfaces,
+    nearest_query,
+    oracle_partner,
+)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from heads_by_time import held_out  # noqa: E402
 
 
 def nearest_fragment(batch: QueryBatch, coords: torch.Tensor) -> float:
@@ -47,16 +53,7 @@ def nearest_fragment(batch: QueryBatch, coords: torch.Tensor) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("--root", default="data/quickstart")
-    ap.add_argument("--objects", type=int, default=16)
-    args = ap.parse_args()
-    recipe = load_recipe(Path("recipes/quickstart.yaml"), [f"data.root={args.root}"])
-    registry = load_plugins().registry
-    model, _ = load_checkpoint(Path(args.checkpoint), registry)
-    dataset = stages.make_dataset(recipe, registry, "val", train=False)
-    samples = [dataset.get(i) for i in range(min(args.objects, len(dataset)))]
+    model, registry, dataset, samples = held_out(__doc__.splitlines()[0])
     batch = collate(samples)
     touching = batch.partner >= 0
     gen = torch.Generator().manual_seed(0)
