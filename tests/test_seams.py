@@ -240,6 +240,19 @@ def test_train_key_and_fingerprint_complete_nodes_alike():
     assert key(other_training, registry) != key(bare, registry) and mark(other_training, registry) != mark(bare, registry)
 
 
+def test_an_unset_late_option_is_left_out_of_the_train_key(monkeypatch):
+    """model.head_time came after checkpoints were trained: unset, it is not hashed (so their keys
+    stand); set, it is, and the key changes."""
+    registry = load_plugins().registry
+    hashed = []
+    digest = stages._digest
+    monkeypatch.setattr(stages, "_digest", lambda parts: hashed.append(parts) or digest(parts))
+    unset = stages.train_key(load_recipe("recipes/quickstart.yaml"), registry)
+    assert "head_time" not in hashed[-1]["model"] and "head_layer" in hashed[-1]["model"]
+    assert stages.train_key(load_recipe("recipes/quickstart.yaml", ["model.head_time=1.0"]), registry) != unset
+    assert hashed[-1]["model"]["head_time"] == 1.0
+
+
 def test_a_reader_of_absent_data_fails_the_dry_run_in_one_line(tmp_path, capsys):
     missing = tmp_path / "nowhere.hdf5"
     assert main(["run", "recipes/quickstart.yaml", f"run.out={tmp_path}", "data.generate=null", f"data.reader={{name: rpf_hdf5, path: {missing}}}",
