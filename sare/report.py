@@ -115,8 +115,10 @@ def load_points(sweep_dir: str | Path) -> tuple[list[str], list[PointResult]]:
     else:
         flat = [_leaves(r) for r in recipes.values()]
         keys = [k for k in (flat[0] if flat else {}) if any(json.dumps(f.get(k), sort_keys=True) != json.dumps(flat[0][k], sort_keys=True) for f in flat)]
+    # a point's value on an axis is what it set (a section axis sets a few keys of its section)
+    overrides = {p["label"]: p.get("overrides", {}) for p in meta.get("points", [])}
     points = [
-        PointResult(lab, {k: _select(recipes[lab], k) for k in keys}, _parsed(found[lab] / "summary.json", json.loads),
+        PointResult(lab, {k: overrides.get(lab, {}).get(k, _select(recipes[lab], k)) for k in keys}, _parsed(found[lab] / "summary.json", json.loads),
                     _read_rows(found[lab] / "results.jsonl"))
         for lab in labels
     ]

@@ -80,6 +80,17 @@ def test_points_sharing_a_train_key_train_once(recipe, monkeypatch, tmp_path):
     assert len(load_points(sweep_dir)[1]) == 3 and (sweep_dir / "results.md").is_file()
 
 
+def test_a_section_axis_reports_what_each_point_set(recipe, monkeypatch):
+    """Sweeping a whole section (``eval: [{...}, {...}]``) lists the keys each point set, not the
+    point's entire resolved section."""
+    FakeStages(monkeypatch)
+    sweep_dir = run(recipe, multi=["eval={queries: 64},{queries: 128}"])
+    keys, points = load_points(sweep_dir)
+    assert keys == ["eval"] and [p.values["eval"] for p in points] == [{"queries": 64}, {"queries": 128}]
+    table = (sweep_dir / "results.md").read_text()
+    assert "| queries=64 |" in table and "sampler=" not in table
+
+
 def test_distinct_train_keys_each_train_then_eval(recipe, monkeypatch):
     fake = FakeStages(monkeypatch)
     sweep_dir = run(recipe, multi=["model.heads=[],[contact]", "model.head_layer=1,2", "eval.queries=64,128"])
