@@ -32,6 +32,7 @@ from sare import stages  # noqa: E402
 from sare.config import expand, load_recipe  # noqa: E402
 from sare.model.build import build_model  # noqa: E402
 from sare.plugins import load_plugins  # noqa: E402
+from sare.registry import Registry  # noqa: E402
 
 SWEEPS = ("ablation_layer", "ablation_heads", "ablation_allocation", "ablation_encoder", "testtime_scaling", "sare_refine", "rpf_baseline")
 #: points of a paper-size sweep where its axis differs from the CPU recipe's
@@ -54,11 +55,10 @@ def step_flops(queries: int, parts: int) -> tuple[float, float, float]:
     return encoder / 1e9, forward / 1e9, total / 1e9
 
 
-def sweep_counts(name: str) -> tuple[int, int]:
+def sweep_counts(name: str, registry: Registry) -> tuple[int, int]:
     """(distinct trainings, evaluation points) of a sweep recipe."""
     if name in PAPER_POINTS:
         return PAPER_POINTS[name]
-    registry = load_plugins().registry
     points = expand(load_recipe(ROOT.parent / "recipes" / f"{name}.yaml"))
     return len({stages.train_key(p.recipe, registry) for p in points}), len(points)
 
@@ -89,8 +89,9 @@ def main() -> None:
     print(f"one training: {train_h:.1f} GPU-h; one evaluation of {args.val_fractures} fractures: {eval_h:.2f} GPU-h "
           f"({args.peak_tflops:g} TFLOP/s peak x {args.utilisation:g})\n")
     print("| sweep | trainings | evaluations | GPU-hours |\n|---|---:|---:|---:|")
+    registry = load_plugins().registry
     for name in SWEEPS:
-        trainings, evaluations = sweep_counts(name)
+        trainings, evaluations = sweep_counts(name, registry)
         print(f"| {name} | {trainings} | {evaluations} | {trainings * train_h + evaluations * eval_h:.0f} |")
 
 

@@ -316,11 +316,16 @@ def missing_structure(labels: str, heads: set[str]) -> str | None:
     return None
 
 
+def head_nodes(heads: list[Any] | None) -> list[dict[str, Any]]:
+    """``[fracture, {name: contact, weight: 0.1}]`` -> component nodes."""
+    return [{"name": item} if isinstance(item, str) else dict(item) for item in heads or []]
+
+
 def _check_structure(values: dict[str, Any], origin: str) -> None:
     ev, model = values.get("eval") or {}, values.get("model") or {}
     if not ev.get("registrar"):
         return
-    why = missing_structure(str(ev.get("registrar_labels", "predicted")), {h if isinstance(h, str) else str(h.get("name")) for h in model.get("heads") or []})
+    why = missing_structure(str(ev.get("registrar_labels", "predicted")), {str(node.get("name")) for node in head_nodes(model.get("heads"))})
     if why:
         raise ConfigError(f"{origin}: {why}: add it to model.heads, or set eval.registrar=null (flow only) or eval.registrar_labels=none")
 

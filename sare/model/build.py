@@ -6,17 +6,10 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from sare.config import head_nodes
 from sare.errors import ConfigError
 from sare.model.sare_gen import SAReGen
 from sare.registry import Registry
-
-
-def head_nodes(heads: list[Any] | None) -> list[dict[str, Any]]:
-    """``[fracture, {name: contact, weight: 0.1}]`` -> component nodes."""
-    out = []
-    for item in heads or []:
-        out.append({"name": item} if isinstance(item, str) else dict(item))
-    return out
 
 
 def build_model(model: DictConfig | dict[str, Any], registry: Registry, timestep: str = "uniform") -> SAReGen:

@@ -87,8 +87,7 @@ class SAReGen(nn.Module):
         """
         x0 = batch.coord_gt
         hard = batch.query_mask(batch.hard)[:, None]
-        tq = t[batch.query_obj()][:, None]
-        x_t = torch.where(hard, x0, (1 - tq) * x0 + tq * noise)
+        x_t = _blend(x0, noise, t[batch.query_obj()][:, None], hard)
         target = torch.where(hard, torch.zeros_like(x0), noise - x0)
         cond = self.condition(batch)
         out = self.backbone(x_t, t, cond, batch, self._layers() if self.head_time is None else ())
@@ -101,8 +100,7 @@ class SAReGen(nn.Module):
         hidden = out.hidden
         if self.heads and self.head_time is not None:  # the heads' own pass, where they are read
             s = self.head_time
-            x_s = torch.where(hard, x0, (1 - s) * x0 + s * noise)
-            hidden = self.backbone(x_s, torch.full_like(t, s), cond, batch, self._layers()).hidden
+            hidden = self.backbone(_blend(x0, noise, s, hard), torch.full_like(t, s), cond, batch, self._layers()).hidden
         for name, head in self.heads.items():
             logits = head(hidden[self.head_layer], batch)
             terms[name] = head.loss(logits, batch)
@@ -131,11 +129,15 @@ class SAReGen(nn.Module):
             return out
 
         coords = sampler.sample(field, noise, batch, guide)
-        hard = batch.query_mask(batch.hard)[:, None]
-        x_s = torch.where(hard, coords, (1 - structure_time) * coords + structure_time * noise)
+        x_s = _blend(coords, noise, structure_time, batch.query_mask(batch.hard)[:, None])
         final = self.backbone(x_s, torch.full((batch.num_objects,), structure_time, device=coords.device), cond, batch, self._layers())
         structure = {
             head.target: head.probabilities(head(final.hidden[self.head_layer], batch)) for head in self.heads.values()
         }
         rot, trans = kabsch_segments(batch.coord_in, coords, batch.offset_part)
         return Prediction(coords, rot, trans, structure, noise)
+
+
+def _blend(clean: Tensor, noise: Tensor, t: Tensor | float, hard: Tensor) -> Tensor:
+    """The flow's state at time ``t``: ``(1 - t) * clean + t * noise``, hard (known) queries clean."""
+    return torch.where(hard, clean, (1 - t) * clean + t * noise)
