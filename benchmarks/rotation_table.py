@@ -3,9 +3,13 @@ interval over objects, PA per fragment count K, seconds per object, and the pair
 from the first variant on the same objects (bootstrap 95 % interval of the per-object difference).
 
     python benchmarks/rotation_table.py "flow only" runs/x/point_dir "registrar" runs/y/point_dir ...
+    python benchmarks/rotation_table.py --hard 0.95 "Gen" runs/a/dir+runs/b/dir "Refine" runs/c/dir+runs/d/dir
 
 Arguments come in pairs: a row label, then a directory holding an evaluator's ``results.jsonl``
 and ``summary.json``; the leave-in-place row comes from the first directory's ``baseline_PA``.
+Directories joined by ``+`` are pooled: one row over the objects of all of them (evaluations of
+one checkpoint on several held-out sets). ``--hard P`` keeps only the objects the first row
+scores below P (SARe-Refine's "hard cases").
 """
 
 from __future__ import annotations
@@ -30,27 +34,42 @@ def _row(label: str, pa: np.ndarray, ks: np.ndarray, klist: list[int], seconds: 
     return f"| {label} | {100 * pa.mean():.2f} [{100 * lo:.1f}, {100 * hi:.1f}] | {per_k} | {sec} | {delta} |"
 
 
+def _load(spec: str) -> tuple[list[dict], float]:
+    """Per-object rows of one or several ``+``-joined evaluation directories, and their mean
+    seconds per object."""
+    rows: list[dict] = []
+    seconds = 0.0
+    for directory in (Path(part) for part in spec.split("+")):
+        part = [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
+        rows += part
+        seconds += json.loads((directory / "summary.json").read_text())["time_per_object"] * len(part)
+    return rows, seconds / len(rows)
+
+
 def main(args: list[str]) -> None:
-    if len(args) % 2:
-        sys.exit("rotation_table.py: give LABEL DIRECTORY pairs")
-    runs = [(label, Path(directory)) for label, directory in zip(args[::2], args[1::2])]
-    first = [json.loads(line) for line in (runs[0][1] / "results.jsonl").read_text().splitlines()]
+    hard = None
+    if args[:1] == ["--hard"]:
+        hard, args = float(args[1]), args[2:]
+    if len(args) % 2 or not args:
+        sys.exit("rotation_table.py: give [--hard P] LABEL DIRECTORY pairs")
+    runs = [(label, _load(spec)) for label, spec in zip(args[::2], args[1::2])]
+    first = runs[0][1][0]
+    keep = [hard is None or r["PA"] < hard for r in first]
+    runs = [(label, ([r for r, k in zip(rows, keep) if k], seconds)) for label, (rows, seconds) in runs]
+    first = runs[0][1][0]
     ks = np.array([r["K"] for r in first])
     klist = sorted(set(ks.tolist()))
     print("| variant | PA (%) [95 % CI] | " + " | ".join(f"K = {k}" for k in klist) + f" | s / object | Δ PA vs {runs[0][0]} (points) [95 % CI] |")
     print("|---|---:|" + "---:|" * len(klist) + "---:|---:|")
     print(_row("leave in place", np.array([r["baseline_PA"] for r in first]), ks, klist, None, None))
     reference = np.array([r["PA"] for r in first])
-    for n, (label, directory) in enumerate(runs):
-        rows = [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
-        assert [r["name"] for r in rows] == [r["name"] for r in first], f"{directory} holds other objects"
-        summary = json.loads((directory / "summary.json").read_text())
-        print(_row(label, np.array([r["PA"] for r in rows]), ks, klist, summary["time_per_object"], reference if n else None))
-    print(f"\nn = {len(first)} objects; K = " + ", ".join(f"{k}: {int((ks == k).sum())}" for k in klist))
+    for n, (label, (rows, seconds)) in enumerate(runs):
+        assert [r["name"] for r in rows] == [r["name"] for r in first], f"row {label!r} holds other objects"
+        print(_row(label, np.array([r["PA"] for r in rows]), ks, klist, seconds, reference if n else None))
+    print(f"\nn = {len(first)} objects{f' scored below {hard:g} by the first row' if hard is not None else ''}; K = " + ", ".join(f"{k}: {int((ks == k).sum())}" for k in klist))
     families = np.array([r["name"].split("/")[1] if r["name"].count("/") >= 2 else "-" for r in first])
     print("\nPA (%) by family: " + " | ".join(sorted(set(families))))
-    for label, directory in runs:
-        rows = [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
+    for label, (rows, _) in runs:
         pa = np.array([r["PA"] for r in rows])
         print(f"- {label}: " + ", ".join(f"{f} {100 * pa[families == f].mean():.0f}" for f in sorted(set(families))))
 
