@@ -1,6 +1,7 @@
 """The transfer table of issue 13 from the evaluations that ``sare run recipes/transfer.yaml`` wrote.
 
     python benchmarks/transfer_table.py runs/transfer [more sweep dirs] [--json docs/results/transfer/transfer.json]
+        [--common runs/transfer_qs ...]
 
 Every point directory under the given sweep directories (``sare run`` writes ``resolved.yaml`` in
 each) is read by its resolved recipe: ``data.generate.fracturer.name`` and
@@ -10,7 +11,9 @@ objects. So one sweep of the whole recipe and one sweep per variant read alike. 
 interval over fractures for each variant on both sets, PA per fragment count K and per object on
 the real set, and each variant's paired difference from the first on the real set (the same
 fractures, so the interval of the mean per-fracture difference). A variant without an
-evaluation is printed as "not run".
+evaluation is printed as "not run". ``--common`` names sweeps that evaluated the variants on one
+shared generated held-out set (``eval.root`` the quickstart's data): each variant's PA there and
+its paired difference from the first variant, the issue's "no more than 2 points lost" check.
 """
 
 from __future__ import annotations
@@ -38,14 +41,25 @@ def _rows(directory: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines() if line.strip()]
 
 
-def _points(sweep_dirs: list[Path]) -> dict[tuple[str, str, bool], Path]:
-    """(fracturer, families, on the real set) -> the directory of the point's finished evaluation."""
+def _points(sweep_dirs: list[Path], common: bool = False) -> dict[tuple[str, str, str], Path]:
+    """(fracturer, families, set) -> the directory of the point's finished evaluation; the set is
+    ``common`` for the ``--common`` sweeps, else ``real`` (``eval.root`` set) or ``generated``."""
     out = {}
     for resolved in sorted(p for d in sweep_dirs for p in d.glob("*/resolved.yaml") if (p.parent / "eval_done.json").is_file()):
         recipe = OmegaConf.load(resolved).recipe
         gen = recipe.data.generate
-        out[(str(gen.fracturer.name), str(gen.shapes.families), recipe.eval.root is not None)] = resolved.parent
+        where = "common" if common else "real" if recipe.eval.root is not None else "generated"
+        out[(str(gen.fracturer.name), str(gen.shapes.families), where)] = resolved.parent
     return out
+
+
+def _paired(first: dict[str, float] | None, mine: dict[str, float] | None) -> dict[str, float] | None:
+    """Mean per-fracture difference ``mine - first`` with its bootstrap interval (same fractures only)."""
+    if first is None or mine is None or mine.keys() != first.keys():
+        return None
+    diff = np.array([mine[n] - first[n] for n in first])
+    lo, hi = bootstrap_ci(diff)
+    return {"mean": float(diff.mean()), "lo": lo, "hi": hi, "n": int(diff.size)}
 
 
 def _pa(values: np.ndarray) -> dict[str, float]:
@@ -65,12 +79,12 @@ def _object(name: str) -> str:
     return "/".join(parts[-3:-1]) if len(parts) >= 3 else name
 
 
-def build(sweep_dirs: list[Path]) -> dict[str, Any]:
-    points = _points(sweep_dirs)
+def build(sweep_dirs: list[Path], common_dirs: list[Path] = ()) -> dict[str, Any]:
+    points = _points(sweep_dirs) | _points(list(common_dirs), common=True)
     variants = []
     for label, fracturer, families in VARIANTS:
-        real = _rows(points[(fracturer, families, True)]) if (fracturer, families, True) in points else None
-        gen = _rows(points[(fracturer, families, False)]) if (fracturer, families, False) in points else None
+        real, gen, common = (_rows(points[key]) if (key := (fracturer, families, where)) in points else None
+                             for where in ("real", "generated", "common"))
         entry: dict[str, Any] = {"label": label, "fracturer": fracturer, "families": families}
         if real is not None:
             pa = np.array([r["PA"] for r in real])
@@ -84,15 +98,20 @@ def build(sweep_dirs: list[Path]) -> dict[str, Any]:
         if gen is not None:
             entry["generated"] = _pa(np.array([r["PA"] for r in gen]))
             entry["generated_baseline_PA"] = float(np.mean([r["baseline_PA"] for r in gen]))
+        if common is not None:
+            entry["common"] = _pa(np.array([r["PA"] for r in common]))
+            entry["common_per_fracture"] = {r["name"]: float(r["PA"]) for r in common}
         variants.append(entry)
-    base = variants[0].get("real_per_fracture")
     for v in variants[1:]:
-        mine = v.get("real_per_fracture")
-        if base is not None and mine is not None and mine.keys() == base.keys():
-            diff = np.array([mine[n] - base[n] for n in base])
-            lo, hi = bootstrap_ci(diff)
-            v["real_minus_first"] = {"mean": float(diff.mean()), "lo": lo, "hi": hi, "n": int(diff.size)}
-    return {"sweeps": [str(d) for d in sweep_dirs], "variants": variants}
+        for where in ("real", "common"):
+            if (d := _paired(variants[0].get(f"{where}_per_fracture"), v.get(f"{where}_per_fracture"))) is not None:
+                v[f"{where}_minus_first"] = d
+    return {"sweeps": [str(d) for d in sweep_dirs], "common_sweeps": [str(d) for d in common_dirs], "variants": variants}
+
+
+def _diff(v: dict[str, Any], key: str, first: bool) -> str:
+    d = v.get(key)
+    return "–" if first else "not run" if d is None else f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]"
 
 
 def markdown(doc: dict[str, Any]) -> str:
@@ -100,9 +119,12 @@ def markdown(doc: dict[str, Any]) -> str:
     lines = ["| training data | PA real objects (%) [95 % CI] | PA generated held-out (%) [95 % CI] | real − first row (points) [95 % CI] |",
              "|---|---:|---:|---:|"]
     for v in vs:
-        d = v.get("real_minus_first")
-        diff = "–" if v is vs[0] else "not run" if d is None else f"{100 * d['mean']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}]"
-        lines.append(f"| {v['label']} | {_cell(v.get('real'))} | {_cell(v.get('generated'))} | {diff} |")
+        lines.append(f"| {v['label']} | {_cell(v.get('real'))} | {_cell(v.get('generated'))} | {_diff(v, 'real_minus_first', v is vs[0])} |")
+    if any("common" in v for v in vs):
+        n = next(v["common"]["n"] for v in vs if "common" in v)
+        lines += ["", f"On one shared generated held-out set ({n} fractures, the quickstart's), paired:", "",
+                  "| training data | PA (%) [95 % CI] | − first row (points) [95 % CI] |", "|---|---:|---:|"]
+        lines += [f"| {v['label']} | {_cell(v.get('common'))} | {_diff(v, 'common_minus_first', v is vs[0])} |" for v in vs]
     run = [v for v in vs if "real" in v]
     if run:
         first = run[0]
@@ -128,8 +150,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("sweep_dirs", type=Path, nargs="+", help="sweep directories of recipes/transfer.yaml (runs/transfer)")
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers as JSON here")
+    parser.add_argument("--common", type=Path, nargs="*", default=[], help="sweeps that evaluated the variants on one shared generated held-out set")
     args = parser.parse_args()
-    doc = build(args.sweep_dirs)
+    doc = build(args.sweep_dirs, args.common)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(doc, indent=1) + "\n")
