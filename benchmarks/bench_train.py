@@ -1,12 +1,14 @@
 """Training step time and samples/s, against the data pipeline's objects/s.
 
     python benchmarks/bench_train.py [--recipe recipes/quickstart.yaml] [--steps 10] [--objects 16]
-        [--synthetic] [--parts 8] [--threads T] [--device cpu|cuda] [--precision fp32|bf16|fp16] [--json FILE] [key=value ...]
+        [--synthetic] [--parts 8] [--threads T] [--device cpu|cuda] [--precision fp32[,bf16,...]] [--rounds R] [--json FILE] [key=value ...]
 
 Model: built from the recipe's ``model`` section (random weights), AdamW, one step = forward,
 backward, gradient clipping and the optimiser update on a batch of ``train.batch_size`` objects
 collated beforehand (best and median of ``--steps`` after a warm-up step), the forward pass under
-``--precision`` autocast as ``train.precision`` runs it.
+``--precision`` autocast as ``train.precision`` runs it. Several precisions (``fp32,bf16``) are
+timed in one process, alternating ``--rounds`` times (each its own model and optimiser from the
+same initial weights), with the median step time of each relative to the first.
 Data (skipped with ``--synthetic``): over the first ``--objects`` training objects of
 ``data.root``, (a) first-epoch preprocessing (read + surface sampling + query allocation and FPS,
 cached afterwards) and (b) the per-epoch work (random poses + collation), each as objects/s; the
@@ -33,7 +35,7 @@ from sare.config import load_recipe  # noqa: E402
 from sare.data.preprocess import collate  # noqa: E402
 from sare.model.build import build_model  # noqa: E402
 from sare.plugins import load_plugins  # noqa: E402
-from sare.precision import autocast, grad_scaler  # noqa: E402
+from sare.precision import autocast, check_precision, grad_scaler  # noqa: E402
 from sare.stages import make_dataset  # noqa: E402
 
 
@@ -86,7 +88,8 @@ def main() -> None:
     parser.add_argument("--parts", type=int, default=8)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "fp16"])
+    parser.add_argument("--precision", default="fp32", help="comma list of fp32 | bf16 | fp16, timed alternately")
+    parser.add_argument("--rounds", type=int, default=1, help="alternations of the precisions (each --steps steps)")
     parser.add_argument("--json", default=None)
     parser.add_argument("overrides", nargs="*", help="recipe overrides, e.g. train.batch_size=4")
     args = parser.parse_args()
@@ -96,7 +99,7 @@ def main() -> None:
     recipe = load_recipe(args.recipe, args.overrides)
     registry = load_plugins().registry
     bs = int(recipe.train.batch_size)
-    row: dict[str, object] = {"recipe": Path(args.recipe).stem, "device": str(device), "threads": torch.get_num_threads(), "batch_size": bs, "precision": args.precision}
+    row: dict[str, object] = {"recipe": Path(args.recipe).stem, "device": str(device), "threads": torch.get_num_threads(), "batch_size": bs, "precision": args.precision, "rounds": args.rounds}
     if args.synthetic:
         d = recipe.data
         batch = random_batch(bs, args.parts, int(d.queries), int(d.dense_per_query), int(d.min_dense))
@@ -104,12 +107,21 @@ def main() -> None:
         stats, samples = data_throughput(recipe, registry, max(args.objects, bs), bs)
         row.update(stats)
         batch = collate(samples[:bs])
-    torch.manual_seed(0)
-    model = build_model(recipe.model, registry, timestep=str(recipe.train.timestep)).to(device)
-    times = train_steps(model, batch, args.steps, device, args.precision)
-    step = statistics.median(times)
-    row.update(queries_per_obj=int(batch.coord_in.shape[0]) // bs, step_s_best=min(times), step_s_median=step, samples_s=bs / step,
+    precisions = [check_precision(p, "--precision") for p in args.precision.split(",")]
+    models = {}
+    for p in precisions:
+        torch.manual_seed(0)
+        models[p] = build_model(recipe.model, registry, timestep=str(recipe.train.timestep)).to(device)
+    times: dict[str, list[float]] = {p: [] for p in precisions}
+    for _ in range(args.rounds):
+        for p in precisions:
+            times[p] += train_steps(models[p], batch, args.steps, device, p)
+    model = models[precisions[0]]
+    step = statistics.median(times[precisions[0]])
+    row.update(queries_per_obj=int(batch.coord_in.shape[0]) // bs, step_s_best=min(times[precisions[0]]), step_s_median=step, samples_s=bs / step,
                params=sum(p.numel() for p in model.parameters()), trainable=sum(p.numel() for p in model.parameters() if p.requires_grad))
+    if len(precisions) > 1:
+        row["per_precision"] = {p: {"step_s_median": statistics.median(t), "speedup_vs_first": step / statistics.median(t)} for p, t in times.items()}
     if not args.synthetic:
         row["pose_collate_vs_train"] = float(row["pose_collate_obj_s"]) / (bs / step)  # type: ignore[arg-type]
     print(json.dumps(row, indent=1))

@@ -11,6 +11,8 @@ from __future__ import annotations
 from contextlib import AbstractContextManager
 
 import torch
+import torch.nn.functional as F
+from torch import Tensor
 
 from sare.errors import ConfigError, close_match
 
@@ -34,3 +36,16 @@ def autocast(precision: str, device: torch.device | str) -> AbstractContextManag
 def grad_scaler(precision: str, device: torch.device | str) -> torch.amp.GradScaler:
     """Dynamic loss scaling, enabled for ``fp16`` only (a pass-through otherwise)."""
     return torch.amp.GradScaler(torch.device(device).type, enabled=check_precision(precision, "precision") == "fp16")
+
+
+def attention(q: Tensor, k: Tensor, v: Tensor, attn_mask: Tensor | None = None, dropout_p: float = 0.0) -> Tensor:
+    """``F.scaled_dot_product_attention``, except on CPU when autograd will differentiate a
+    half-precision input: then computed in fp32 and cast back. PyTorch's CPU flash-attention
+    backward runs about 7x slower in bf16 than in fp32 (``benchmarks/README.md``, mixed-precision
+    training); its forward is fast in bf16, so inference keeps it."""
+    low = q.dtype in (torch.bfloat16, torch.float16)
+    if low and q.device.type == "cpu" and torch.is_grad_enabled() and (q.requires_grad or k.requires_grad or v.requires_grad):
+        with torch.autocast("cpu", enabled=False):  # CPU autocast would cast the inputs back to bf16
+            out = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), attn_mask=attn_mask, dropout_p=dropout_p)
+        return out.to(q.dtype)
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, dropout_p=dropout_p)

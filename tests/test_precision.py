@@ -14,7 +14,7 @@ from test_train import data_root, interrupted_then_resumed, read_csv, recipe  # 
 from sare import stages
 from sare.errors import ConfigError
 from sare.plugins import load_plugins
-from sare.precision import autocast, check_precision, grad_scaler
+from sare.precision import attention, autocast, check_precision, grad_scaler
 
 
 @pytest.mark.parametrize(("precision", "dtype"), [("fp32", torch.float32), ("bf16", torch.bfloat16), ("fp16", torch.float16)])
@@ -24,6 +24,26 @@ def test_autocast_runs_matmuls_in_the_chosen_type_and_keeps_weights_fp32(precisi
         out = layer(torch.randn(3, 8))
         summed = out.float().sum()
     assert out.dtype == dtype and layer.weight.dtype == torch.float32 and summed.dtype == torch.float32
+
+
+def test_bf16_attention_backward_on_cpu_runs_in_fp32():
+    """With autograd on, bf16 q/k/v are attended in fp32 (output cast back to bf16); without it,
+    torch's bf16 kernel runs unchanged."""
+    g = torch.Generator().manual_seed(0)
+    q, k, v = (torch.randn(2, 3, 17, 8, generator=g) for _ in range(3))
+    mask = torch.rand(2, 1, 17, 17, generator=g) > 0.2
+    mask[..., 0] = True
+    low = [x.bfloat16().requires_grad_() for x in (q, k, v)]
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # as in training: autocast must not undo the upcast
+        out = attention(*low, attn_mask=mask)
+    assert out.dtype == torch.bfloat16
+    exact = torch.nn.functional.scaled_dot_product_attention(*(x.detach().float() for x in low), attn_mask=mask)
+    assert torch.equal(out, exact.bfloat16())
+    out.float().square().sum().backward()
+    assert all(x.grad is not None and x.grad.dtype == torch.bfloat16 for x in low)
+    with torch.no_grad():
+        plain = torch.nn.functional.scaled_dot_product_attention(*low, attn_mask=mask)
+        assert torch.equal(attention(*low, attn_mask=mask), plain)
 
 
 def test_grad_scaler_only_for_fp16():

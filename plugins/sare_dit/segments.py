@@ -26,6 +26,7 @@ from torch import Tensor
 from sare.batch import counts_from_offsets
 from sare.errors import close_match
 from sare.model.packing import Padding
+from sare.precision import attention
 
 BACKENDS = ("auto", "grouped", "jagged", "padded")
 
@@ -102,7 +103,7 @@ def _grouped(q: Tensor, k: Tensor, v: Tensor, segments: Segments) -> Tensor:
         rows = slice(start, start + length * count)
         # (count, H, length, D), contiguous: the CPU kernel runs 10-25 % faster than on strided views
         blocks = (x[rows].view(count, length, h, d).transpose(1, 2).contiguous() for x in (q, k, v))
-        out = F.scaled_dot_product_attention(*blocks)
+        out = attention(*blocks)
         outs.append(out.transpose(1, 2).reshape(length * count, h, d))
         start += length * count
     if not outs:  # no tokens
@@ -127,5 +128,5 @@ def _jagged(q: Tensor, k: Tensor, v: Tensor, segments: Segments) -> Tensor:
 def _padded(q: Tensor, k: Tensor, v: Tensor, segments: Segments) -> Tensor:
     pad = segments.padding
     q, k, v = (pad.pad(x).transpose(1, 2) for x in (q, k, v))  # (S, H, L, D)
-    out = F.scaled_dot_product_attention(q, k, v, attn_mask=segments.mask)
+    out = attention(q, k, v, attn_mask=segments.mask)
     return pad.unpad(out.transpose(1, 2))

@@ -18,6 +18,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from sare.precision import attention
+
 
 @dataclass
 class PatchMap:
@@ -107,7 +109,7 @@ class SerializedAttention(nn.Module):
         def attend(gather: Tensor) -> Tensor:  # (r, n) serialized positions -> (r, n, C)
             r, n = gather.shape
             q, key, v = qkv[gather].reshape(r, n, 3, h, c // h).permute(2, 0, 3, 1, 4).unbind(0)
-            return F.scaled_dot_product_attention(q, key, v, dropout_p=drop).transpose(1, 2).reshape(r, n, c)
+            return attention(q, key, v, dropout_p=drop).transpose(1, 2).reshape(r, n, c)
 
         if not pmap.has_padding:
             return attend(pmap.gather).reshape(p * k, c)[pmap.slot]

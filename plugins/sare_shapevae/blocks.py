@@ -6,6 +6,8 @@ from __future__ import annotations
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from sare.precision import attention
+
 
 class _QKNorm(nn.Module):
     def __init__(self, head_dim: int, qk_norm: bool):
@@ -16,7 +18,7 @@ class _QKNorm(nn.Module):
     def forward(self, q: Tensor, k: Tensor, v: Tensor, mask: Tensor | None) -> Tensor:
         # q: (B, Lq, H, D), k/v: (B, Lk, H, D) -> (B, Lq, H*D)
         q, k = self.q_norm(q), self.k_norm(k)
-        out = F.scaled_dot_product_attention(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=mask)
+        out = attention(q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=mask)
         return out.transpose(1, 2).flatten(2)
 
 
