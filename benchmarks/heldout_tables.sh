@@ -6,7 +6,7 @@
 #   X="eval.root=data/heldout_s1 eval.split=train data.max_eval_objects=null"
 #   sare run recipes/ablation_heads.yaml $X run.name=big_heads 'sweep.eval=[{registrar: null},{registrar_labels: predicted},{registrar_labels: none}]'
 #   sare run recipes/ablation_layer.yaml $X run.name=big_layer 'sweep={model.head_layer: [3, 4]}'     # and [1] as big_layer1
-#   sare run recipes/testtime_scaling.yaml $X run.name=big_m256 'sweep={}' eval.queries=256
+#   sare run recipes/testtime_scaling.yaml $X run.name=big_m256 'sweep={}' eval.queries=256        # and 64 as big_m64
 #   sare run recipes/ablation_allocation.yaml $X run.name=big_uniform 'sweep={}' 'eval.allocator={name: uniform}'
 #   sare run recipes/sare_refine.yaml $X run.name=big_refine 'sweep={}' eval.refine=true
 #   sare run recipes/ablation_encoder.yaml $X run.name=big_ptv3 'sweep.model\.encoder=[{name: ptv3}]'
@@ -34,7 +34,7 @@ $T "layer 2 (quickstart)" "$both" "layer 1" "$R/ablation_layer/head_layer=1+$R/b
 section "Query allocation at test time (ablation_allocation)"
 $T "area (quickstart)" "$both" "uniform" "$R/ablation_allocation/allocator=uniform+$R/big_uniform/default"
 section "Test-time M (testtime_scaling)"
-$T "M = 128 (trained)" "$both" "M = 256" "$R/testtime_scaling/queries=256+$R/big_m256/default"
+$T "M = 128 (trained)" "$both" "M = 64" "$R/testtime_scaling/queries=64+$R/big_m64/default" "M = 256" "$R/testtime_scaling/queries=256+$R/big_m256/default"
 section "SARe-Refine, all objects (sare_refine)"
 $T "SARe-Gen + registrar (quickstart)" "$both" "SARe-Refine + registrar" "$R/sare_refine/refine=True+$R/big_refine/default"
 section "SARe-Refine, hard cases (first pass PA < 95 %)"
