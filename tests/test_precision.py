@@ -44,6 +44,12 @@ def test_bf16_attention_backward_on_cpu_runs_in_fp32():
     with torch.no_grad():
         plain = torch.nn.functional.scaled_dot_product_attention(*low, attn_mask=mask)
         assert torch.equal(attention(*low, attn_mask=mask), plain)
+    # fp32 q / k (after an fp32 qk-norm) with bf16 v under autocast: still fp32 inside, bf16 out
+    mixed = [q.clone().requires_grad_(), k.clone().requires_grad_(), v.bfloat16().requires_grad_()]
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = attention(*mixed, attn_mask=mask)
+    exact = torch.nn.functional.scaled_dot_product_attention(q, k, v.bfloat16().float(), attn_mask=mask)
+    assert out.dtype == torch.bfloat16 and torch.equal(out, exact.bfloat16())
 
 
 def test_grad_scaler_only_for_fp16():
