@@ -7,8 +7,8 @@ Model: built from the recipe's ``model`` section (random weights), AdamW, one st
 backward, gradient clipping and the optimiser update on a batch of ``train.batch_size`` objects
 collated beforehand (best and median of ``--steps`` after a warm-up step), the forward pass under
 ``--precision`` autocast as ``train.precision`` runs it. Several precisions (``fp32,bf16``) are
-timed in one process, alternating ``--rounds`` times (each its own model and optimiser from the
-same initial weights), with the median step time of each relative to the first.
+timed in one process, alternating ``--rounds`` times (each its own model from the same initial
+weights, a fresh optimiser per round), with the median step time of each relative to the first.
 Data (skipped with ``--synthetic``): over the first ``--objects`` training objects of
 ``data.root``, (a) first-epoch preprocessing (read + surface sampling + query allocation and FPS,
 cached afterwards) and (b) the per-epoch work (random poses + collation), each as objects/s; the

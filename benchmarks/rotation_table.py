@@ -53,8 +53,7 @@ def main(args: list[str]) -> None:
     if len(args) % 2 or not args:
         sys.exit("rotation_table.py: give [--hard P] LABEL DIRECTORY pairs")
     runs = [(label, _load(spec)) for label, spec in zip(args[::2], args[1::2])]
-    first = runs[0][1][0]
-    keep = [hard is None or r["PA"] < hard for r in first]
+    keep = [hard is None or r["PA"] < hard for r in runs[0][1][0]]
     runs = [(label, ([r for r, k in zip(rows, keep) if k], seconds)) for label, (rows, seconds) in runs]
     first = runs[0][1][0]
     ks = np.array([r["K"] for r in first])

@@ -44,11 +44,11 @@ def attention(q: Tensor, k: Tensor, v: Tensor, attn_mask: Tensor | None = None, 
     type. PyTorch's CPU flash-attention backward runs about 7x slower in bf16 than in fp32
     (``benchmarks/README.md``, mixed-precision training); its forward is fast in bf16, so
     inference keeps it."""
-    low = [x.dtype for x in (q, k, v) if x.dtype in (torch.bfloat16, torch.float16)]
-    if q.device.type == "cpu" and torch.is_autocast_enabled("cpu"):
-        low.insert(0, torch.get_autocast_dtype("cpu"))
-    if low and q.device.type == "cpu" and torch.is_grad_enabled() and (q.requires_grad or k.requires_grad or v.requires_grad):
-        with torch.autocast("cpu", enabled=False):  # CPU autocast would cast the inputs back to half precision
-            out = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), attn_mask=attn_mask, dropout_p=dropout_p)
-        return out.to(low[0])
+    if q.device.type == "cpu" and torch.is_grad_enabled() and any(x.requires_grad for x in (q, k, v)):
+        half = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else next(
+            (x.dtype for x in (q, k, v) if x.dtype in (torch.bfloat16, torch.float16)), None)
+        if half is not None:
+            with torch.autocast("cpu", enabled=False):  # CPU autocast would cast the inputs back to half precision
+                out = F.scaled_dot_product_attention(q.float(), k.float(), v.float(), attn_mask=attn_mask, dropout_p=dropout_p)
+            return out.to(half)
     return F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, dropout_p=dropout_p)
