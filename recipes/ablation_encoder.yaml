@@ -12,6 +12,7 @@ base: quickstart.yaml
 run:
   name: ablation_encoder
   jobs: 2
+  threads: 1               # two points at once on 2 cores: one thread and one registrar process each
 sweep:
   model.encoder:           # the same name merges into quickstart's node; another name replaces it
     - {name: shapevae}
@@ -19,3 +20,5 @@ sweep:
   eval:
     - {registrar: null}
     - {registrar_labels: predicted}
+eval:
+  workers: 1

@@ -11,6 +11,7 @@ base: quickstart.yaml
 run:
   name: ablation_heads
   jobs: 2
+  threads: 1               # two points at once on 2 cores: one thread and one registrar process each
 sweep:
   eval:
     - {registrar: null}
@@ -18,3 +19,5 @@ sweep:
     - {registrar_labels: predicted_fracture}
     - {registrar_labels: predicted_contact}
     - {registrar_labels: none}
+eval:
+  workers: 1

@@ -8,5 +8,8 @@ base: quickstart.yaml
 run:
   name: ablation_layer
   jobs: 2
+  threads: 1               # two points at once on 2 cores: one thread and one registrar process each
 sweep:
   model.head_layer: [1, 2, 3, 4]
+eval:
+  workers: 1

@@ -10,7 +10,7 @@
 base: sare_gen.yaml
 run:
   name: quickstart
-  threads: 1               # tiny models on 2 cores: one thread avoids oversubscription stalls
+  threads: 2               # the 2-core machine: 5.7 step/s against 4.2 with one thread (idle machine, same losses)
 data:
   root: data/quickstart
   generate: {objects: 60, pieces: "2-5", fractures: 3, seed: 0, subset: everyday, fracturer: {name: voronoi}}
@@ -46,3 +46,4 @@ eval:
   registrar: {name: fracture_match}
   structure_time: 1.0      # read the heads on the noise (shape only): the sampled assembly's rotations are wrong at this scale
   batch_size: 8
+  workers: 2               # the registrar registers a batch's objects in two processes (same results, half the time)

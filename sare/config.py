@@ -168,6 +168,7 @@ class EvalSection:
     gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder
     precision: str = "fp32"  # fp32 | bf16 | fp16: autocast of the inference forward passes (sare.precision)
     points: int = bounded(5000, ge=1)  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
+    workers: int = bounded(1, ge=1)  # processes the registrar runs a batch's objects in; the results do not depend on it
 
 
 @dataclass

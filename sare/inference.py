@@ -9,7 +9,9 @@ fills in what geometry could not place. Without one, SARe-Refine verifies the fi
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
 from dataclasses import dataclass, replace
+from pickle import PicklingError
 from typing import Any
 
 import numpy as np
@@ -97,6 +99,7 @@ class Pipeline:
     extra: int = 1500
     precision: str = "fp32"
     structure_time: float = 0.0  # flow time at which the structure heads are read (SAReGen.predict)
+    executor: Executor | None = None  # worker processes the registrar runs objects in (eval.workers); None = here
 
     def __post_init__(self) -> None:
         if self.labels not in LABELS:
@@ -193,6 +196,23 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index, partner_prob=partners)
 
 
+def _register_all(pipeline: Pipeline, samples: list[Sample], sets: list[FragmentSet | None], outcomes: list[Outcome],
+                  seed: int, indices: list[int]) -> list[Registration]:
+    """:func:`register_object` for every object, in ``pipeline.executor``'s processes when it has
+    one. Each object's registration is seeded by its index, so the result does not depend on it."""
+    n = len(samples)
+    if pipeline.executor is None or n < 2:
+        return [register_object(pipeline, s, fs, o, seed, i) for s, fs, o, i in zip(samples, sets, outcomes, indices)]
+    portable = replace(pipeline, refiner=None, executor=None)
+    try:
+        return list(pipeline.executor.map(register_object, [portable] * n, samples, sets, outcomes, [seed] * n, indices))
+    except (PicklingError, AttributeError, TypeError) as err:
+        if "pickle" not in str(err).lower():
+            raise
+        name = type(pipeline.registrar).__name__
+        raise SareError(f"eval.workers: the registrar {name} cannot be sent to worker processes ({err}); set eval.workers=1") from None
+
+
 def _labels(labels: str, sample: Sample, surfaces: list[SurfacePoints], outcome: Outcome) -> tuple[PartnerField | None, ProbabilityField, np.ndarray]:
     """(partner field or None, fracture field, contact matrix) for ``eval.registrar_labels``."""
     k = len(surfaces)
@@ -249,8 +269,7 @@ def infer(
         outcomes = [o for o in best if o is not None]
         if pipeline.registrar is not None:
             sets = fragment_sets or [None] * len(samples)
-            for b, (sample, outcome) in enumerate(zip(samples, outcomes)):
-                reg = register_object(pipeline, sample, sets[b], outcome, seed, indices[b])
+            for outcome, reg in zip(outcomes, _register_all(pipeline, samples, sets, outcomes, seed, indices)):
                 outcome.registration = reg
                 outcome.rotations = np.where(reg.placed[:, None, None], reg.rotations, outcome.rotations)
                 outcome.translations = np.where(reg.placed[:, None], reg.translations, outcome.translations)

@@ -79,6 +79,8 @@ def _digest(parts: dict[str, Any]) -> str:
 #: options added after checkpoints were trained with them off: left out of the key while unset,
 #: so those checkpoints keep their keys
 UNSET_NOT_HASHED = (("model", "head_time"),)
+#: eval settings an evaluation's numbers do not depend on (how many processes compute them)
+EVAL_NOT_HASHED = ("workers",)
 
 
 def train_key(recipe: DictConfig, registry: Registry) -> str:
@@ -99,6 +101,8 @@ def fingerprint(recipe: DictConfig, registry: Registry) -> str:
     the same completed nodes as :func:`train_key`."""
     doc = completed(recipe, registry)
     parts = {k: doc[k] for k in (*TRAIN_KEYS, "eval")}
+    for key in EVAL_NOT_HASHED:
+        parts["eval"].pop(key, None)
     parts["seed"] = int(recipe.run.seed)
     return _digest(parts)
 
@@ -284,7 +288,8 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     summary = evaluate(model, dataset, sampler, out_dir, protocol=str(e.protocol), buckets=[tuple(b) for b in container(e.buckets)],
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
                        device=device, subset=subset, progress=progress, gallery=int(e.gallery), registrar=registrar,
-                       registrar_labels=str(e.registrar_labels), precision=str(e.precision), structure_time=float(e.structure_time))
+                       registrar_labels=str(e.registrar_labels), precision=str(e.precision), structure_time=float(e.structure_time),
+                       workers=int(e.workers))
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe, registry)}) + "\n")
     return summary

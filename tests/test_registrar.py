@@ -105,3 +105,42 @@ def test_unplaced_fragments_take_the_generative_pose(registry, batch_and_samples
         np.testing.assert_allclose(b.translations[free], a.translations[free])
         np.testing.assert_allclose(b.rotations[s.anchor], np.eye(3))
         assert b.registration is not None and b.registration.placed.sum() == 1
+
+
+def test_worker_processes_give_the_same_registrations(registry, batch_and_samples):
+    """``eval.workers``: the registrar run in spawned worker processes gives exactly the
+    registrations it gives in the main process (each object is seeded by its index)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    samples, batch = batch_and_samples
+    model = tiny_model(registry, ["fracture", "contact"])
+    sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
+    registrar = registry.build("registrar", {"name": "fracture_match", "random_rotations": 16, "twists": 8, "contact_threshold": 0.0}, key="test")
+    indices = list(range(len(samples)))
+    here, _ = infer(model, batch, samples, Pipeline(sampler, registrar=registrar), seed=0, indices=indices)
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        there, _ = infer(model, batch, samples, Pipeline(sampler, registrar=registrar, executor=pool), seed=0, indices=indices)
+    assert any(o.registration.placed.sum() > 1 for o in here)  # something beyond the anchor was registered
+    for a, b in zip(here, there):
+        np.testing.assert_array_equal(a.registration.placed, b.registration.placed)
+        np.testing.assert_array_equal(a.rotations, b.rotations)
+        np.testing.assert_array_equal(a.translations, b.translations)
+        np.testing.assert_array_equal(a.registration.confidence, b.registration.confidence)
+
+
+def test_a_registrar_workers_cannot_receive_is_refused_in_one_line(registry, batch_and_samples):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from sare.errors import SareError
+
+    class Local(_PlaceAnchorOnly):  # defined in a function: pickle cannot find it by name
+        pass
+
+    samples, batch = batch_and_samples
+    model = tiny_model(registry, ["fracture", "contact"])
+    sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with pytest.raises(SareError, match="eval.workers.*Local.*set eval.workers=1"):
+            infer(model, batch, samples, Pipeline(sampler, registrar=Local(), executor=pool), seed=0, indices=list(range(len(samples))))

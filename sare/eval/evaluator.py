@@ -5,8 +5,11 @@ optional best-of-N sampling selected by a model-side score, metrics per object a
 from __future__ import annotations
 
 import json
+import multiprocessing
 import time
 from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -111,13 +114,40 @@ def evaluate(
     registrar_labels: str = "predicted",
     precision: str = "fp32",
     structure_time: float = 0.0,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
-    and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`)."""
+    and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`).
+    With ``workers`` > 1 the registrar runs a batch's objects in that many processes (same results)."""
+    with ExitStack() as stack:
+        executor = None
+        if registrar is not None and workers > 1:  # spawn: the workers never inherit torch's thread pools
+            executor = stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")))
+        pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time,
+                            executor=executor)
+        return _evaluate(model, dataset, pipeline, out_dir, protocol=protocol, buckets=buckets, batch_size=batch_size, seed=seed,
+                         device=device, subset=subset, progress=progress, gallery=gallery)
+
+
+def _evaluate(
+    model: SAReGen,
+    dataset: FragmentDataset,
+    pipeline: Pipeline,
+    out_dir: Path,
+    *,
+    protocol: str,
+    buckets: list[tuple[int, int]] | None,
+    batch_size: int,
+    seed: int,
+    device: torch.device | str,
+    subset: str | None,
+    progress: bool,
+    gallery: int,
+) -> dict[str, Any]:
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
-    pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time)
+    registrar = pipeline.registrar
     rows: list[dict[str, Any]] = []
     structure: list[dict[str, Any]] = []
     elapsed = 0.0
@@ -144,11 +174,11 @@ def evaluate(
         "baseline_PA": float(np.mean([r["baseline_PA"] for r in rows])),
         "time_per_object": elapsed / max(1, len(rows)),
         "parameters": sum(p.numel() for p in model.parameters()),
-        "samples": samples,
-        "refine": refiner is not None,
+        "samples": pipeline.samples,
+        "refine": pipeline.refiner is not None,
         "registrar": type(registrar).__name__ if registrar is not None else None,
         "registration": registration_summary(rows) if registrar is not None else None,
-        "registrar_labels": registrar_labels if registrar is not None else None,
+        "registrar_labels": pipeline.labels if registrar is not None else None,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
