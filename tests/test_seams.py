@@ -240,6 +240,16 @@ def test_train_key_and_fingerprint_complete_nodes_alike():
     assert key(other_training, registry) != key(bare, registry) and mark(other_training, registry) != mark(bare, registry)
 
 
+def test_registrar_worker_count_is_not_part_of_the_evaluation_fingerprint():
+    """eval.workers changes how many processes compute an evaluation, not its numbers: finished
+    evaluations stay valid when it changes; another eval key still counts."""
+    registry = load_plugins().registry
+    one, two = (load_recipe("recipes/quickstart.yaml", [f"eval.workers={n}"]) for n in (1, 2))
+    assert stages.fingerprint(one, registry) == stages.fingerprint(two, registry)
+    other = load_recipe("recipes/quickstart.yaml", ["eval.workers=2", "eval.registrar_labels=none"])
+    assert stages.fingerprint(other, registry) != stages.fingerprint(two, registry)
+
+
 def test_an_unset_late_option_is_left_out_of_the_train_key(monkeypatch):
     """model.head_time came after checkpoints were trained: unset, it is not hashed (so their keys
     stand); set, it is, and the key changes."""
