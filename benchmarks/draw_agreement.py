@@ -24,12 +24,12 @@ import numpy as np
 import torch
 
 from sare import stages
-from sare.model.checkpoint import load_checkpoint
 from sare.config import load_recipe
 from sare.data.preprocess import collate, own_frame_poses
 from sare.eval.evaluator import score_sample
 from sare.eval.metrics import auroc, score_object
 from sare.inference import Pipeline, _split, infer, object_noise
+from sare.model.checkpoint import load_checkpoint
 from sare.plugins import load_plugins
 
 

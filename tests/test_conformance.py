@@ -4,6 +4,7 @@ it may declare a small ``TEST_CONFIG`` dict of constructor arguments for these t
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import replace
 
 import numpy as np
@@ -211,3 +212,5 @@ def test_registrar_contract(name, batch_and_samples):
     again = registrar.register(surfaces, probs, contact, sample.anchor, seed=3)
     np.testing.assert_array_equal(again.rotations, reg.rotations)
     np.testing.assert_array_equal(again.translations, reg.translations)
+    copied = pickle.loads(pickle.dumps(registrar))  # what eval.workers sends to its processes
+    np.testing.assert_array_equal(copied.register(surfaces, probs, contact, sample.anchor, seed=3).rotations, reg.rotations)
