@@ -14,23 +14,22 @@ them, as PA counts them right. Prints AUROCs of these signals and their combinat
 
 from __future__ import annotations
 
-import argparse
 import json
 import multiprocessing
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from sare import stages
-from sare.config import load_recipe
 from sare.data.preprocess import collate, own_frame_poses
 from sare.eval.evaluator import score_sample
 from sare.eval.metrics import auroc, score_object
 from sare.inference import Pipeline, _split, infer, object_noise
-from sare.model.checkpoint import load_checkpoint
-from sare.plugins import load_plugins
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from heads_by_time import held_out_parser, load_held_out  # noqa: E402
 
 
 def agreement(sample, final_T: np.ndarray, draws: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
@@ -42,20 +41,12 @@ def agreement(sample, final_T: np.ndarray, draws: list[tuple[np.ndarray, np.ndar
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("--root", default="data/quickstart")
-    ap.add_argument("--split", default="val")
-    ap.add_argument("--objects", type=int, default=40)
+    ap = held_out_parser(__doc__.splitlines()[0], objects=40)
     ap.add_argument("--draws", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    recipe = load_recipe(Path("recipes/quickstart.yaml"), [f"data.root={args.root}", "data.max_eval_objects=null"])
-    registry = load_plugins().registry
-    model, _ = load_checkpoint(Path(args.checkpoint), registry)
-    model.eval()
-    dataset = stages.make_dataset(recipe, registry, args.split, train=False)
+    model, registry, recipe, dataset = load_held_out(args)
     e = recipe.eval
     sampler = registry.build("sampler", e.sampler, key="eval.sampler")
     registrar = registry.build("registrar", e.registrar, key="eval.registrar")

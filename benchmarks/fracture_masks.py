@@ -12,7 +12,7 @@ the predicted area as a multiple of the true one.
 
 from __future__ import annotations
 
-import argparse
+import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -20,28 +20,18 @@ import numpy as np
 import torch
 from sare_registrars.pairwise import PreparedFragment
 
-from sare import stages
-from sare.config import load_recipe
 from sare.data.dataset import object_rng
 from sare.data.preprocess import collate
 from sare.inference import ORACLE_BAND, Pipeline, infer, nearest_query
-from sare.model.checkpoint import load_checkpoint
-from sare.plugins import load_plugins
 from sare.registration import REGISTRATION_STREAM, fracture_of, input_frame_surfaces, oracle_probability
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from heads_by_time import held_out_parser, load_held_out  # noqa: E402
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("--root", default="data/quickstart")
-    ap.add_argument("--split", default="val")
-    ap.add_argument("--objects", type=int, default=12)
-    args = ap.parse_args()
-    recipe = load_recipe(Path("recipes/quickstart.yaml"), [f"data.root={args.root}", "data.max_eval_objects=null"])
-    registry = load_plugins().registry
-    model, _ = load_checkpoint(Path(args.checkpoint), registry)
-    model.eval()
-    dataset = stages.make_dataset(recipe, registry, args.split, train=False)
+    args = held_out_parser(__doc__.splitlines()[0], objects=12).parse_args()
+    model, registry, recipe, dataset = load_held_out(args)
     registrar = registry.build("registrar", recipe.eval.registrar, key="eval.registrar")
     pipeline = Pipeline(registry.build("sampler", recipe.eval.sampler, key="eval.sampler"), structure_time=float(recipe.eval.structure_time))
     counts: dict[str, dict[str, np.ndarray]] = defaultdict(lambda: defaultdict(lambda: np.zeros(3)))  # family -> mask -> (tp, predicted, true)

@@ -13,6 +13,7 @@ import argparse
 from pathlib import Path
 
 import torch
+from omegaconf import DictConfig
 
 from sare import stages
 from sare.config import load_recipe
@@ -25,18 +26,30 @@ from sare.plugins import load_plugins
 from sare.registry import Registry
 
 
-def held_out(description: str) -> tuple[SAReGen, Registry, FragmentDataset, list[Sample]]:
-    """From ``CHECKPOINT [--root] [--objects]`` on the command line: the model, the plugin
-    registry, the held-out split of the quickstart data and its first ``--objects`` samples."""
+def held_out_parser(description: str, objects: int = 16) -> argparse.ArgumentParser:
+    """``CHECKPOINT [--root] [--split] [--objects]``: the options of the held-out probes."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("checkpoint")
     ap.add_argument("--root", default="data/quickstart")
-    ap.add_argument("--objects", type=int, default=16)
-    args = ap.parse_args()
-    recipe = load_recipe(Path("recipes/quickstart.yaml"), [f"data.root={args.root}"])
+    ap.add_argument("--split", default="val")
+    ap.add_argument("--objects", type=int, default=objects)
+    return ap
+
+
+def load_held_out(args: argparse.Namespace) -> tuple[SAReGen, Registry, DictConfig, FragmentDataset]:
+    """The model (eval mode), the plugin registry, the quickstart recipe on ``--root`` and the
+    ``--split`` of its data (every object)."""
+    recipe = load_recipe(Path("recipes/quickstart.yaml"), [f"data.root={args.root}", "data.max_eval_objects=null"])
     registry = load_plugins().registry
     model, _ = load_checkpoint(Path(args.checkpoint), registry)
-    dataset = stages.make_dataset(recipe, registry, "val", train=False)
+    return model.eval(), registry, recipe, stages.make_dataset(recipe, registry, args.split, train=False)
+
+
+def held_out(description: str) -> tuple[SAReGen, Registry, FragmentDataset, list[Sample]]:
+    """From ``CHECKPOINT [--root] [--split] [--objects]`` on the command line: the model, the
+    plugin registry, the held-out split of the quickstart data and its first ``--objects`` samples."""
+    args = held_out_parser(description).parse_args()
+    model, registry, _, dataset = load_held_out(args)
     return model, registry, dataset, [dataset.get(i) for i in range(min(args.objects, len(dataset)))]
 
 
