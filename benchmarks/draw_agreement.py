@@ -45,7 +45,7 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=8)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default=None)
-    args = ap.parse_args()
+    args = ap.parse_intermixed_args()
     model, registry, recipe, dataset = load_held_out(args)
     e = recipe.eval
     sampler = registry.build("sampler", e.sampler, key="eval.sampler")

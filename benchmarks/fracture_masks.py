@@ -30,7 +30,7 @@ from heads_by_time import held_out_parser, load_held_out  # noqa: E402
 
 
 def main() -> None:
-    args = held_out_parser(__doc__.splitlines()[0], objects=12).parse_args()
+    args = held_out_parser(__doc__.splitlines()[0], objects=12).parse_intermixed_args()
     model, registry, recipe, dataset = load_held_out(args)
     registrar = registry.build("registrar", recipe.eval.registrar, key="eval.registrar")
     pipeline = Pipeline(registry.build("sampler", recipe.eval.sampler, key="eval.sampler"), structure_time=float(recipe.eval.structure_time))

@@ -27,19 +27,20 @@ from sare.registry import Registry
 
 
 def held_out_parser(description: str, objects: int = 16) -> argparse.ArgumentParser:
-    """``CHECKPOINT [--root] [--split] [--objects]``: the options of the held-out probes."""
+    """``CHECKPOINT [--root] [--split] [--objects] [KEY=VALUE ...]``: the options of the held-out probes."""
     ap = argparse.ArgumentParser(description=description)
     ap.add_argument("checkpoint")
     ap.add_argument("--root", default="data/quickstart")
     ap.add_argument("--split", default="val")
     ap.add_argument("--objects", type=int, default=objects)
+    ap.add_argument("overrides", nargs="*", help="recipe overrides the checkpoint was trained with, e.g. data.queries=256")
     return ap
 
 
 def load_held_out(args: argparse.Namespace) -> tuple[SAReGen, Registry, DictConfig, FragmentDataset]:
     """The model (eval mode), the plugin registry, the quickstart recipe on ``--root`` and the
     ``--split`` of its data (every object)."""
-    recipe = load_recipe(Path("recipes/quickstart.yaml"), [f"data.root={args.root}", "data.max_eval_objects=null"])
+    recipe = load_recipe(Path("recipes/quickstart.yaml"), [f"data.root={args.root}", "data.max_eval_objects=null", *args.overrides])
     registry = load_plugins().registry
     model, _ = load_checkpoint(Path(args.checkpoint), registry)
     return model.eval(), registry, recipe, stages.make_dataset(recipe, registry, args.split, train=False)
@@ -48,7 +49,7 @@ def load_held_out(args: argparse.Namespace) -> tuple[SAReGen, Registry, DictConf
 def held_out(description: str) -> tuple[SAReGen, Registry, FragmentDataset, list[Sample]]:
     """From ``CHECKPOINT [--root] [--split] [--objects]`` on the command line: the model, the
     plugin registry, the held-out split of the quickstart data and its first ``--objects`` samples."""
-    args = held_out_parser(description).parse_args()
+    args = held_out_parser(description).parse_intermixed_args()
     model, registry, _, dataset = load_held_out(args)
     return model, registry, dataset, [dataset.get(i) for i in range(min(args.objects, len(dataset)))]
 

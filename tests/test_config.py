@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from test_train import data_root  # noqa: F401 (a fixture)
 
 from sare.config import expand, load_recipe, point_label
 from sare.errors import ConfigError
@@ -97,3 +98,18 @@ def test_a_registrar_reading_heads_the_model_lacks_fails_at_load():
     for fine in (["model.heads=[contact]", "eval.registrar_labels=predicted_contact"], ["model.heads=[]", "eval.registrar_labels=none"],
                  ["model.heads=[partner, contact]"]):
         load_recipe("recipes/quickstart.yaml", fine)
+
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+
+
+@pytest.mark.parametrize("recipe", sorted(p.name for p in RECIPES.glob("*.yaml")))
+def test_every_shipped_recipe_plans_its_points(recipe, data_root, tmp_path, capsys):  # noqa: F811
+    """Each recipe in recipes/ loads, expands and resolves every component it names (a dry run:
+    train keys computed, nothing trained). A recipe that reads existing data (no data.generate)
+    is pointed at a small generated set."""
+    from sare.cli.main import main
+
+    data = [] if load_recipe(RECIPES / recipe).data.generate else [f"data.root={data_root}"]
+    assert main(["run", str(RECIPES / recipe), f"run.out={tmp_path}", *data, "--dry-run"]) in (0, None)
+    assert "train key" in capsys.readouterr().out
