@@ -30,11 +30,13 @@ model:
   fourier_freqs: 6
   prediction: x0           # the network outputs the clean assembly; the velocity follows from it
 train:
+  precision: fp32         # width 96: bf16 trains at 0.64x fp32 on this CPU (same PA), so the small models stay fp32
   max_steps: 2400
   batch_size: 8
   lr: 1.0e-3
   min_lr: 1.0e-5
   checkpoint_every: 500
 eval:
+  precision: fp32
   sampler: {name: euler, steps: 20, rigid_projection: true}
   batch_size: 8

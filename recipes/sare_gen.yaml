@@ -38,8 +38,10 @@ train:
   constant_fraction: 0.5
   grad_clip: 1.0
   checkpoint_every: 1000
+  precision: bf16         # AMX / tensor cores: 2.1-2.6x faster training at this width on CPU, PA kept (benchmarks/README.md)
 eval:
   split: val
+  precision: bf16         # sampling 3.2-3.4x faster; the field differs from fp32 by 3.3e-3
   sampler: {name: euler, steps: 50}
   protocol: garf
   buckets: [[2, 20], [21, 50]]

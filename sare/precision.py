@@ -30,7 +30,10 @@ def autocast(precision: str, device: torch.device | str) -> AbstractContextManag
     """Context manager running the enclosed forward passes in ``precision`` on ``device``'s type
     (a no-op for ``fp32``). Wrap the forward pass only, not ``backward()``."""
     device_type = torch.device(device).type
-    return torch.autocast(device_type, dtype=DTYPES[check_precision(precision, "precision")], enabled=precision != "fp32")
+    check_precision(precision, "precision")
+    if precision == "bf16" and device_type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise ConfigError("precision bf16: this GPU has no bfloat16 (before Ampere); set train.precision / eval.precision to fp16 or fp32")
+    return torch.autocast(device_type, dtype=DTYPES[precision], enabled=precision != "fp32")
 
 
 def grad_scaler(precision: str, device: torch.device | str) -> torch.amp.GradScaler:

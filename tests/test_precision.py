@@ -81,3 +81,15 @@ def test_fp16_resume_is_bit_identical_with_its_loss_scale(data_root, tmp_path, m
     assert all(torch.equal(full[k], resumed[k]) for k in full)
     scaler = json.loads((tmp_path / "full" / "checkpoint" / "state.json").read_text())["scaler"]
     assert scaler["scale"] > 1 and all(torch.isfinite(v).all() for v in full.values())
+
+
+def test_bf16_on_a_gpu_without_bfloat16_is_one_line(monkeypatch):
+    """The paper-size recipe asks for bf16; a pre-Ampere GPU gets a one-line error with the fix,
+    not torch's error from deep inside the first forward pass."""
+    from sare.precision import autocast
+
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
+    with pytest.raises(ConfigError, match="no bfloat16.*fp16 or fp32"):
+        autocast("bf16", "cuda")
+    with autocast("bf16", "cpu"):  # CPU autocast has bf16 everywhere
+        assert torch.get_autocast_dtype("cpu") == torch.bfloat16
