@@ -12,6 +12,7 @@
 #   sare run recipes/ablation_encoder.yaml $X run.name=big_ptv3 'sweep.model\.encoder=[{name: ptv3}]'
 #   sare run recipes/rpf_baseline.yaml $X run.name=big_rpf
 #   sare run recipes/quickstart.yaml $X run.name=big_oracle eval.registrar_labels=oracle
+#   sare run recipes/ablation_train_queries.yaml $X run.name=big_train_queries
 #   bash benchmarks/heldout_tables.sh runs > docs/results/heldout_108/table.md
 #
 # The 36-fracture rows are the sweeps' own points (sare run recipes/<sweep>.yaml, same run.out; the
@@ -35,6 +36,8 @@ section "Query allocation at test time (ablation_allocation)"
 $T "area (quickstart)" "$both" "uniform" "$R/ablation_allocation/allocator=uniform+$R/big_uniform/default"
 section "Test-time M (testtime_scaling)"
 $T "M = 128 (trained)" "$both" "M = 64" "$R/testtime_scaling/queries=64+$R/big_m64/default" "M = 256" "$R/testtime_scaling/queries=256+$R/big_m256/default"
+section "Training-time M (ablation_train_queries)"
+$T "M = 128 (quickstart)" "$R/ablation_train_queries/queries=128+$R/big_train_queries/queries=128" "M = 256" "$R/ablation_train_queries/queries=256+$R/big_train_queries/queries=256"
 section "SARe-Refine, all objects (sare_refine)"
 $T "SARe-Gen + registrar (quickstart)" "$both" "SARe-Refine + registrar" "$R/sare_refine/refine=True+$R/big_refine/default"
 section "SARe-Refine, hard cases (first pass PA < 95 %)"
