@@ -9,9 +9,9 @@ fills in what geometry could not place. Without one, SARe-Refine verifies the fi
 
 from __future__ import annotations
 
+import pickle
 from concurrent.futures import Executor
 from dataclasses import dataclass, replace
-from pickle import PicklingError
 from typing import Any
 
 import numpy as np
@@ -106,6 +106,12 @@ class Pipeline:
             raise SareError(f"eval.registrar_labels: '{self.labels}' is not one of {', '.join(LABELS)}")
         if not 0.0 <= self.structure_time <= 1.0:
             raise SareError(f"eval.structure_time: {self.structure_time} must lie in [0, 1]")
+        if self.executor is not None and self.registrar is not None:
+            try:  # what the worker processes will receive
+                pickle.dumps(self.registrar)
+            except (pickle.PicklingError, AttributeError, TypeError) as err:
+                name = type(self.registrar).__name__
+                raise SareError(f"eval.workers: the registrar {name} cannot be sent to worker processes ({err}); set eval.workers=1") from None
 
 
 @dataclass
@@ -204,13 +210,7 @@ def _register_all(pipeline: Pipeline, samples: list[Sample], sets: list[Fragment
     if pipeline.executor is None or n < 2:
         return [register_object(pipeline, s, fs, o, seed, i) for s, fs, o, i in zip(samples, sets, outcomes, indices)]
     portable = replace(pipeline, refiner=None, executor=None)
-    try:
-        return list(pipeline.executor.map(register_object, [portable] * n, samples, sets, outcomes, [seed] * n, indices))
-    except (PicklingError, AttributeError, TypeError) as err:
-        if "pickle" not in str(err).lower():
-            raise
-        name = type(pipeline.registrar).__name__
-        raise SareError(f"eval.workers: the registrar {name} cannot be sent to worker processes ({err}); set eval.workers=1") from None
+    return list(pipeline.executor.map(register_object, [portable] * n, samples, sets, outcomes, [seed] * n, indices))
 
 
 def _labels(labels: str, sample: Sample, surfaces: list[SurfacePoints], outcome: Outcome) -> tuple[PartnerField | None, ProbabilityField, np.ndarray]:

@@ -9,7 +9,7 @@ import multiprocessing
 import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
-from contextlib import ExitStack
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -119,50 +119,27 @@ def evaluate(
     """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
     and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`).
     With ``workers`` > 1 the registrar runs a batch's objects in that many processes (same results)."""
-    with ExitStack() as stack:
-        executor = None
-        if registrar is not None and workers > 1:  # spawn: the workers never inherit torch's thread pools
-            executor = stack.enter_context(ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")))
-        pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time,
-                            executor=executor)
-        return _evaluate(model, dataset, pipeline, out_dir, protocol=protocol, buckets=buckets, batch_size=batch_size, seed=seed,
-                         device=device, subset=subset, progress=progress, gallery=gallery)
-
-
-def _evaluate(
-    model: SAReGen,
-    dataset: FragmentDataset,
-    pipeline: Pipeline,
-    out_dir: Path,
-    *,
-    protocol: str,
-    buckets: list[tuple[int, int]] | None,
-    batch_size: int,
-    seed: int,
-    device: torch.device | str,
-    subset: str | None,
-    progress: bool,
-    gallery: int,
-) -> dict[str, Any]:
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
-    registrar = pipeline.registrar
     rows: list[dict[str, Any]] = []
     structure: list[dict[str, Any]] = []
     elapsed = 0.0
-    for indices in _track(list(_chunks(len(dataset), batch_size)), progress):
-        batch_samples = [dataset.get(i) for i in indices]
-        batch = collate(batch_samples).to(device)
-        fragment_sets = [dataset.reader.read(dataset.items[i]) for i in indices] if registrar is not None else None
-        begun = time.perf_counter()
-        outcomes, pred = infer(model, batch, batch_samples, pipeline, seed=seed, indices=indices, fragment_sets=fragment_sets)
-        elapsed += time.perf_counter() - begun
-        structure.extend(object_structure(pred, batch, batch_samples))
-        for s, outcome in zip(batch_samples, outcomes):
-            metrics, pred_T, gt_T = score_sample(s, outcome.rotations, outcome.translations, protocol)
-            rows.append({"name": s.name, "K": len(s.counts), "subset": subset, "names": s.names, **metrics,
-                         "pred_poses": pred_T.tolist(), "gt_poses": gt_T.tolist(), **outcome.record()})
+    with _registrar_pool(registrar, workers) as executor:
+        pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time,
+                            executor=executor)
+        for indices in _track(list(_chunks(len(dataset), batch_size)), progress):
+            batch_samples = [dataset.get(i) for i in indices]
+            batch = collate(batch_samples).to(device)
+            fragment_sets = [dataset.reader.read(dataset.items[i]) for i in indices] if registrar is not None else None
+            begun = time.perf_counter()
+            outcomes, pred = infer(model, batch, batch_samples, pipeline, seed=seed, indices=indices, fragment_sets=fragment_sets)
+            elapsed += time.perf_counter() - begun
+            structure.extend(object_structure(pred, batch, batch_samples))
+            for s, outcome in zip(batch_samples, outcomes):
+                metrics, pred_T, gt_T = score_sample(s, outcome.rotations, outcome.translations, protocol)
+                rows.append({"name": s.name, "K": len(s.counts), "subset": subset, "names": s.names, **metrics,
+                             "pred_poses": pred_T.tolist(), "gt_poses": gt_T.tolist(), **outcome.record()})
     agg = aggregate(rows, buckets)
     heads = structure_metrics(structure, buckets) if any(r["frac_prob"] is not None or r["contact_prob"] is not None for r in structure) else {}
     summary = {
@@ -174,11 +151,11 @@ def _evaluate(
         "baseline_PA": float(np.mean([r["baseline_PA"] for r in rows])),
         "time_per_object": elapsed / max(1, len(rows)),
         "parameters": sum(p.numel() for p in model.parameters()),
-        "samples": pipeline.samples,
-        "refine": pipeline.refiner is not None,
+        "samples": samples,
+        "refine": refiner is not None,
         "registrar": type(registrar).__name__ if registrar is not None else None,
         "registration": registration_summary(rows) if registrar is not None else None,
-        "registrar_labels": pipeline.labels if registrar is not None else None,
+        "registrar_labels": registrar_labels if registrar is not None else None,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
@@ -192,6 +169,14 @@ def _evaluate(
 
         write_gallery(out_dir, rows, dataset, gallery)
     return summary
+
+
+def _registrar_pool(registrar: Registrar | None, workers: int) -> AbstractContextManager[ProcessPoolExecutor | None]:
+    """Worker processes for the registrar when there is one and ``workers`` > 1 (else None).
+    Spawned, so they never inherit torch's thread pools."""
+    if registrar is None or workers < 2:
+        return nullcontext()
+    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
 
 
 def _track(chunks: list[list[int]], enabled: bool) -> Iterator[list[int]]:
