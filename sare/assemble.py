@@ -22,6 +22,7 @@ from sare.data.poses import check_names, read_poses, write_poses
 from sare.data.preprocess import Sample, collate, own_frame_poses, pose_object, sample_object
 from sare.errors import SareError
 from sare.inference import Outcome, Pipeline, Refiner, infer
+from sare.interfaces import SurfaceHead
 from sare.io import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
 from sare.registry import Registry
@@ -96,7 +97,8 @@ def assemble(
     sample = pose_object(obj, np.random.default_rng(seed), rotate_parts=False, fixed=pinned, canonical=d.get("canonical", "none"))
     batch = collate([sample])
     registrar_node = None if no_registrar else ({"name": registrar} if registrar else meta.get("registrar"))
-    pipeline = assembly_pipeline(meta, registry, refine=refine, samples=samples, steps=steps, registrar=registrar_node)
+    surface = model.surface_head if meta.get("surface_head", True) else None
+    pipeline = assembly_pipeline(meta, registry, refine=refine, samples=samples, steps=steps, registrar=registrar_node, surface_head=surface)
     outcome = infer(model, batch, [sample], pipeline, seed=seed, indices=[0], fragment_sets=[fs])[0][0]
     poses_own = own_frame_poses(sample, outcome.rotations, outcome.translations)
     poses = {sample.names[i]: poses_own[i] for i in range(len(sample.names))}
@@ -130,7 +132,8 @@ def assemble(
 
 
 
-def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool, samples: int, steps: int | None, registrar: dict[str, Any] | None) -> Pipeline:
+def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool, samples: int, steps: int | None, registrar: dict[str, Any] | None,
+                      surface_head: SurfaceHead | None = None) -> Pipeline:
     """The inference settings a checkpoint was evaluated with, overridden by the command line."""
     sampler_node = dict(meta["sampler"], **({"steps": steps} if steps else {}))
     sampler = registry.build("sampler", sampler_node, key="eval.sampler")
@@ -141,7 +144,7 @@ def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool,
         refiner = Refiner(registry.build("verifier", meta.get("verifier") or {"name": "voxel"}, key="eval.verifier"),
                           registry.build("sampler", refine_node, key="eval.refine_sampler"))
     reg = registry.build("registrar", registrar, key="--registrar") if registrar else None
-    return Pipeline(sampler, samples, refiner, reg, structure_time=float(meta.get("structure_time", 0.0)))
+    return Pipeline(sampler, samples, refiner, reg, structure_time=float(meta.get("structure_time", 0.0)), surface_head=surface_head)
 
 
 def fragment_confidence(sample: Sample, outcome: Outcome) -> dict[str, float]:

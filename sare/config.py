@@ -146,6 +146,9 @@ class ModelSection:
     # eval.structure_time 1.0 reads); null: the heads read the flow pass, as in the paper
     head_time: float | None = bounded(None, ge=0.0, le=1.0)
     max_parts: int = bounded(64, ge=2)
+    # e.g. {name: descriptor_mlp}: fracture probability on the registrar's dense samples from local
+    # geometry, fitted on the training split before the flow trains; null = the query head's field
+    surface_head: Any = None
 
 
 @dataclass
@@ -169,6 +172,7 @@ class EvalSection:
     precision: str = "fp32"  # fp32 | bf16 | fp16: autocast of the inference forward passes (sare.precision)
     points: int = bounded(5000, ge=1)  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
     workers: int = bounded(1, ge=1)  # processes the registrar runs a batch's objects in; the results do not depend on it
+    surface_head: bool = True  # the registrar reads the model's surface head (when it has one) for fracture probabilities; false: the query head's field
 
 
 @dataclass

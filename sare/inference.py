@@ -30,6 +30,7 @@ from sare.interfaces import (
     Registrar,
     Registration,
     Sampler,
+    SurfaceHead,
     SurfacePoints,
     Verifier,
     stable_mask,
@@ -37,6 +38,7 @@ from sare.interfaces import (
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.precision import autocast
 from sare.registration import (
+    ORACLE_BAND,
     REGISTRATION_STREAM,
     PartnerField,
     ProbabilityField,
@@ -47,18 +49,20 @@ from sare.registration import (
     nearest_query,
     oracle_partner,
     oracle_probability,
+    sample_field,
+    with_fracture,
 )
 
 #: what the registrar is told about fracture surfaces and contacts: the heads' predictions (both,
 #: only where the fracture surfaces are, only which fragments touch), ground truth (which samples
 #: touch which neighbour, or only which are fracture surface), or nothing
 LABELS = ("predicted", "predicted_fracture", "predicted_contact", "oracle", "oracle_fracture", "none")
+#: the labels under which a surface head, when there is one, says where the fracture surfaces are
+SURFACE_LABELS = ("predicted", "predicted_fracture")
 #: RNG stream of the sampling noise
 NOISE_STREAM = 5
 #: draw offset of the second pass's noise
 SECOND_PASS_DRAW = 1000
-#: oracle fracture band (normalised units): a sample within it of another fragment is fracture
-ORACLE_BAND = 0.03
 
 
 @dataclass
@@ -100,12 +104,15 @@ class Pipeline:
     precision: str = "fp32"
     structure_time: float = 0.0  # flow time at which the structure heads are read (SAReGen.predict)
     executor: Executor | None = None  # worker processes the registrar runs objects in (eval.workers); None = here
+    surface_head: SurfaceHead | None = None  # fracture probabilities on the dense samples (the model's, eval.surface_head)
 
     def __post_init__(self) -> None:
         if self.labels not in LABELS:
             raise SareError(f"eval.registrar_labels: '{self.labels}' is not one of {', '.join(LABELS)}")
         if not 0.0 <= self.structure_time <= 1.0:
             raise SareError(f"eval.structure_time: {self.structure_time} must lie in [0, 1]")
+        if self.surface_head is not None and self.surface_head.points != self.points:
+            raise SareError(f"the surface head reads {self.surface_head.points} samples per fragment, the registrar draws {self.points}")
         if self.executor is not None and self.registrar is not None:
             try:  # what the worker processes will receive
                 pickle.dumps(self.registrar)
@@ -193,6 +200,9 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     rng = object_rng(seed, REGISTRATION_STREAM, index)
     surfaces = input_frame_surfaces(fs, sample, pipeline.points, rng) if fs is not None else model_surfaces(sample)
     partner, field_, contact = _labels(pipeline.labels, sample, surfaces, outcome)
+    if fs is not None and pipeline.surface_head is not None and pipeline.labels in SURFACE_LABELS:
+        field_ = sample_field(surfaces, [pipeline.surface_head.probability(s) for s in surfaces])
+        partner = None if partner is None else with_fracture(partner, field_)
     if fs is not None:
         surfaces, probs = densify(fs, sample, surfaces, field_, pipeline.extra, rng)
     else:

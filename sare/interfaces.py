@@ -102,6 +102,33 @@ class Head(nn.Module, abc.ABC):
         return torch.sigmoid(logits)
 
 
+class SurfaceHead(nn.Module, abc.ABC):
+    """Per-sample fracture probability on one fragment's dense surface samples, read from the
+    samples alone (an extension of the paper's per-query head: narrow fracture strips get too few
+    queries). Fitted once, on ground-truth labels of the training split, before the flow trains
+    (:func:`sare.train.surface.fit_surface_head`); its weights travel in the checkpoint.
+    """
+
+    #: uniform samples per fragment it reads (descriptors depend on the sampling density)
+    points: int
+    #: optimiser steps of its fit
+    steps: int
+
+    @abc.abstractmethod
+    def fit(self, surfaces: Sequence[SurfacePoints], labels: Sequence[np.ndarray], seed: int) -> dict[str, float]:
+        """Fit on fragments' samples and their (n_i,) bool labels; returns summary numbers."""
+
+    @abc.abstractmethod
+    def probability(self, surface: SurfacePoints) -> np.ndarray:
+        """(n,) fracture probability of each of ``surface``'s ``points`` samples."""
+
+    @property
+    def fitted(self) -> bool:
+        """Whether :meth:`fit` has run (kept in the state dict as the buffer ``fitted_flag``)."""
+        flag = getattr(self, "fitted_flag", None)
+        return bool(flag is not None and flag.item())
+
+
 @dataclass
 class Guide:
     """RePaint-style guidance: pull ``mask`` queries towards ``(1-t)·reference + t·noise``."""
@@ -322,6 +349,7 @@ INTERFACES: dict[str, type] = {
     "encoder": Encoder,
     "backbone": Backbone,
     "head": Head,
+    "surface_head": SurfaceHead,
     "sampler": Sampler,
     "verifier": Verifier,
     "allocator": Allocator,

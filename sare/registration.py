@@ -25,6 +25,8 @@ PartnerField = Callable[[int, np.ndarray], np.ndarray]
 
 #: RNG stream id of the registration samples (kept apart from training / evaluation streams)
 REGISTRATION_STREAM = 7
+#: oracle fracture band (normalised units): a sample within it of another fragment is fracture
+ORACLE_BAND = 0.03
 
 
 def own_frame_samples(frag: Fragment, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -94,6 +96,23 @@ def nearest_query(sample: Sample, per_query: np.ndarray) -> Callable[[int, np.nd
 
     def field(i: int, points: np.ndarray) -> np.ndarray:
         return values[i][trees[i].query(points)[1]]
+
+    return field
+
+
+def sample_field(surfaces: list[SurfacePoints], values: list[np.ndarray]) -> ProbabilityField:
+    """A point takes the value of its fragment's nearest sample in ``surfaces`` (``values[i]``: one per sample)."""
+    trees = [cKDTree(s.points) for s in surfaces]
+    return lambda i, points: values[i][trees[i].query(points)[1]]
+
+
+def with_fracture(partner: PartnerField, fracture: ProbabilityField) -> PartnerField:
+    """``partner``'s rows rescaled to sum to ``fracture``: which neighbour a point touches from one
+    field, whether it is fracture surface at all from another."""
+
+    def field(i: int, points: np.ndarray) -> np.ndarray:
+        rows = partner(i, points)
+        return rows / np.maximum(rows.sum(1, keepdims=True), 1e-12) * fracture(i, points)[:, None]
 
     return field
 

@@ -28,6 +28,7 @@ KINDS: tuple[str, ...] = (
     "encoder",
     "backbone",
     "head",
+    "surface_head",
     "sampler",
     "verifier",
     "allocator",

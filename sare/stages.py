@@ -78,7 +78,7 @@ def _digest(parts: dict[str, Any]) -> str:
 
 #: options added after checkpoints were trained with them off: left out of the key while unset,
 #: so those checkpoints keep their keys
-UNSET_NOT_HASHED = (("model", "head_time"),)
+UNSET_NOT_HASHED = (("model", "head_time"), ("model", "surface_head"))
 #: eval settings an evaluation's numbers do not depend on (how many processes compute them)
 EVAL_NOT_HASHED = ("workers",)
 
@@ -183,6 +183,7 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
         # how the checkpoint is evaluated, so `sare assemble` infers the same way by default
         "registrar": container(recipe.eval.registrar),
         "structure_time": float(recipe.eval.structure_time),
+        "surface_head": bool(recipe.eval.surface_head),
         "verifier": container(recipe.eval.verifier),
         "refine_sampler": container(recipe.eval.refine_sampler),
         "sare_version": __version__,
@@ -289,7 +290,7 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
                        device=device, subset=subset, progress=progress, gallery=int(e.gallery), registrar=registrar,
                        registrar_labels=str(e.registrar_labels), precision=str(e.precision), structure_time=float(e.structure_time),
-                       workers=int(e.workers))
+                       workers=int(e.workers), surface_head=bool(e.surface_head))
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe, registry)}) + "\n")
     return summary

@@ -214,3 +214,29 @@ def test_registrar_contract(name, batch_and_samples):
     np.testing.assert_array_equal(again.translations, reg.translations)
     copied = pickle.loads(pickle.dumps(registrar))  # what eval.workers sends to its processes
     np.testing.assert_array_equal(copied.register(surfaces, probs, contact, sample.anchor, seed=3).rotations, reg.rotations)
+
+
+@pytest.mark.parametrize("name", names("surface_head"))
+def test_surface_head_contract(name, batch_and_samples):
+    """Unfitted until fit; probabilities in [0, 1], one per sample, unchanged by a rigid motion of
+    the fragment; the fit survives a state-dict round trip and pickling (what eval.workers sends)."""
+    from scipy.spatial.transform import Rotation
+
+    from sare.inference import model_surfaces
+    from sare.interfaces import SurfacePoints
+
+    surfaces = model_surfaces(batch_and_samples[0][0])
+    labels = [np.linalg.norm(s.points - s.points.mean(0), axis=1) > np.median(np.linalg.norm(s.points - s.points.mean(0), axis=1)) for s in surfaces]
+    head = build("surface_head", name)
+    assert not head.fitted and head.points >= 1 and head.steps >= 1
+    head.fit(surfaces, labels, seed=0)
+    assert head.fitted
+    prob = head.probability(surfaces[0])
+    assert prob.shape == (len(surfaces[0].points),) and np.all((prob >= 0) & (prob <= 1))
+    rot = Rotation.random(random_state=2).as_matrix()
+    moved = SurfacePoints(surfaces[0].points @ rot.T + 0.4, surfaces[0].normals @ rot.T)
+    np.testing.assert_allclose(head.probability(moved), prob, atol=1e-3)
+    fresh = build("surface_head", name)
+    fresh.load_state_dict(head.state_dict())
+    np.testing.assert_array_equal(fresh.probability(surfaces[0]), prob)
+    np.testing.assert_array_equal(pickle.loads(pickle.dumps(head)).probability(surfaces[0]), prob)

@@ -115,10 +115,12 @@ def evaluate(
     precision: str = "fp32",
     structure_time: float = 0.0,
     workers: int = 1,
+    surface_head: bool = True,
 ) -> dict[str, Any]:
     """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
     and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`).
-    With ``workers`` > 1 the registrar runs a batch's objects in that many processes (same results)."""
+    With ``workers`` > 1 the registrar runs a batch's objects in that many processes (same results).
+    ``surface_head``: the registrar reads the model's surface head, when it has one."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
@@ -127,7 +129,7 @@ def evaluate(
     elapsed = 0.0
     with _registrar_pool(registrar, workers) as executor:
         pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time,
-                            executor=executor)
+                            executor=executor, surface_head=model.surface_head if surface_head else None)
         for indices in _track(list(_chunks(len(dataset), batch_size)), progress):
             batch_samples = [dataset.get(i) for i in indices]
             batch = collate(batch_samples).to(device)
@@ -156,6 +158,7 @@ def evaluate(
         "registrar": type(registrar).__name__ if registrar is not None else None,
         "registration": registration_summary(rows) if registrar is not None else None,
         "registrar_labels": registrar_labels if registrar is not None else None,
+        "surface_head": pipeline.surface_head is not None,
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))

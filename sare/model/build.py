@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import torch
 from omegaconf import DictConfig, OmegaConf
 
 from sare.config import head_nodes
@@ -23,8 +24,13 @@ def build_model(model: DictConfig | dict[str, Any], registry: Registry, timestep
         if head.target in heads:
             raise ConfigError(f"model.heads lists two heads for '{head.target}'")
         heads[head.target] = head
+    node = cfg.get("surface_head")
+    surface = None
+    if node is not None:
+        with torch.random.fork_rng():  # its initial weights leave the flow's untouched
+            surface = registry.build("surface_head", node, key="model.surface_head")
     try:
         return SAReGen(encoder, backbone, heads, int(cfg.head_layer), int(cfg.max_parts), int(cfg.fourier_freqs), timestep,
-                       str(cfg.get("prediction", "velocity")), cfg.get("head_time"))
+                       str(cfg.get("prediction", "velocity")), cfg.get("head_time"), surface)
     except ValueError as exc:
         raise ConfigError(f"model: {exc}") from None

@@ -11,7 +11,7 @@ from torch import Tensor, nn
 
 from sare.batch import QueryBatch
 from sare.geometry.kabsch import kabsch_segments
-from sare.interfaces import Backbone, Encoder, Guide, Head, Sampler
+from sare.interfaces import Backbone, Encoder, Guide, Head, Sampler, SurfaceHead
 from sare.model.fourier import Fourier
 
 
@@ -38,6 +38,7 @@ class SAReGen(nn.Module):
         timestep: str = "uniform",
         prediction: str = "velocity",
         head_time: float | None = None,
+        surface_head: SurfaceHead | None = None,
     ):
         super().__init__()
         if prediction not in ("velocity", "x0"):
@@ -54,6 +55,8 @@ class SAReGen(nn.Module):
         self.head_layer, self.max_parts, self.timestep = head_layer, max_parts, timestep
         #: None: the heads read the flow pass; a flow time: they are trained on a pass of their own there
         self.head_time = head_time
+        #: fracture probability on dense samples, fitted before the flow trains (not part of its loss)
+        self.surface_head = surface_head
         self.fourier = Fourier(fourier_freqs)
         width = backbone.width
         self.phi = nn.Linear(encoder.latent_dim + 2 * self.fourier.out_dim(3), width)

@@ -36,6 +36,7 @@ from sare.model.sare_gen import SAReGen
 from sare.precision import autocast, check_precision, grad_scaler
 from sare.train.checkpoint import load_training, save_training
 from sare.train.settings import TrainSettings
+from sare.train.surface import fit_surface_head
 from sare.train.validation import Validator, best_mode, improves, metric_names
 
 LOSS_TERMS = ("loss", "flow", "fracture", "contact")
@@ -91,7 +92,7 @@ class Trainer:
             names = metric_names(validator.protocol, model)
             raise ConfigError(f"train.best_metric: '{settings.best_metric}' is not a validation metric ({', '.join(names)}).{close_match(settings.best_metric, names)}")
         model.to(device)
-        params = [p for p in model.parameters() if p.requires_grad]
+        params = [p for p in model.parameters() if p.requires_grad]  # a surface head's are frozen: fitted on its own
         self.optimizer = torch.optim.AdamW(params, lr=settings.lr, weight_decay=settings.weight_decay)
         self.scaler = grad_scaler(settings.precision, device)
         self.steps_per_epoch = max(1, len(dataset) // settings.batch_size)
@@ -150,6 +151,11 @@ class Trainer:
             start, self.best = int(state["step"]), state.get("best")
             if state.get("scaler"):
                 self.scaler.load_state_dict(state["scaler"])
+        surface = self.model.surface_head
+        if surface is not None and not surface.fitted:  # once, before the flow's first step (every rank alike)
+            fit = fit_surface_head(surface, self.dataset, self.seed)
+            if self.progress and self.rank == 0:
+                print(f"surface head fitted on {int(fit['samples'])} samples ({fit['positive_share']:.1%} fracture), BCE {fit['bce']:.3f}", flush=True)
         loggers = self.loggers if self.rank == 0 else []
         for logger in loggers:
             logger.open(self.run_dir, start, {"train": asdict(self.settings), **self.meta})

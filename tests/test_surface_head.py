@@ -1,0 +1,142 @@
+"""The surface head: rotation-invariant descriptors, a fit that learns a fracture rim, its place in
+training (fitted once before the flow, which it leaves bit-identical) and in inference (the
+registrar's fracture probabilities on the dense samples)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import fractured, tiny_model
+from scipy.spatial.transform import Rotation
+from sare_heads.descriptors import describe, descriptor_dim
+
+from sare.interfaces import SurfacePoints
+from sare.registration import ORACLE_BAND, input_frame_surfaces, oracle_probability
+
+
+def _labelled(registry, family: str, pieces: int, seed: int, count: int = 2000):
+    """Dense samples of a fractured object's fragments with their ground-truth fracture labels."""
+    from sare.data.preprocess import pose_object, sample_object
+
+    fs = fractured(registry, family, pieces, seed, fracturer="voronoi")
+    alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="test")
+    sample = pose_object(sample_object(fs, alloc, 64, np.random.default_rng(seed)), np.random.default_rng(seed + 1))
+    surfaces = input_frame_surfaces(fs, sample, count, np.random.default_rng(seed + 2))
+    truth = oracle_probability(sample, surfaces, ORACLE_BAND)
+    return fs, sample, surfaces, [truth(i, s.points) > 0.5 for i, s in enumerate(surfaces)]
+
+
+def test_descriptors_do_not_change_under_a_rigid_motion():
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(600, 3)) * [1.0, 0.5, 0.05]
+    normals = np.tile([0.0, 0.0, 1.0], (600, 1))
+    rot = Rotation.random(random_state=1).as_matrix()
+    here, there = describe(points, normals), describe(points @ rot.T + [0.3, -2.0, 5.0], normals @ rot.T)
+    assert here.shape == (600, descriptor_dim())
+    np.testing.assert_allclose(here, there, atol=2e-4)
+
+
+def test_a_flat_patch_has_no_out_of_plane_spread_and_agreeing_normals():
+    rng = np.random.default_rng(0)
+    points = np.c_[rng.random((500, 2)), np.zeros(500)]
+    d = describe(points, np.tile([0.0, 0.0, 1.0], (500, 1)))
+    np.testing.assert_allclose(d[:, 0], 0.0, atol=1e-6)  # smallest eigenvalue share at the finest scale
+    np.testing.assert_allclose(d[:, 2], 1.0, atol=1e-6)  # mean normal agreement
+
+
+def test_fitted_head_finds_the_fracture_surfaces_of_a_held_out_object(registry):
+    """Fitted on two broken vases, it marks a third (another seed) far above chance: AUROC > 0.9."""
+    head = registry.build("surface_head", {"name": "descriptor_mlp", "steps": 400}, key="test")
+    surfaces, labels = [], []
+    for seed in (0, 1):
+        _, _, s, y = _labelled(registry, "vase", 3, seed)
+        surfaces += s
+        labels += y
+    fit = head.fit(surfaces, labels, seed=0)
+    assert head.fitted and 0.0 < fit["positive_share"] < 1.0
+    _, _, test_surfaces, test_labels = _labelled(registry, "vase", 3, 5)
+    prob = np.concatenate([head.probability(s) for s in test_surfaces])
+    truth = np.concatenate(test_labels)
+    order = np.argsort(prob)
+    ranks = np.empty(len(prob))
+    ranks[order] = np.arange(1, len(prob) + 1)
+    pos = truth.sum()
+    auroc = (ranks[truth].sum() - pos * (pos + 1) / 2) / (pos * (len(truth) - pos))
+    assert auroc > 0.9, auroc
+
+
+def test_the_fit_travels_in_the_state_dict(registry):
+    head = registry.build("surface_head", {"name": "descriptor_mlp", "steps": 20}, key="test")
+    _, _, surfaces, labels = _labelled(registry, "box", 2, 0, count=500)
+    head.fit(surfaces, labels, seed=0)
+    fresh = registry.build("surface_head", {"name": "descriptor_mlp", "steps": 20}, key="test")
+    assert not fresh.fitted
+    fresh.load_state_dict(head.state_dict())
+    assert fresh.fitted
+    np.testing.assert_array_equal(fresh.probability(surfaces[0]), head.probability(surfaces[0]))
+    assert not any(p.requires_grad for p in fresh.parameters())  # never trained by the flow's optimiser
+
+
+def test_the_registrar_reads_the_surface_head_on_its_uniform_samples(registry, objects):
+    """With a surface head, each registration sample's fracture probability is the head's value at
+    the nearest uniform sample (so at the uniform samples themselves, exactly the head's output), and
+    partner rows are rescaled to sum to it."""
+    from sare.inference import Pipeline, infer
+    from sare.interfaces import Registration
+
+    seen = []
+
+    class Recording:
+        def register(self, surfaces, frac_prob, contact_prob, anchor, fixed=(), seed=0, partner_prob=None):
+            seen.append((surfaces, frac_prob, partner_prob))
+            k = len(surfaces)
+            placed = np.arange(k) == anchor
+            return Registration(np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)), placed, placed.astype(float), [], [[anchor]])
+
+    fs, sample, surfaces, labels = _labelled(registry, "vase", 3, 0)
+    head = registry.build("surface_head", {"name": "descriptor_mlp", "steps": 50, "points": 400}, key="test")
+    head.fit(surfaces, labels, seed=0)
+    from sare.data.preprocess import collate
+
+    model = tiny_model(registry, ["contact", "partner"])
+    sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
+    pipeline = Pipeline(sampler, registrar=Recording(), structure_time=1.0, points=400, extra=100, surface_head=head)
+    infer(model, collate([sample]), [sample], pipeline, seed=0, indices=[0], fragment_sets=[fs])
+    (got, frac, partner), = seen
+    for i, surf in enumerate(got):
+        uniform = SurfacePoints(surf.points[:400], surf.normals[:400])
+        np.testing.assert_allclose(frac[i][:400], head.probability(uniform), atol=1e-12)
+        np.testing.assert_allclose(partner[i].sum(1), frac[i], atol=1e-9)
+    with pytest.raises(Exception, match="surface head reads 400 samples"):
+        Pipeline(sampler, registrar=Recording(), surface_head=head)  # drawn 2000 by default
+
+
+def test_training_fits_the_surface_head_once_and_leaves_the_flow_unchanged(tmp_path):
+    """A recipe with a surface head trains the same flow weights as one without (the head is
+    fitted on its own, before the first step), and its checkpoint carries the fitted head."""
+    from pathlib import Path
+
+    from safetensors.torch import load_file
+
+    from sare import stages
+    from sare.config import load_recipe
+    from sare.plugins import load_plugins
+
+    root = Path(__file__).resolve().parents[1]
+    tiny = ["model.encoder={name: shapevae, width: 32, heads: 2, num_layers: 1, embed_dim: 16, num_freqs: 4, frozen: false, checkpoint: null}",
+            "model.backbone={name: dit, width: 32, num_layers: 2, heads: 2, ff_mult: 2, time_dim: 32, fourier_freqs: 4}",
+            "model.head_layer=1", "data.queries=48", "data.allocator={name: area, min_per_part: 8}",
+            "data.generate={objects: 3, pieces: 2-3, fractures: 1, seed: 0, subset: everyday, fracturer: {name: planar}}",
+            "train.max_steps=3", "train.batch_size=2", "train.checkpoint_every=3", "run.threads=1", f"data.root={tmp_path / 'ds'}"]
+    plugins = load_plugins()
+    plain = load_recipe(root / "recipes" / "quickstart.yaml", tiny)
+    stages.data_stage(plain, plugins.registry)
+    with_head = load_recipe(root / "recipes" / "quickstart.yaml", [*tiny, "model.surface_head={name: descriptor_mlp, steps: 30, points: 300}"])
+    assert stages.train_key(with_head, plugins.registry) != stages.train_key(plain, plugins.registry)
+    a = load_file(str(stages.train_stage(plain, tmp_path / "a", plugins, progress=False)))
+    b = load_file(str(stages.train_stage(with_head, tmp_path / "b", plugins, progress=False)))
+    assert bool(b["surface_head.fitted_flag"])
+    assert {k for k in b if not k.startswith("surface_head.")} == set(a)
+    for key, value in a.items():
+        torch.testing.assert_close(b[key], value, rtol=0, atol=0)
