@@ -6,7 +6,8 @@ For the first held-out objects: the registrar's dense samples of every fragment 
 the quickstart's inference draws them), the ground-truth fracture samples (within the oracle band
 of another fragment), and two predicted masks: the fracture head's probability (nearest query, at
 the quickstart's ``eval.structure_time``) ≥ 0.5, and ``fracture_match``'s crisp mask (the smooth
-crease patches lying mostly inside that band). Prints pooled precision and recall per family and
+crease patches lying mostly inside that band); with a surface head (``model.surface_head``) also
+its probability ≥ 0.5 and the crisp mask made from it. Prints pooled precision and recall per family and
 the predicted area as a multiple of the true one.
 """
 
@@ -48,7 +49,13 @@ def main() -> None:
                 prob, true = predicted(f, surf.points), truth(f, surf.points) > 0.5
                 crisp = PreparedFragment.build(surf.points, surf.normals, prob, registrar.fracture_threshold, registrar.crease_angle,
                                                registrar.min_patch_share).fracture
-                for name, mask in (("head >= 0.5", prob >= 0.5), ("crisp (fracture_match)", crisp)):
+                masks = [("head >= 0.5", prob >= 0.5), ("crisp (fracture_match)", crisp)]
+                if model.surface_head is not None:
+                    dense = model.surface_head.probability(surf)
+                    masks += [("surface head >= 0.5", dense >= 0.5),
+                              ("crisp on the surface head", PreparedFragment.build(surf.points, surf.normals, dense, registrar.fracture_threshold,
+                                                                                    registrar.crease_angle, registrar.min_patch_share).fracture)]
+                for name, mask in masks:
                     for key in (family, "all"):
                         counts[key][name] += ((mask & true).sum(), mask.sum(), true.sum())
     print("| family | mask | precision | recall | predicted / true area |\n|---|---|---:|---:|---:|")

@@ -31,6 +31,9 @@ model:
     - {name: fracture, weight: 0.1}
     - {name: contact, weight: 0.1}
     - {name: partner, weight: 0.1}   # which neighbour each query touches: per-pair patches for the registrar
+  # where the fracture surfaces are, on the registrar's dense samples (local geometry; fitted on the
+  # training split before the flow trains, ~1 min): the per-query head's masks are 3-5x too wide on thin shells
+  surface_head: {name: descriptor_mlp}
   head_layer: 2
   max_parts: 8
   fourier_freqs: 6

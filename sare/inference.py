@@ -99,7 +99,7 @@ class Pipeline:
     refiner: Refiner | None = None
     registrar: Registrar | None = None
     labels: str = "predicted"
-    points: int = 2000  # registration samples per fragment, plus ``extra`` on likely fracture faces
+    points: int = 2000  # registration samples per fragment (a surface head's own count), plus ``extra`` on likely fracture faces
     extra: int = 1500
     precision: str = "fp32"
     structure_time: float = 0.0  # flow time at which the structure heads are read (SAReGen.predict)
@@ -111,8 +111,8 @@ class Pipeline:
             raise SareError(f"eval.registrar_labels: '{self.labels}' is not one of {', '.join(LABELS)}")
         if not 0.0 <= self.structure_time <= 1.0:
             raise SareError(f"eval.structure_time: {self.structure_time} must lie in [0, 1]")
-        if self.surface_head is not None and self.surface_head.points != self.points:
-            raise SareError(f"the surface head reads {self.surface_head.points} samples per fragment, the registrar draws {self.points}")
+        if self.surface_head is not None:  # its descriptors depend on the density it was fitted at
+            self.points = self.surface_head.points
         if self.executor is not None and self.registrar is not None:
             try:  # what the worker processes will receive
                 pickle.dumps(self.registrar)

@@ -42,6 +42,7 @@ SLOTS: tuple[Slot, ...] = (
     Slot("model.encoder", "encoder"),
     Slot("model.backbone", "backbone"),
     Slot("model.heads", "head", many=True, runtime=("width",)),
+    Slot("model.surface_head", "surface_head", used=lambda r: r.model.get("surface_head") is not None),
     Slot("eval.sampler", "sampler", cheap=True),
     Slot("eval.refine_sampler", "sampler", cheap=True, used=lambda r: bool(r.eval.refine)),
     Slot("eval.verifier", "verifier", used=lambda r: bool(r.eval.refine)),

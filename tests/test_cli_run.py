@@ -53,7 +53,7 @@ def test_dry_run_lists_points_from_recipe_and_multi(tmp_path, capsys):
     out = capsys.readouterr().out
     for label in ("head_layer=1,seed=0", "head_layer=4,seed=1"):
         assert label in out
-    assert "8 points, 8 trainings" in out
+    assert "8 points, 8 trainings" in " ".join(out.split())  # the console may wrap the line
     assert not (tmp_path / "ablation_layer").exists()
 
 

@@ -26,6 +26,7 @@ model:
   encoder: {{name: shapevae, width: 32, heads: 2, num_layers: 1, embed_dim: 16, num_freqs: 4, frozen: false, checkpoint: null}}
   backbone: {{name: dit, width: 32, num_layers: 2, heads: 2, ff_mult: 2, time_dim: 32, fourier_freqs: 4}}
   head_layer: 1
+  surface_head: {{name: descriptor_mlp, points: 200, steps: 10}}
 train: {{max_steps: 6, batch_size: 2, log_every: 1, checkpoint_every: 2}}
 eval:
   sampler: {{name: euler, steps: 2, rigid_projection: true}}

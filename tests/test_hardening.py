@@ -47,6 +47,7 @@ TINY = [
     "train.log_every=1",
     "train.checkpoint_every=3",
     "run.threads=1",
+    "model.surface_head={name: descriptor_mlp, points: 300, steps: 30}",
 ]
 GEN = ["--objects", "3", "--pieces", "2-3", "--fractures", "1", "--fracturer", "planar", "--quiet"]
 

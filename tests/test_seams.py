@@ -35,6 +35,7 @@ model:
   encoder: {{name: shapevae, width: 16, heads: 2, num_layers: 1, embed_dim: 8}}
   backbone: {{name: dit, width: 16, num_layers: 1, heads: 2, ff_mult: 1, time_dim: 16}}
   head_layer: 1
+  surface_head: null
 train: {{max_steps: 2, batch_size: 1, checkpoint_every: 2, loggers: []}}
 eval: {{split: train, sampler: {{name: euler, steps: 2}}, registrar: null, batch_size: 1, points: 200}}
 """

@@ -108,8 +108,7 @@ def test_the_registrar_reads_the_surface_head_on_its_uniform_samples(registry, o
         uniform = SurfacePoints(surf.points[:400], surf.normals[:400])
         np.testing.assert_allclose(frac[i][:400], head.probability(uniform), atol=1e-12)
         np.testing.assert_allclose(partner[i].sum(1), frac[i], atol=1e-9)
-    with pytest.raises(Exception, match="surface head reads 400 samples"):
-        Pipeline(sampler, registrar=Recording(), surface_head=head)  # drawn 2000 by default
+    assert Pipeline(sampler, registrar=Recording(), surface_head=head).points == 400  # the density it was fitted at
 
 
 def test_training_fits_the_surface_head_once_and_leaves_the_flow_unchanged(tmp_path):
@@ -130,7 +129,7 @@ def test_training_fits_the_surface_head_once_and_leaves_the_flow_unchanged(tmp_p
             "data.generate={objects: 3, pieces: 2-3, fractures: 1, seed: 0, subset: everyday, fracturer: {name: planar}}",
             "train.max_steps=3", "train.batch_size=2", "train.checkpoint_every=3", "run.threads=1", f"data.root={tmp_path / 'ds'}"]
     plugins = load_plugins()
-    plain = load_recipe(root / "recipes" / "quickstart.yaml", tiny)
+    plain = load_recipe(root / "recipes" / "quickstart.yaml", [*tiny, "model.surface_head=null"])
     stages.data_stage(plain, plugins.registry)
     with_head = load_recipe(root / "recipes" / "quickstart.yaml", [*tiny, "model.surface_head={name: descriptor_mlp, steps: 30, points: 300}"])
     assert stages.train_key(with_head, plugins.registry) != stages.train_key(plain, plugins.registry)

@@ -34,6 +34,7 @@ TINY = [
     "train.log_every=1",
     "train.checkpoint_every=3",
     "run.threads=1",
+    "model.surface_head={name: descriptor_mlp, points: 300, steps: 30}",
 ]
 
 

@@ -37,7 +37,7 @@ class DescriptorMLP(SurfaceHead):
         self.mlp = nn.Sequential(*body, nn.Linear(widths[-1], 1))
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("spread", torch.ones(dim))
-        self.register_buffer("fitted_flag", torch.tensor(False))
+        self.register_buffer("fitted_flag", torch.tensor(0.0))  # 1 once fitted (a float: state dicts stay arithmetic)
         self.requires_grad_(False)  # trained by :meth:`fit` alone, never by the flow's optimiser
 
     def forward(self, descriptors: torch.Tensor) -> torch.Tensor:
@@ -64,9 +64,10 @@ class DescriptorMLP(SurfaceHead):
                 optimiser.zero_grad(set_to_none=True)
                 loss.backward()
                 optimiser.step()
+        self.mlp.zero_grad(set_to_none=True)  # no stale gradients for the flow's clipping to see
         self.mlp.requires_grad_(False)
         self.eval()
-        self.fitted_flag.fill_(True)
+        self.fitted_flag.fill_(1.0)
         with torch.no_grad():
             final = float(F.binary_cross_entropy_with_logits(self(x), y))
         return {"samples": float(len(x)), "positive_share": float(y.mean()), "bce": final}
