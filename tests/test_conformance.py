@@ -218,8 +218,9 @@ def test_registrar_contract(name, batch_and_samples):
 
 @pytest.mark.parametrize("name", names("surface_head"))
 def test_surface_head_contract(name, batch_and_samples):
-    """Unfitted until fit; probabilities in [0, 1], one per sample, unchanged by a rigid motion of
-    the fragment; the fit survives a state-dict round trip and pickling (what eval.workers sends)."""
+    """Unfitted until fit; the fit leaves the global random stream alone and the head frozen;
+    probabilities in [0, 1], one per sample, unchanged by a rigid motion of the fragment; the fit
+    survives a state-dict round trip and pickling (what eval.workers sends)."""
     from scipy.spatial.transform import Rotation
 
     from sare.inference import model_surfaces
@@ -229,8 +230,11 @@ def test_surface_head_contract(name, batch_and_samples):
     labels = [np.linalg.norm(s.points - s.points.mean(0), axis=1) > np.median(np.linalg.norm(s.points - s.points.mean(0), axis=1)) for s in surfaces]
     head = build("surface_head", name)
     assert not head.fitted and head.points >= 1 and head.steps >= 1
+    rng_state = torch.random.get_rng_state()
     head.fit(surfaces, labels, seed=0)
     assert head.fitted
+    assert torch.equal(torch.random.get_rng_state(), rng_state)  # the flow's random stream is untouched
+    assert all(not p.requires_grad and p.grad is None for p in head.parameters())  # frozen, nothing for the flow's clipping
     prob = head.probability(surfaces[0])
     assert prob.shape == (len(surfaces[0].points),) and np.all((prob >= 0) & (prob <= 1))
     rot = Rotation.random(random_state=2).as_matrix()
