@@ -58,7 +58,6 @@ class FractureMatch(Registrar):
         sweeps: int = 2,
         clear_margin: float = 0.1,
         pair_patches: str = "crease",
-        patch_search: bool = False,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share)):
@@ -68,7 +67,7 @@ class FractureMatch(Registrar):
             raise ValueError("tolerance and crease_angle must be positive")
         if pair_patches not in PAIR_PATCHES:
             raise ValueError(f"pair_patches must be one of {', '.join(PAIR_PATCHES)}, got '{pair_patches}'")
-        self.pair_patches, self.patch_search = pair_patches, patch_search
+        self.pair_patches = pair_patches
         self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
@@ -110,9 +109,6 @@ class FractureMatch(Registrar):
                 if pair is not None and min(len(pair[0]), len(pair[1])) < MIN_PAIR_SAMPLES:
                     pair = None  # too little assigned to this pair: search the whole fracture regions
                 hyp = register_pair(frags[i], frags[j], self.pair, rng, pair)
-                if pair is not None and self.patch_search:  # the partner split may be wrong: let the patches compete
-                    free = register_pair(frags[i], frags[j], self.pair, rng)
-                    hyp = free if hyp is None or (free is not None and free.score > hyp.score) else hyp
                 if hyp is None:
                     edges.append(PairEvidence(i, j, False, "no fracture patch", contact_prob=prob))
                     continue
