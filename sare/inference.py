@@ -49,6 +49,7 @@ from sare.registration import (
     nearest_query,
     oracle_partner,
     oracle_probability,
+    pooled_query,
     sample_field,
     with_fracture,
 )
@@ -59,6 +60,9 @@ from sare.registration import (
 LABELS = ("predicted", "predicted_fracture", "predicted_contact", "oracle", "oracle_fracture", "none")
 #: the labels under which a surface head, when there is one, says where the fracture surfaces are
 SURFACE_LABELS = ("predicted", "predicted_fracture")
+#: queries whose partner rows a sample pools when a surface head marks the fracture samples: a
+#: strip sample's nearest query is often a wall query, whose rows are small and noisy
+POOL = 4
 #: RNG stream of the sampling noise
 NOISE_STREAM = 5
 #: draw offset of the second pass's noise
@@ -202,7 +206,7 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     partner, field_, contact = _labels(pipeline.labels, sample, surfaces, outcome)
     if fs is not None and pipeline.surface_head is not None and pipeline.labels in SURFACE_LABELS:
         field_ = sample_field(surfaces, [pipeline.surface_head.probability(s) for s in surfaces])
-        partner = None if partner is None else with_fracture(partner, field_)
+        partner = None if partner is None else with_fracture(pooled_query(sample, outcome.partner_prob, POOL), field_)
     if fs is not None:
         surfaces, probs = densify(fs, sample, surfaces, field_, pipeline.extra, rng)
     else:

@@ -100,6 +100,19 @@ def nearest_query(sample: Sample, per_query: np.ndarray) -> Callable[[int, np.nd
     return field
 
 
+def pooled_query(sample: Sample, per_query: np.ndarray, k: int) -> Callable[[int, np.ndarray], np.ndarray]:
+    """A point takes the sum of the rows of its fragment's ``k`` nearest queries (partner rows
+    summing to each query's fracture probability, so fracture-like queries weigh most)."""
+    coords, values = split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(per_query))
+    trees = [cKDTree(c) for c in coords]
+
+    def field(i: int, points: np.ndarray) -> np.ndarray:
+        idx = trees[i].query(points, k=min(k, len(coords[i])))[1].reshape(len(points), -1)
+        return values[i][idx].sum(1)
+
+    return field
+
+
 def sample_field(surfaces: list[SurfacePoints], values: list[np.ndarray]) -> ProbabilityField:
     """A point takes the value of its fragment's nearest sample in ``surfaces`` (``values[i]``: one per sample)."""
     trees = [cKDTree(s.points) for s in surfaces]

@@ -139,3 +139,17 @@ def test_training_fits_the_surface_head_once_and_leaves_the_flow_unchanged(tmp_p
     assert {k for k in b if not k.startswith("surface_head.")} == set(a)
     for key, value in a.items():
         torch.testing.assert_close(b[key], value, rtol=0, atol=0)
+
+
+def test_pooled_query_sums_the_rows_of_the_nearest_queries(batch_and_samples):
+    """Each point gets the sum of the rows of its fragment's k nearest queries (hand-computed)."""
+    from sare.registration import pooled_query, split_queries
+
+    sample = batch_and_samples[0][0]
+    rows = np.random.default_rng(0).random((int(sample.counts.sum()), len(sample.counts)))
+    points = sample.coord_in[:3].astype(np.float64) + 0.01
+    got = pooled_query(sample, rows, 2)(0, points)
+    coords, values = split_queries(sample, sample.coord_in)[0], split_queries(sample, rows)[0]
+    for p, row in zip(points, got):
+        nearest = np.argsort(np.linalg.norm(coords - p, axis=1))[:2]
+        np.testing.assert_allclose(row, values[nearest].sum(0))
