@@ -15,7 +15,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from sare.data.fragments import Fragment, FragmentSet
-from sare.data.preprocess import Sample
+from sare.data.preprocess import Sample, estimate_normals
 from sare.interfaces import SurfacePoints
 
 #: ``field(fragment, points (n, 3) in its input frame) -> (n,)`` fracture probabilities
@@ -30,15 +30,15 @@ ORACLE_BAND = 0.03
 
 
 def own_frame_samples(frag: Fragment, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """``count`` area-uniform samples with outward normals (meshes), or a subsample (point clouds)."""
+    """``count`` area-uniform samples with outward normals (meshes), or a subsample (point clouds;
+    normals estimated as preprocessing estimates them when the file has none)."""
     if frag.is_mesh:
         mesh = trimesh.Trimesh(frag.vertices, frag.faces, process=False)
         points, face = trimesh.sample.sample_surface(mesh, count, seed=rng)
         return np.asarray(points), mesh.face_normals[face]
     idx = rng.choice(len(frag.vertices), size=min(count, len(frag.vertices)), replace=False)
-    if frag.normals is None:
-        raise ValueError(f"point-cloud fragment '{frag.name}' has no normals")
-    return frag.vertices[idx], frag.normals[idx]
+    normals = frag.normals if frag.normals is not None else estimate_normals(frag.vertices)
+    return frag.vertices[idx], normals[idx]
 
 
 def input_frame_surfaces(fs: FragmentSet, sample: Sample, count: int, rng: np.random.Generator) -> list[SurfacePoints]:

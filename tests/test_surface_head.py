@@ -153,3 +153,17 @@ def test_pooled_query_sums_the_rows_of_the_nearest_queries(batch_and_samples):
     for p, row in zip(points, got):
         nearest = np.argsort(np.linalg.norm(coords - p, axis=1))[:2]
         np.testing.assert_allclose(row, values[nearest].sum(0))
+
+
+def test_point_clouds_without_normals_get_estimated_outward_normals():
+    """A point-cloud fragment whose file has no normals (RPF HDF5 allows it) still gets the
+    registrar's samples, with outward normals as preprocessing estimates them."""
+    from sare.data.fragments import Fragment
+    from sare.registration import own_frame_samples
+
+    rng = np.random.default_rng(0)
+    sphere = rng.normal(size=(3000, 3))
+    sphere /= np.linalg.norm(sphere, axis=1, keepdims=True)
+    points, normals = own_frame_samples(Fragment("cloud", sphere, None), 500, np.random.default_rng(1))
+    assert points.shape == normals.shape == (500, 3)
+    assert np.all(np.einsum("ij,ij->i", normals, points) > 0.9)  # outward, along the radius
