@@ -111,8 +111,6 @@ class SurfaceHead(nn.Module, abc.ABC):
 
     #: uniform samples per fragment it reads (descriptors depend on the sampling density)
     points: int
-    #: optimiser steps of its fit
-    steps: int
 
     @abc.abstractmethod
     def fit(self, surfaces: Sequence[SurfacePoints], labels: Sequence[np.ndarray], seed: int) -> dict[str, float]:

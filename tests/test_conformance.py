@@ -229,7 +229,7 @@ def test_surface_head_contract(name, batch_and_samples):
     surfaces = model_surfaces(batch_and_samples[0][0])
     labels = [np.linalg.norm(s.points - s.points.mean(0), axis=1) > np.median(np.linalg.norm(s.points - s.points.mean(0), axis=1)) for s in surfaces]
     head = build("surface_head", name)
-    assert not head.fitted and head.points >= 1 and head.steps >= 1
+    assert not head.fitted and head.points >= 1
     rng_state = torch.random.get_rng_state()
     head.fit(surfaces, labels, seed=0)
     assert head.fitted
