@@ -46,11 +46,11 @@ from sare.registration import (
     densify,
     fracture_of,
     input_frame_surfaces,
+    nearest_field,
     nearest_query,
     oracle_partner,
     oracle_probability,
     pooled_query,
-    sample_field,
     with_fracture,
 )
 
@@ -205,7 +205,7 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     surfaces = input_frame_surfaces(fs, sample, pipeline.points, rng) if fs is not None else model_surfaces(sample)
     partner, field_, contact = _labels(pipeline.labels, sample, surfaces, outcome)
     if fs is not None and pipeline.surface_head is not None and pipeline.labels in SURFACE_LABELS:
-        field_ = sample_field(surfaces, [pipeline.surface_head.probability(s) for s in surfaces])
+        field_ = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
         partner = None if partner is None else with_fracture(pooled_query(sample, outcome.partner_prob, POOL), field_)
     if fs is not None:
         surfaces, probs = densify(fs, sample, surfaces, field_, pipeline.extra, rng)

@@ -112,6 +112,10 @@ class SurfaceHead(nn.Module, abc.ABC):
     #: uniform samples per fragment it reads (descriptors depend on the sampling density)
     points: int
 
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("fitted_flag", torch.tensor(0.0))  # 1 once fitted (a float: state dicts stay arithmetic)
+
     @abc.abstractmethod
     def fit(self, surfaces: Sequence[SurfacePoints], labels: Sequence[np.ndarray], seed: int) -> dict[str, float]:
         """Fit on fragments' samples and their (n_i,) bool labels; returns summary numbers."""
@@ -122,9 +126,8 @@ class SurfaceHead(nn.Module, abc.ABC):
 
     @property
     def fitted(self) -> bool:
-        """Whether :meth:`fit` has run (kept in the state dict as the buffer ``fitted_flag``)."""
-        flag = getattr(self, "fitted_flag", None)
-        return bool(flag is not None and flag.item())
+        """Whether :meth:`fit` has run: ``fit`` sets the buffer ``fitted_flag`` to 1, so it travels in the checkpoint."""
+        return bool(self.fitted_flag.item())
 
 
 @dataclass

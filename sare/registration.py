@@ -88,35 +88,30 @@ def split_queries(sample: Sample, values: np.ndarray) -> list[np.ndarray]:
     return [values[a:e] for a, e in zip(ends - sample.counts, ends)]
 
 
-def nearest_query(sample: Sample, per_query: np.ndarray) -> Callable[[int, np.ndarray], np.ndarray]:
-    """A point takes the value (a fracture probability, or a row of K partner probabilities) of
-    its fragment's nearest query (input frame)."""
-    coords, values = split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(per_query))
+def nearest_field(coords: list[np.ndarray], values: list[np.ndarray], k: int = 1) -> Callable[[int, np.ndarray], np.ndarray]:
+    """A point of fragment i takes the value of its nearest point in ``coords[i]`` (``values[i]``:
+    one per point); with ``k`` > 1, the sum of the values of its ``k`` nearest."""
     trees = [cKDTree(c) for c in coords]
 
     def field(i: int, points: np.ndarray) -> np.ndarray:
-        return values[i][trees[i].query(points)[1]]
-
-    return field
-
-
-def pooled_query(sample: Sample, per_query: np.ndarray, k: int) -> Callable[[int, np.ndarray], np.ndarray]:
-    """A point takes the sum of the rows of its fragment's ``k`` nearest queries (partner rows
-    summing to each query's fracture probability, so fracture-like queries weigh most)."""
-    coords, values = split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(per_query))
-    trees = [cKDTree(c) for c in coords]
-
-    def field(i: int, points: np.ndarray) -> np.ndarray:
+        if k == 1:
+            return values[i][trees[i].query(points)[1]]
         idx = trees[i].query(points, k=min(k, len(coords[i])))[1].reshape(len(points), -1)
         return values[i][idx].sum(1)
 
     return field
 
 
-def sample_field(surfaces: list[SurfacePoints], values: list[np.ndarray]) -> ProbabilityField:
-    """A point takes the value of its fragment's nearest sample in ``surfaces`` (``values[i]``: one per sample)."""
-    trees = [cKDTree(s.points) for s in surfaces]
-    return lambda i, points: values[i][trees[i].query(points)[1]]
+def nearest_query(sample: Sample, per_query: np.ndarray) -> Callable[[int, np.ndarray], np.ndarray]:
+    """A point takes the value (a fracture probability, or a row of K partner probabilities) of
+    its fragment's nearest query (input frame)."""
+    return nearest_field(split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(per_query)))
+
+
+def pooled_query(sample: Sample, per_query: np.ndarray, k: int) -> Callable[[int, np.ndarray], np.ndarray]:
+    """A point takes the sum of the rows of its fragment's ``k`` nearest queries (partner rows
+    summing to each query's fracture probability, so fracture-like queries weigh most)."""
+    return nearest_field(split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(per_query)), k)
 
 
 def with_fracture(partner: PartnerField, fracture: ProbabilityField) -> PartnerField:

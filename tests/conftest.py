@@ -75,3 +75,19 @@ def tiny_model(registry: Registry, heads: list[str]):
             "head_layer": 1, "max_parts": 8, "fourier_freqs": 4}
     torch.manual_seed(0)
     return build_model(node, registry).eval()
+
+
+class RecordingRegistrar:
+    """A registrar that records what the inference path hands it (``seen``: surfaces, fracture
+    and partner probabilities per object) and places only the anchor."""
+
+    def __init__(self) -> None:
+        self.seen: list[tuple] = []
+
+    def register(self, surfaces, frac_prob, contact_prob, anchor, fixed=(), seed=0, partner_prob=None):
+        from sare.interfaces import Registration
+
+        self.seen.append((surfaces, frac_prob, partner_prob))
+        k = len(surfaces)
+        placed = np.arange(k) == anchor
+        return Registration(np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)), placed, placed.astype(float), [], [[anchor]])

@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from sare.data.preprocess import collate, pose_object, sample_object
 from sare.registration import densify, fracture_of, input_frame_surfaces, oracle_partner
-from tests.conftest import fractured, tiny_model
+from tests.conftest import RecordingRegistrar, fractured, tiny_model
 
 
 def _sample(registry, family: str, pieces: int, seed: int, shuffle: bool = True):
@@ -88,21 +88,14 @@ def test_predicted_partners_reach_the_registrar_per_sample(registry, batch_and_s
     for every dense sample, each row the nearest query's distribution over the other fragments."""
 
     from sare.inference import Pipeline, infer
-    from sare.interfaces import Registration
 
-    seen = []
-
-    class Recording:
-        def register(self, surfaces, frac_prob, contact_prob, anchor, fixed=(), seed=0, partner_prob=None):
-            seen.append((surfaces, frac_prob, partner_prob))
-            k = len(surfaces)
-            placed = np.arange(k) == anchor
-            return Registration(np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)), placed, placed.astype(float), [], [[anchor]])
+    recording = RecordingRegistrar()
+    seen = recording.seen
 
     samples, batch = batch_and_samples
     model = tiny_model(registry, ["contact", "partner"])
     sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
-    infer(model, batch, samples, Pipeline(sampler, registrar=Recording(), structure_time=1.0), seed=0, indices=list(range(len(samples))))
+    infer(model, batch, samples, Pipeline(sampler, registrar=recording, structure_time=1.0), seed=0, indices=list(range(len(samples))))
     assert len(seen) == len(samples)
     for (surfaces, frac_prob, partner_prob), sample in zip(seen, samples):
         k = len(sample.counts)

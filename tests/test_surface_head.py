@@ -5,11 +5,10 @@ registrar's fracture probabilities on the dense samples)."""
 from __future__ import annotations
 
 import numpy as np
-import pytest
 import torch
-from conftest import fractured, tiny_model
-from scipy.spatial.transform import Rotation
+from conftest import RecordingRegistrar, fractured, tiny_model
 from sare_heads.descriptors import describe, descriptor_dim
+from scipy.spatial.transform import Rotation
 
 from sare.interfaces import SurfacePoints
 from sare.registration import ORACLE_BAND, input_frame_surfaces, oracle_probability
@@ -83,16 +82,9 @@ def test_the_registrar_reads_the_surface_head_on_its_uniform_samples(registry, o
     the nearest uniform sample (so at the uniform samples themselves, exactly the head's output), and
     partner rows are rescaled to sum to it."""
     from sare.inference import Pipeline, infer
-    from sare.interfaces import Registration
 
-    seen = []
-
-    class Recording:
-        def register(self, surfaces, frac_prob, contact_prob, anchor, fixed=(), seed=0, partner_prob=None):
-            seen.append((surfaces, frac_prob, partner_prob))
-            k = len(surfaces)
-            placed = np.arange(k) == anchor
-            return Registration(np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3)), placed, placed.astype(float), [], [[anchor]])
+    recording = RecordingRegistrar()
+    seen = recording.seen
 
     fs, sample, surfaces, labels = _labelled(registry, "vase", 3, 0)
     head = registry.build("surface_head", {"name": "descriptor_mlp", "steps": 50, "points": 400}, key="test")
@@ -101,14 +93,14 @@ def test_the_registrar_reads_the_surface_head_on_its_uniform_samples(registry, o
 
     model = tiny_model(registry, ["contact", "partner"])
     sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
-    pipeline = Pipeline(sampler, registrar=Recording(), structure_time=1.0, points=400, extra=100, surface_head=head)
+    pipeline = Pipeline(sampler, registrar=recording, structure_time=1.0, points=400, extra=100, surface_head=head)
     infer(model, collate([sample]), [sample], pipeline, seed=0, indices=[0], fragment_sets=[fs])
     (got, frac, partner), = seen
     for i, surf in enumerate(got):
         uniform = SurfacePoints(surf.points[:400], surf.normals[:400])
         np.testing.assert_allclose(frac[i][:400], head.probability(uniform), atol=1e-12)
         np.testing.assert_allclose(partner[i].sum(1), frac[i], atol=1e-9)
-    assert Pipeline(sampler, registrar=Recording(), surface_head=head).points == 400  # the density it was fitted at
+    assert Pipeline(sampler, registrar=recording, surface_head=head).points == 400  # the density it was fitted at
 
 
 def test_training_fits_the_surface_head_once_and_leaves_the_flow_unchanged(tmp_path):

@@ -37,7 +37,6 @@ class DescriptorMLP(SurfaceHead):
         self.mlp = nn.Sequential(*body, nn.Linear(widths[-1], 1))
         self.register_buffer("mean", torch.zeros(dim))
         self.register_buffer("spread", torch.ones(dim))
-        self.register_buffer("fitted_flag", torch.tensor(0.0))  # 1 once fitted (a float: state dicts stay arithmetic)
         self.requires_grad_(False)  # trained by :meth:`fit` alone, never by the flow's optimiser
 
     def forward(self, descriptors: torch.Tensor) -> torch.Tensor:
