@@ -14,6 +14,7 @@ import argparse
 import time
 
 import numpy as np
+import yaml
 
 from sare.data.dataset import FragmentDataset, PrepConfig, object_rng
 from sare.eval.evaluator import score_sample
@@ -43,7 +44,7 @@ def main() -> None:
     reader = registry.build("reader", {"name": "breaking_bad", "root": args.root, "split": "val", "subset": "everyday", "min_parts": 2, "max_parts": 5}, key="reader")
     alloc = registry.build("allocator", {"name": "area", "min_per_part": 16}, key="allocator")
     ds = FragmentDataset(reader, alloc, PrepConfig(queries=128, max_parts=5), train=False, global_rotation=False, part_rotation=True)
-    params = {kv.split("=")[0]: float(kv.split("=")[1]) if "." in kv.split("=")[1] else int(kv.split("=")[1]) for kv in args.set}
+    params = {key: yaml.safe_load(value) for key, value in (kv.split("=", 1) for kv in args.set)}
     registrar = registry.build("registrar", {"name": "fracture_match", **params}, key="registrar")
     pas, times, fams = [], [], {}
     for index in range(len(ds) if args.limit is None else min(args.limit, len(ds))):

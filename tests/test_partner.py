@@ -39,7 +39,7 @@ def test_partner_labels_name_the_nearest_touching_fragment_in_sample_order(regis
 
 def test_per_pair_patches_assemble_a_three_piece_object(registry):
     """Ground-truth partners (the samples of i touching j) register every pair of a 3-piece
-    object: each free fragment to < 1° and < 1 % of the extent (chained over the contact graph; sharp labels: ``pair_patches: given``)."""
+    object: each free fragment to < 1° and < 1 % of the extent (chained over the contact graph, ``assembly: tree``; sharp labels: ``pair_patches: given``)."""
     fs, _, sample = _sample(registry, "blob", 3, 5, shuffle=False)
     rng = np.random.default_rng(3)
     surfaces = input_frame_surfaces(fs, sample, 2500, rng)
@@ -47,7 +47,7 @@ def test_per_pair_patches_assemble_a_three_piece_object(registry):
     surfaces, probs = densify(fs, sample, surfaces, fracture_of(partner), 1500, rng)
     partners = [partner(i, s.points) for i, s in enumerate(surfaces)]
     assert all(p.shape == (len(s.points), 3) and p.max(1).max() == 1.0 for p, s in zip(partners, surfaces))
-    reg = registry.build("registrar", {"name": "fracture_match", "pair_patches": "given"}, key="test").register(
+    reg = registry.build("registrar", {"name": "fracture_match", "assembly": "tree", "pair_patches": "given"}, key="test").register(
         surfaces, probs, sample.contact, sample.anchor, seed=0, partner_prob=partners)
     extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
     assert reg.placed.all()

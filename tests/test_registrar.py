@@ -34,10 +34,14 @@ def _errors(sample, reg, i: int) -> tuple[float, float]:
     return float(angle), float(np.linalg.norm(reg.translations[i] - gt[:3, 3]))
 
 
+ASSEMBLIES = ["tree", "greedy"]
+
+
+@pytest.mark.parametrize("assembly", ASSEMBLIES)
 @pytest.mark.parametrize("family,seed", [("blob", 0), ("blob", 3), ("box", 2)])
-def test_two_mating_fragments_recover_a_random_relative_pose(registry, family, seed):
+def test_two_mating_fragments_recover_a_random_relative_pose(registry, family, seed, assembly):
     _, sample, surfaces, probs = _instance(registry, family, 2, seed)
-    registrar = registry.build("registrar", {"name": "fracture_match"}, key="test")
+    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": assembly}, key="test")
     reg = registrar.register(surfaces, probs, np.ones((2, 2)), sample.anchor, seed=0)
     free = 1 - sample.anchor
     extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
@@ -58,9 +62,10 @@ def test_planar_cut_is_resolved_or_flagged(registry):
     assert angle < 2.0 or reg.confidence[free] < 0.5
 
 
-def test_registration_is_deterministic_under_a_seed(registry):
+@pytest.mark.parametrize("assembly", ASSEMBLIES)
+def test_registration_is_deterministic_under_a_seed(registry, assembly):
     _, sample, surfaces, probs = _instance(registry, "blob", 3, 5)
-    registrar = registry.build("registrar", {"name": "fracture_match", "random_rotations": 32}, key="test")
+    registrar = registry.build("registrar", {"name": "fracture_match", "random_rotations": 32, "assembly": assembly}, key="test")
     a = registrar.register(surfaces, probs, np.ones((3, 3)), sample.anchor, seed=7)
     b = registrar.register(surfaces, probs, np.ones((3, 3)), sample.anchor, seed=7)
     np.testing.assert_array_equal(a.rotations, b.rotations)
@@ -68,15 +73,33 @@ def test_registration_is_deterministic_under_a_seed(registry):
     assert a.to_dict() == b.to_dict()
 
 
-def test_fragment_without_predicted_contact_is_left_unplaced(registry):
+@pytest.mark.parametrize("assembly", ASSEMBLIES)
+def test_fragment_without_predicted_contact_is_left_unplaced(registry, assembly):
     _, sample, surfaces, probs = _instance(registry, "blob", 3, 5)
     lonely = next(i for i in range(3) if i != sample.anchor)
     contact = np.ones((3, 3))
     contact[lonely, :] = contact[:, lonely] = 0.0
-    reg = registry.build("registrar", {"name": "fracture_match"}, key="test").register(surfaces, probs, contact, sample.anchor)
+    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": assembly}, key="test")
+    reg = registrar.register(surfaces, probs, contact, sample.anchor)
     assert not reg.placed[lonely]
     assert reg.placed[sample.anchor]
-    assert all(e.reason == "no predicted contact" for e in reg.edges if lonely in (e.first, e.second))
+    lonely_edges = [e for e in reg.edges if lonely in (e.first, e.second)]
+    assert lonely_edges and all(e.reason == "no predicted contact" for e in lonely_edges)
+
+
+@pytest.mark.parametrize("family,pieces,seed", [("blob", 4, 1), ("vase", 3, 2)])
+def test_greedy_assembly_needs_no_partner_labels(registry, family, pieces, seed):
+    """Given only which samples are fracture surface (no partner labels), the greedy assembly
+    registers each fragment against what the placed ones leave exposed and recovers every pose."""
+    _, sample, surfaces, probs = _instance(registry, family, pieces, seed)
+    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": "greedy"}, key="test")
+    reg = registrar.register(surfaces, probs, sample.contact, sample.anchor, seed=0)
+    extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
+    for i in range(pieces):
+        angle, shift = _errors(sample, reg, i)
+        assert reg.placed[i] and angle < 2.0 and shift < 1e-2 * extent, (i, angle, shift)
+    kept = [e for e in reg.edges if e.kept]
+    assert len(kept) == pieces - 1 and reg.subassemblies == [list(range(pieces))]
 
 
 class _PlaceAnchorOnly:

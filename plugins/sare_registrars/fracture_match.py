@@ -12,6 +12,10 @@
    a joint refinement fits each placed fragment to all its placed neighbours; a placed fragment
    that ends up inside another, or touching none, is given back to the generative pass.
 
+With ``assembly: greedy`` steps 1-3 are replaced by :mod:`sare_registrars.greedy`: the assembly
+grows from the anchor, each candidate registered against the fracture samples the placed
+fragments leave exposed, so no partner labels are needed; the joint refinement follows.
+
 Confidence per fragment is the smaller of its final contact share and the mated share of the
 patches that placed it, scaled down when the pair registration that
 placed it had a rival pose of nearly the same score (``clear_margin``: planar or symmetric cuts).
@@ -25,12 +29,17 @@ import numpy as np
 
 from sare.interfaces import PairEvidence, Registrar, Registration, SurfacePoints
 from sare_registrars.assembly import joint_refine, placement_evidence, spanning_tree
+from sare_registrars.greedy import greedy_assembly
 from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pair
 
 #: how per-pair patches are formed from partner probabilities: ``crease`` gives each sample of the
 #: crisp fracture surfaces (smooth patches inside the predicted band) to its likeliest partner;
 #: ``given`` takes the samples as the probabilities mark them (sharp labels, e.g. ground truth)
 PAIR_PATCHES = ("crease", "given")
+#: how pairwise evidence becomes poses: ``tree`` registers every predicted contact pair and chains
+#: the best along a spanning tree; ``greedy`` grows the assembly from the anchor, registering each
+#: candidate against the fracture surface the placed fragments leave exposed (no partner labels)
+ASSEMBLIES = ("tree", "greedy")
 #: fewest samples on each side for a per-pair patch registration
 MIN_PAIR_SAMPLES = 30
 
@@ -47,7 +56,7 @@ class FractureMatch(Registrar):
         twists: int = 24,
         tilt_deg: float = 12.0,
         random_rotations: int = 32,
-        subsample: int = 48,
+        subsample: int = 96,
         refine_top: int = 2,
         patch_pairs: int = 4,
         icp_iterations: int = 15,
@@ -58,6 +67,10 @@ class FractureMatch(Registrar):
         sweeps: int = 2,
         clear_margin: float = 0.1,
         pair_patches: str = "crease",
+        region_rotations: int = 1000,
+        assembly: str = "greedy",
+        min_mated_share: float = 0.05,
+        revisits: int = 0,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share)):
@@ -67,13 +80,15 @@ class FractureMatch(Registrar):
             raise ValueError("tolerance and crease_angle must be positive")
         if pair_patches not in PAIR_PATCHES:
             raise ValueError(f"pair_patches must be one of {', '.join(PAIR_PATCHES)}, got '{pair_patches}'")
-        self.pair_patches = pair_patches
+        if assembly not in ASSEMBLIES:
+            raise ValueError(f"assembly must be one of {', '.join(ASSEMBLIES)}, got '{assembly}'")
+        self.pair_patches, self.assembly, self.min_mated_share, self.revisits = pair_patches, assembly, min_mated_share, revisits
         self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
         self.clear_margin = clear_margin
         self.pair = PairSettings(twists, tilt_deg, random_rotations, subsample, refine_top, icp_iterations, tolerance,
-                                 penetration_weight, patch_pairs)
+                                 penetration_weight, patch_pairs, region_rotations)
 
     def register(
         self,
@@ -96,6 +111,55 @@ class FractureMatch(Registrar):
             touching = [t & frag.fracture[:, None] for t, frag in zip(touching, frags)]
         roots = sorted({anchor, *fixed})
         contact_sym = 0.5 * (np.asarray(contact_prob) + np.asarray(contact_prob).T)
+        if self.assembly == "greedy":
+            poses, via, edges = self._greedy(frags, contact_sym, roots, rng)
+        else:
+            edges = self._pair_edges(frags, contact_sym, roots, touching, rng)
+            poses, via = spanning_tree(k, roots, edges)
+        tol = self.tolerance * max(f.spacing for f in frags)
+        poses = joint_refine(frags, poses, roots, tol, self.sweeps)
+        confidence = np.zeros(k)
+        for r in roots:
+            confidence[r] = 1.0
+        for f in [i for i in list(poses) if i not in roots]:
+            share, penetration = placement_evidence(frags, poses, f, tol)
+            if penetration > 2 * self.max_penetration or share == 0.0:
+                del poses[f]
+                continue
+            confidence[f] = min(share, via[f].coverage) * min(1.0, max(0.0, via[f].margin) / self.clear_margin)
+        rotations, translations = np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3))
+        placed = np.zeros(k, bool)
+        for f, pose in poses.items():
+            rotations[f], translations[f], placed[f] = pose[:3, :3], pose[:3, 3], True
+        return Registration(rotations, translations, placed, confidence, edges, _components(k, poses, edges))
+
+    def _greedy(self, frags: list[PreparedFragment], contact_sym: np.ndarray, roots: list[int], rng: np.random.Generator
+                ) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence], list[PairEvidence]]:
+        """Poses from :func:`greedy_assembly`; each free fragment's evidence as an edge from the
+        placed fragment it mates most with."""
+        poses, placements = greedy_assembly(frags, contact_sym, roots, self.pair, rng, self.contact_threshold, self.min_mated_share,
+                                            self.max_penetration, self.clear_margin, self.revisits)
+        via, edges = {}, []
+        for p in placements:
+            h, kept = p.hypothesis, p.fragment in poses
+            reason = "registered" if kept else "penetrates" if h.penetration > self.max_penetration else "low coverage"
+            relative = np.linalg.inv(poses[p.parent]) @ p.pose if kept else None
+            edge = PairEvidence(p.parent, p.fragment, kept, reason, h.fit, h.rmse, h.penetration, h.coverage,
+                                float(contact_sym[p.parent, p.fragment]), h.score, h.margin, relative)
+            edges.append(edge)
+            if kept:
+                via[p.fragment] = edge
+        tried = {p.fragment for p in placements}
+        for f in range(len(frags)):
+            if f not in poses and f not in tried:  # never in predicted contact with the assembly
+                partner = max(poses, key=lambda o: contact_sym[f, o])
+                edges.append(PairEvidence(partner, f, False, "no predicted contact", contact_prob=float(contact_sym[f, partner])))
+        return poses, via, edges
+
+    def _pair_edges(self, frags: list[PreparedFragment], contact_sym: np.ndarray, roots: list[int], touching: list[np.ndarray] | None,
+                    rng: np.random.Generator) -> list[PairEvidence]:
+        """Every predicted contact pair registered (per-pair patches when ``touching`` is given)."""
+        k = len(frags)
         edges: list[PairEvidence] = []
         for i in range(k):
             for j in range(i + 1, k):
@@ -116,23 +180,7 @@ class FractureMatch(Registrar):
                           else "low coverage" if hyp.coverage < self.min_coverage else "registered")
                 edges.append(PairEvidence(i, j, reason == "registered", reason, hyp.fit, hyp.rmse, hyp.penetration, hyp.coverage,
                                           prob, hyp.score, hyp.margin, hyp.transform))
-        tol = self.tolerance * max(f.spacing for f in frags)
-        poses, via = spanning_tree(k, roots, edges)
-        poses = joint_refine(frags, poses, roots, tol, self.sweeps)
-        confidence = np.zeros(k)
-        for r in roots:
-            confidence[r] = 1.0
-        for f in [i for i in list(poses) if i not in roots]:
-            share, penetration = placement_evidence(frags, poses, f, tol)
-            if penetration > 2 * self.max_penetration or share == 0.0:
-                del poses[f]
-                continue
-            confidence[f] = min(share, via[f].coverage) * min(1.0, max(0.0, via[f].margin) / self.clear_margin)
-        rotations, translations = np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3))
-        placed = np.zeros(k, bool)
-        for f, pose in poses.items():
-            rotations[f], translations[f], placed[f] = pose[:3, :3], pose[:3, 3], True
-        return Registration(rotations, translations, placed, confidence, edges, _components(k, poses, edges))
+        return edges
 
     def _pair_masks(self, partner: np.ndarray) -> np.ndarray:
         """(n, K) bool: per-pair patches, each sample given to its most likely partner when it is

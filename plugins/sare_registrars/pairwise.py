@@ -15,12 +15,14 @@ register overlapping views, not mating surfaces; Open3D is not pip-only here).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from sare_registrars.nearest import NearestGrid
 from sare_registrars.patches import point_spacing, smooth_patches
 
 #: normals of mating samples must oppose at least this much (cosine)
@@ -35,6 +37,8 @@ FAR = 1e9
 PROBES = 400
 #: samples per surface in the final, full-density ICP
 FINE_POINTS = 4000
+#: best roughly refined poses of a pair that get the full-density ICP
+FINE_STARTS = 2
 #: samples per fragment standing for its closed surface in the winding-number inside test
 DIPOLES = 1000
 
@@ -131,19 +135,20 @@ def coarse_rotations(source_normal: np.ndarray, target_normal: np.ndarray, twist
 
 
 def coarse_costs(
-    rots: np.ndarray, trans: np.ndarray, src: np.ndarray, src_n: np.ndarray, target: np.ndarray, target_n: np.ndarray, cap: float, shifts: int = 3
+    rots: np.ndarray, trans: np.ndarray, src: np.ndarray, src_n: np.ndarray, lookup: NearestGrid, target_n: np.ndarray, cap: float,
+    shifts: int = 3,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per hypothesis: translation-only ICP steps from the given translations (patches that are
     only part of their mate are not centred on it), then the trimmed mean distance of ``src`` to
-    the ``target`` samples, non-opposed normals counting as ``cap``. Returns (costs (H,),
-    translations (H, 3))."""
-    tree = cKDTree(target)
+    the target samples (``lookup`` over them; ``target_n`` their normals), non-opposed normals
+    counting as ``cap``. Returns (costs (H,), translations (H, 3))."""
+    target = lookup.points
     turned, turned_n = np.einsum("hij,mj->hmi", rots, src), np.einsum("hij,mj->hmi", rots, src_n)
     trans = trans.copy()
     keep = max(1, int(0.7 * len(src)))
     for step in range(shifts + 1):
         moved = turned + trans[:, None]
-        d, idx = tree.query(moved.reshape(-1, 3))
+        d, idx = lookup.query(moved.reshape(-1, 3))
         d, idx = d.reshape(len(rots), -1), idx.reshape(len(rots), -1)
         opp = np.einsum("hmi,hmi->hm", turned_n, target_n[idx])
         d = np.where(opp < OPPOSED, np.minimum(d, cap), cap)
@@ -225,11 +230,13 @@ def inside(points: np.ndarray, frag: PreparedFragment, margin: float) -> np.ndar
     out = np.zeros(len(points), bool)
     if not near.any():
         return out
-    src = frag.points[frag.dipoles].astype(np.float32)
-    moment = (frag.normals[frag.dipoles] * frag.dipole_area[:, None]).astype(np.float32)
-    diff = src[None] - points[near].astype(np.float32)[:, None]  # (n, m, 3)
-    dist2 = np.maximum(np.einsum("nmj,nmj->nm", diff, diff), 1e-12)
-    winding = (np.einsum("nmj,mj->nm", diff, moment) / (dist2 * np.sqrt(dist2))).sum(1)
+    src = frag.points[frag.dipoles]
+    moment = frag.normals[frag.dipoles] * frag.dipole_area[:, None]
+    query = points[near]
+    # (src - query) . moment and |src - query|^2 for every pair, as matrix products
+    numerator = np.einsum("mj,mj->m", src, moment)[None] - query @ moment.T
+    dist2 = np.maximum((src**2).sum(1)[None] + (query**2).sum(1)[:, None] - 2 * query @ src.T, 1e-12)
+    winding = (numerator / (dist2 * np.sqrt(dist2))).sum(1)
     out[near] = winding / (4 * np.pi) > 0.5
     return out
 
@@ -292,16 +299,25 @@ class PairSettings:
     tolerance: float  # contact tolerance in units of the coarser sample spacing
     penetration_weight: float
     patch_pairs: int  # patch pairs refined per fragment pair, best coarse cost first
+    region_rotations: int = 0  # uniform rotations tried for the whole regions (or the given pair); 0: random_rotations
+
+
+#: ``judge(patch of i, patch of j, transform j -> i)``: the evidence that ranks a refined pose
+Judge = Callable[[np.ndarray, np.ndarray, np.ndarray], Hypothesis]
 
 
 def register_pair(
-    fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings, rng: np.random.Generator, pair: tuple[np.ndarray, np.ndarray] | None = None
+    fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings, rng: np.random.Generator, pair: tuple[np.ndarray, np.ndarray] | None = None,
+    judge: Judge | None = None,
 ) -> Hypothesis | None:
     """Best mating pose of fragment j against fragment i: over their fracture patch pairs, or,
-    given ``pair`` (the samples of i that touch j, those of j that touch i), of that patch pair."""
+    given ``pair`` (the samples of i that touch j, those of j that touch i), of that patch pair.
+    ``judge`` ranks the refined poses (default: :func:`evaluate`)."""
     if pair is None:
         target, source = np.flatnonzero(fi.fracture), np.flatnonzero(fj.fracture)
-        candidates = [(p, q) for p in [target, *fi.patches] for q in [source, *fj.patches]]
+        candidates = [(target, source)]  # the whole regions first, then their patch pairs
+        if cfg.patch_pairs > 1:
+            candidates += [(p, q) for p in [target, *fi.patches] for q in [source, *fj.patches]][1:]
         starts_per_pair = cfg.refine_top
     else:
         target, source = pair
@@ -310,32 +326,45 @@ def register_pair(
         return None
     spacing = max(fi.spacing, fj.spacing)
     tol, cap = cfg.tolerance * spacing, 6 * cfg.tolerance * spacing
+    if judge is None:
+        def judge(p: np.ndarray, q: np.ndarray, transform: np.ndarray) -> Hypothesis:
+            return evaluate(fi, fj, p, q, transform, tol, cfg.penetration_weight)
+    lookup = NearestGrid(fi.points[target], spacing, cap)
     coarse = []
-    for p, q in candidates:
-        rots = coarse_rotations(fj.normals[q].mean(0), -fi.normals[p].mean(0), cfg.twists, cfg.tilt_deg, cfg.random_rotations, rng)
+    for index, (p, q) in enumerate(candidates):
+        uniform = cfg.region_rotations or cfg.random_rotations if index == 0 else cfg.random_rotations
+        rots = coarse_rotations(fj.normals[q].mean(0), -fi.normals[p].mean(0), cfg.twists, cfg.tilt_deg, uniform, rng)
         centre_p, centre_q = fi.points[p].mean(0), fj.points[q].mean(0)
         trans = centre_p - rots @ centre_q
         sub = rng.choice(q, size=min(cfg.subsample, len(q)), replace=False)
-        costs, trans = coarse_costs(rots, trans, fj.points[sub], fj.normals[sub], fi.points[target], fi.normals[target], cap)
+        costs, trans = coarse_costs(rots, trans, fj.points[sub], fj.normals[sub], lookup, fi.normals[target], cap)
         best = np.argsort(costs)[:starts_per_pair]
         coarse.append((float(costs[best[0]]), p, q, [_matrix(rots[h], trans[h]) for h in best]))
-    coarse.sort(key=lambda c: c[0])
-    tried: list[Hypothesis] = []
+    # the whole regions are always refined: a small patch fits somewhere on a large region at a
+    # low cost, so patch pairs compete only among themselves
+    coarse = coarse[:1] + sorted(coarse[1:], key=lambda c: c[0])
+    rough: list[tuple[Hypothesis, np.ndarray, np.ndarray]] = []
     for _, p, q, starts in coarse[: cfg.patch_pairs]:
         for start in starts:
             refined = mating_icp(fj.points[q], fj.normals[q], fi.points[target], fi.normals[target], start, cap, 3 * spacing, cfg.icp_iterations)
-            refined = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], refined, 3 * spacing, 1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
-            tried.append(evaluate(fi, fj, p, q, refined, tol, cfg.penetration_weight))
+            rough.append((judge(p, q, refined), p, q))
+    rough.sort(key=lambda r: -r[0].score)
+    tried = [h for h, _, _ in rough[FINE_STARTS:]]
+    for h, p, q in rough[:FINE_STARTS]:  # the best few, on the whole regions at full density
+        fine = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], h.transform, 3 * spacing,
+                          1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
+        tried.append(judge(p, q, fine))
     best = max(tried, key=lambda h: h.score)
-    tried += _twisted_rivals(fi, fj, best, target, source, cap, spacing, tol, cfg)
+    tried += _twisted_rivals(fi, fj, best, target, source, cap, spacing, cfg, judge)
+    best = max(tried, key=lambda h: h.score)  # a turned pose can fit better than every start
     rivals = [h.score for h in tried if not same_pose(h.transform, best.transform, 10.0, 5 * tol)]
     best.margin = best.score - max(rivals) if rivals else best.score
     return best
 
 
 def _twisted_rivals(
-    fi: PreparedFragment, fj: PreparedFragment, best: Hypothesis, target: np.ndarray, source: np.ndarray, cap: float, spacing: float, tol: float,
-    cfg: PairSettings,
+    fi: PreparedFragment, fj: PreparedFragment, best: Hypothesis, target: np.ndarray, source: np.ndarray, cap: float, spacing: float,
+    cfg: PairSettings, judge: Judge,
 ) -> list[Hypothesis]:
     """The best pose turned by a quarter, half and three-quarter turn about the contact normal
     (through the contact centre), each refined: planar or symmetric cuts fit these as well, and
@@ -351,7 +380,7 @@ def _twisted_rivals(
         turn = Rotation.from_rotvec(axis * angle).as_matrix()
         start = _matrix(turn @ rot, turn @ (t - centre) + centre)
         refined = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], start, cap, 2 * spacing, cfg.icp_iterations)
-        out.append(evaluate(fi, fj, target, source, refined, tol, cfg.penetration_weight))
+        out.append(judge(target, source, refined))
     return out
 
 
