@@ -11,6 +11,9 @@ import numpy as np
 from sare.interfaces import PairEvidence
 from sare_registrars.pairwise import FINE_POINTS, PreparedFragment, contact, inside, mating_icp
 
+#: ICP iterations per fragment and sweep of the joint refinement (it stops early once converged)
+REFINE_ITERATIONS = 30
+
 
 def spanning_tree(k: int, roots: list[int], edges: list[PairEvidence]) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence]]:
     """World poses (fragment frame -> assembled frame) reachable from ``roots`` (identity) over
@@ -67,7 +70,7 @@ def joint_refine(frags: list[PreparedFragment], poses: dict[int, np.ndarray], ro
             if len(target) < 6:
                 continue
             src, src_n = frags[f].points[frags[f].fracture], frags[f].normals[frags[f].fracture]
-            poses[f] = mating_icp(src, src_n, target, target_n, poses[f], tol, tol, 10, FINE_POINTS)
+            poses[f] = mating_icp(src, src_n, target, target_n, poses[f], tol, tol, REFINE_ITERATIONS, FINE_POINTS)
     return poses
 
 

@@ -39,6 +39,9 @@ PROBES = 400
 FINE_POINTS = 4000
 #: best roughly refined poses of a pair that get the full-density ICP
 FINE_STARTS = 2
+#: the whole regions get this many times ``refine_top`` starts, each ``DIVERSE_DEG`` from the others
+REGION_STARTS = 3
+DIVERSE_DEG = 20.0
 #: samples per fragment standing for its closed surface in the winding-number inside test
 DIPOLES = 1000
 
@@ -158,6 +161,21 @@ def coarse_costs(
         delta = np.take_along_axis(target[idx] - moved, order[..., None], axis=1)
         trans += delta.mean(1)
     return np.sort(d, axis=1)[:, :keep].mean(1), trans
+
+
+def diverse(order: np.ndarray, rots: np.ndarray, count: int, degrees: float) -> list[int]:
+    """The first ``count`` of ``order`` whose rotations differ by at least ``degrees`` from every
+    one taken before (planar faces fit under every twist at nearly the same coarse cost, so the
+    best few would otherwise be one twist); fewer if not enough differ."""
+    quats = Rotation.from_matrix(rots).as_quat()
+    limit = np.cos(np.radians(degrees) / 2)  # |q1 . q2| = cos(half the angle between the rotations)
+    taken: list[int] = []
+    for h in order:
+        if not taken or np.abs(quats[taken] @ quats[h]).max() < limit:
+            taken.append(int(h))
+            if len(taken) == count:
+                break
+    return taken
 
 
 def _plane_step(moved: np.ndarray, dst: np.ndarray, dst_n: np.ndarray, rot: np.ndarray, t: np.ndarray, point_weight: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
@@ -338,7 +356,7 @@ def register_pair(
         trans = centre_p - rots @ centre_q
         sub = rng.choice(q, size=min(cfg.subsample, len(q)), replace=False)
         costs, trans = coarse_costs(rots, trans, fj.points[sub], fj.normals[sub], lookup, fi.normals[target], cap)
-        best = np.argsort(costs)[:starts_per_pair]
+        best = diverse(np.argsort(costs), rots, starts_per_pair * (REGION_STARTS if index == 0 else 1), DIVERSE_DEG)
         coarse.append((float(costs[best[0]]), p, q, [_matrix(rots[h], trans[h]) for h in best]))
     # the whole regions are always refined: a small patch fits somewhere on a large region at a
     # low cost, so patch pairs compete only among themselves
@@ -355,8 +373,14 @@ def register_pair(
                           1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
         tried.append(judge(p, q, fine))
     best = max(tried, key=lambda h: h.score)
-    tried += _twisted_rivals(fi, fj, best, target, source, cap, spacing, cfg, judge)
-    best = max(tried, key=lambda h: h.score)  # a turned pose can fit better than every start
+    turned = _twisted_rivals(fi, fj, best, target, source, cap, spacing, cfg, judge)
+    tried += turned
+    top = max(turned, key=lambda h: h.score, default=None)
+    if top is not None and top.score > best.score:  # a turned pose fits better than every start
+        fine = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], top.transform, 3 * spacing,
+                          1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
+        tried.append(judge(target, source, fine))
+        best = max(tried, key=lambda h: h.score)
     rivals = [h.score for h in tried if not same_pose(h.transform, best.transform, 10.0, 5 * tol)]
     best.margin = best.score - max(rivals) if rivals else best.score
     return best
