@@ -1,7 +1,8 @@
 # CPU quickstart, the paper's task: fragments arrive under random rotations and translations.
 # Generates a small fractured dataset (if missing), trains a small SARe-Gen with both structure
 # heads on the 2-core CPU, then evaluates on held-out objects: the flow places fragments, the
-# `fracture_match` registrar registers the predicted fracture patches of predicted contacts
+# `fracture_match` registrar grows the assembly from the anchor, registering each fragment in
+# predicted contact against the predicted fracture surface the placed ones leave exposed
 # (rotation and translation), and fragments it cannot place keep the flow's pose.
 #
 # At this budget the flow itself does not learn rotations (README, Results); the heads do the
@@ -30,7 +31,7 @@ model:
   heads:                   # a larger share of the gradient than the paper's 0.01: at CPU scale the heads carry the rotation path
     - {name: fracture, weight: 0.1}
     - {name: contact, weight: 0.1}
-    - {name: partner, weight: 0.1}   # which neighbour each query touches: per-pair patches for the registrar
+    - {name: partner, weight: 0.1}   # which neighbour each query touches: per-pair patches for `assembly: tree`
   # where the fracture surfaces are, on the registrar's dense samples (local geometry; fitted on the
   # training split before the flow trains, ~1 min): the per-query head's masks are 3-5x too wide on thin shells
   surface_head: {name: descriptor_mlp}
@@ -48,7 +49,7 @@ train:
 eval:
   precision: fp32
   sampler: {name: euler, steps: 20, rigid_projection: true}
-  registrar: {name: fracture_match}
+  registrar: {name: fracture_match}   # assembly: greedy; `assembly: tree` uses the partner head's per-pair patches
   structure_time: 1.0      # read the heads on the noise (shape only): the sampled assembly's rotations are wrong at this scale
   batch_size: 8
   workers: 2               # the registrar registers a batch's objects in two processes (same results, half the time)

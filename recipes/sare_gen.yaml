@@ -46,8 +46,10 @@ eval:
   protocol: garf
   buckets: [[2, 20], [21, 50]]
   # The rotation path from the structure heads plus geometry (off here: the paper's setting).
-  # Switch it on with `eval.registrar={name: fracture_match}`; add `{name: partner}` to
-  # model.heads so it registers per-pair patches, `model.surface_head={name: descriptor_mlp}` so
-  # it finds the fracture surfaces on its dense samples, and `eval.structure_time=1.0` to read the
-  # heads on the noise rather than on the sampled assembly (README, Design notes).
+  # Switch it on with `eval.registrar={name: fracture_match}` (it grows the assembly against the
+  # fracture surface the placed fragments leave exposed); add `model.surface_head={name:
+  # descriptor_mlp}` so it finds the fracture surfaces on its dense samples, and
+  # `eval.structure_time=1.0` to read the heads on the noise rather than on the sampled assembly.
+  # `{name: partner}` in model.heads gives per-pair patches to `{name: fracture_match, assembly:
+  # tree}` (README, Design notes).
   registrar: null

@@ -8,6 +8,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sare.data.preprocess import pose_object, sample_object
+from sare.errors import ConfigError
 from sare.inference import Pipeline, infer
 from sare.interfaces import SurfacePoints
 from sare.registration import densify, input_frame_surfaces, oracle_probability
@@ -92,6 +93,11 @@ def test_fragment_without_predicted_contact_is_left_unplaced(registry, assembly)
     assert reg.placed[sample.anchor]
     lonely_edges = [e for e in reg.edges if lonely in (e.first, e.second)]
     assert lonely_edges and all(e.reason == "no predicted contact" for e in lonely_edges)
+
+
+def test_an_unknown_assembly_is_refused_with_the_options(registry):
+    with pytest.raises(ConfigError, match="registrar 'fracture_match' at 'test': assembly must be one of tree, greedy, got 'gredy'"):
+        registry.build("registrar", {"name": "fracture_match", "assembly": "gredy"}, key="test")
 
 
 @pytest.mark.parametrize("family,pieces,seed", [("blob", 4, 2), ("box", 3, 0)])

@@ -45,6 +45,11 @@ MIN_PAIR_SAMPLES = 30
 
 
 class FractureMatch(Registrar):
+    """``assembly``: one of :data:`ASSEMBLIES`; ``region_rotations``: uniform rotations tried for
+    the whole fracture regions of a registration; ``min_mated_share`` (greedy): the smallest share
+    of a fragment's fracture area that must mate for it to be placed; ``revisits`` (greedy): rounds
+    of registering every placed fragment again against all the others."""
+
     TEST_CONFIG = {"random_rotations": 64, "twists": 24}
 
     def __init__(
@@ -73,7 +78,8 @@ class FractureMatch(Registrar):
         revisits: int = 0,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
-                            ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share)):
+                            ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share),
+                            ("min_mated_share", min_mated_share)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
         if tolerance <= 0 or crease_angle <= 0:

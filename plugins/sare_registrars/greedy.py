@@ -37,8 +37,7 @@ class Placement:
     fragment: int
     parent: int
     pose: np.ndarray
-    hypothesis: Hypothesis
-    share: float  # share of the fragment's fracture area mated with the assembly
+    hypothesis: Hypothesis  # its coverage: the share of the fragment's fracture area mated with the assembly
 
 
 def sample_area(frag: PreparedFragment) -> np.ndarray:
@@ -107,7 +106,7 @@ def judge(target: PreparedFragment, frag: PreparedFragment, target_area: np.ndar
 
 def greedy_assembly(
     frags: list[PreparedFragment], contact_prob: np.ndarray, roots: list[int], cfg: PairSettings, rng: np.random.Generator,
-    contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, revisits: int = 1,
+    contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, revisits: int = 0,
 ) -> tuple[dict[int, np.ndarray], list[Placement]]:
     """World poses of the fragments the greedy assembly could place (the roots at identity), and
     the placement evidence of every free fragment it tried (the last attempt for unplaced ones).
@@ -150,7 +149,7 @@ def greedy_assembly(
             _, mated_t, mated_f = judge(target, frags[f], target_area, areas[f], hyp.transform, tol, cfg.penetration_weight)
             parents = owner[mated_t]
             parent = int(np.bincount(parents).argmax()) if len(parents) else sorted(poses)[0]
-            attempts[f] = Placement(f, parent, hyp.transform, hyp, hyp.coverage)
+            attempts[f] = Placement(f, parent, hyp.transform, hyp)
             ok = hyp.penetration <= max_penetration and hyp.coverage >= min_share
             rank = hyp.score * min(1.0, max(0.0, hyp.margin) / clear_margin)
             if ok and (best is None or rank > best[0]):
@@ -208,4 +207,4 @@ def _revisit(frags: list[PreparedFragment], poses: dict[int, np.ndarray], placem
         if len(mated_t):
             placement.parent = int(np.bincount(owner[mated_t]).argmax())
         poses[f] = placement.pose = hyp.transform
-        placement.hypothesis, placement.share = hyp, hyp.coverage
+        placement.hypothesis = hyp
