@@ -53,7 +53,8 @@ def spanning_tree(k: int, roots: list[int], edges: list[PairEvidence]) -> tuple[
     return poses, via
 
 
-def _apply(pose: np.ndarray, frag: PreparedFragment) -> tuple[np.ndarray, np.ndarray]:
+def moved(pose: np.ndarray, frag: PreparedFragment) -> tuple[np.ndarray, np.ndarray]:
+    """``frag``'s samples and normals under ``pose``."""
     return frag.points @ pose[:3, :3].T + pose[:3, 3], frag.normals @ pose[:3, :3].T
 
 
@@ -64,9 +65,9 @@ def joint_refine(frags: list[PreparedFragment], poses: dict[int, np.ndarray], ro
     for _ in range(sweeps):
         for f in [i for i in poses if i not in roots]:
             others = [o for o in poses if o != f]
-            moved = [_apply(poses[o], frags[o]) for o in others]
-            target = np.concatenate([m[0][frags[o].fracture] for m, o in zip(moved, others)])
-            target_n = np.concatenate([m[1][frags[o].fracture] for m, o in zip(moved, others)])
+            placed = [moved(poses[o], frags[o]) for o in others]
+            target = np.concatenate([m[0][frags[o].fracture] for m, o in zip(placed, others)])
+            target_n = np.concatenate([m[1][frags[o].fracture] for m, o in zip(placed, others)])
             if len(target) < 6:
                 continue
             src, src_n = frags[f].points[frags[f].fracture], frags[f].normals[frags[f].fracture]
@@ -77,7 +78,7 @@ def joint_refine(frags: list[PreparedFragment], poses: dict[int, np.ndarray], ro
 def placement_evidence(frags: list[PreparedFragment], poses: dict[int, np.ndarray], f: int, tol: float) -> tuple[float, float]:
     """(share of f's fracture samples touching another placed fragment, largest share of f's
     samples inside one other placed fragment) at the final poses."""
-    pf, nf = _apply(poses[f], frags[f])
+    pf, nf = moved(poses[f], frags[f])
     touched = np.zeros(len(pf), bool)
     worst = 0.0
     for o in poses:

@@ -47,8 +47,7 @@ MIN_PAIR_SAMPLES = 30
 class FractureMatch(Registrar):
     """``assembly``: one of :data:`ASSEMBLIES`; ``region_rotations``: uniform rotations tried for
     the whole fracture regions of a registration; ``min_mated_share`` (greedy): the smallest share
-    of a fragment's fracture area that must mate for it to be placed; ``revisits`` (greedy): rounds
-    of registering every placed fragment again against all the others."""
+    of a fragment's fracture area that must mate for it to be placed."""
 
     TEST_CONFIG = {"random_rotations": 64, "twists": 24}
 
@@ -75,7 +74,6 @@ class FractureMatch(Registrar):
         region_rotations: int = 1000,
         assembly: str = "greedy",
         min_mated_share: float = 0.05,
-        revisits: int = 0,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share),
@@ -88,7 +86,7 @@ class FractureMatch(Registrar):
             raise ValueError(f"pair_patches must be one of {', '.join(PAIR_PATCHES)}, got '{pair_patches}'")
         if assembly not in ASSEMBLIES:
             raise ValueError(f"assembly must be one of {', '.join(ASSEMBLIES)}, got '{assembly}'")
-        self.pair_patches, self.assembly, self.min_mated_share, self.revisits = pair_patches, assembly, min_mated_share, revisits
+        self.pair_patches, self.assembly, self.min_mated_share = pair_patches, assembly, min_mated_share
         self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
@@ -144,7 +142,7 @@ class FractureMatch(Registrar):
         """Poses from :func:`greedy_assembly`; each free fragment's evidence as an edge from the
         placed fragment it mates most with."""
         poses, placements = greedy_assembly(frags, contact_sym, roots, self.pair, rng, self.contact_threshold, self.min_mated_share,
-                                            self.max_penetration, self.clear_margin, self.revisits)
+                                            self.max_penetration, self.clear_margin)
         via, edges = {}, []
         for p in placements:
             h, kept = p.hypothesis, p.fragment in poses

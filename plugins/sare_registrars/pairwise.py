@@ -333,9 +333,9 @@ def register_pair(
     ``judge`` ranks the refined poses (default: :func:`evaluate`)."""
     if pair is None:
         target, source = np.flatnonzero(fi.fracture), np.flatnonzero(fj.fracture)
-        candidates = [(target, source)]  # the whole regions first, then their patch pairs
-        if cfg.patch_pairs > 1:
-            candidates += [(p, q) for p in [target, *fi.patches] for q in [source, *fj.patches]][1:]
+        candidates = [(p, q) for p in [target, *fi.patches] for q in [source, *fj.patches]]  # the whole regions first
+        if cfg.patch_pairs == 1:
+            candidates = candidates[:1]
         starts_per_pair = cfg.refine_top
     else:
         target, source = pair
@@ -347,10 +347,16 @@ def register_pair(
     if judge is None:
         def judge(p: np.ndarray, q: np.ndarray, transform: np.ndarray) -> Hypothesis:
             return evaluate(fi, fj, p, q, transform, tol, cfg.penetration_weight)
+
+    def polish(transform: np.ndarray) -> np.ndarray:
+        """The full-density ICP of the whole regions."""
+        return mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], transform, 3 * spacing,
+                          1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
+
     lookup = NearestGrid(fi.points[target], spacing, cap)
     coarse = []
     for index, (p, q) in enumerate(candidates):
-        uniform = cfg.region_rotations or cfg.random_rotations if index == 0 else cfg.random_rotations
+        uniform = (cfg.region_rotations or cfg.random_rotations) if index == 0 else cfg.random_rotations
         rots = coarse_rotations(fj.normals[q].mean(0), -fi.normals[p].mean(0), cfg.twists, cfg.tilt_deg, uniform, rng)
         centre_p, centre_q = fi.points[p].mean(0), fj.points[q].mean(0)
         trans = centre_p - rots @ centre_q
@@ -368,18 +374,13 @@ def register_pair(
             rough.append((judge(p, q, refined), p, q))
     rough.sort(key=lambda r: -r[0].score)
     tried = [h for h, _, _ in rough[FINE_STARTS:]]
-    for h, p, q in rough[:FINE_STARTS]:  # the best few, on the whole regions at full density
-        fine = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], h.transform, 3 * spacing,
-                          1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
-        tried.append(judge(p, q, fine))
+    tried += [judge(p, q, polish(h.transform)) for h, p, q in rough[:FINE_STARTS]]
     best = max(tried, key=lambda h: h.score)
     turned = _twisted_rivals(fi, fj, best, target, source, cap, spacing, cfg, judge)
     tried += turned
     top = max(turned, key=lambda h: h.score, default=None)
     if top is not None and top.score > best.score:  # a turned pose fits better than every start
-        fine = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], top.transform, 3 * spacing,
-                          1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
-        tried.append(judge(target, source, fine))
+        tried.append(judge(target, source, polish(top.transform)))
         best = max(tried, key=lambda h: h.score)
     rivals = [h.score for h in tried if not same_pose(h.transform, best.transform, 10.0, 5 * tol)]
     best.margin = best.score - max(rivals) if rivals else best.score
