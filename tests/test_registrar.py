@@ -98,14 +98,18 @@ def test_fragment_without_predicted_contact_is_left_unplaced(registry, assembly)
 def test_an_unknown_assembly_is_refused_with_the_options(registry):
     with pytest.raises(ConfigError, match="registrar 'fracture_match' at 'test': assembly must be one of tree, greedy, got 'gredy'"):
         registry.build("registrar", {"name": "fracture_match", "assembly": "gredy"}, key="test")
+    with pytest.raises(ConfigError, match="beam must be at least 1, got 0"):
+        registry.build("registrar", {"name": "fracture_match", "beam": 0}, key="test")
 
 
+@pytest.mark.parametrize("beam", [1, 2])
 @pytest.mark.parametrize("family,pieces,seed", [("blob", 4, 2), ("box", 3, 0)])
-def test_greedy_assembly_needs_no_partner_labels(registry, family, pieces, seed):
+def test_greedy_assembly_needs_no_partner_labels(registry, family, pieces, seed, beam):
     """Given only which samples are fracture surface (no partner labels), the greedy assembly
-    registers each fragment against what the placed ones leave exposed and recovers every pose."""
+    registers each fragment against what the placed ones leave exposed and recovers every pose,
+    alone or as a beam over partial assemblies."""
     _, sample, surfaces, probs = _instance(registry, family, pieces, seed)
-    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": "greedy"}, key="test")
+    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": "greedy", "beam": beam}, key="test")
     reg = registrar.register(surfaces, probs, sample.contact, sample.anchor, seed=0)
     extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
     for i in range(pieces):
@@ -180,3 +184,4 @@ def test_a_registrar_workers_cannot_receive_is_refused_in_one_line(registry, bat
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         with pytest.raises(SareError, match="eval.workers.*Local.*set eval.workers=1"):
             infer(model, batch, samples, Pipeline(sampler, registrar=Local(), executor=pool), seed=0, indices=list(range(len(samples))))
+

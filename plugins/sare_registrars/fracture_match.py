@@ -47,7 +47,8 @@ MIN_PAIR_SAMPLES = 30
 class FractureMatch(Registrar):
     """``assembly``: one of :data:`ASSEMBLIES`; ``region_rotations``: uniform rotations tried for
     the whole fracture regions of a registration; ``min_mated_share`` (greedy): the smallest share
-    of a fragment's fracture area that must mate for it to be placed."""
+    of a fragment's fracture area that must mate for it to be placed; ``beam`` (greedy): partial
+    assemblies kept per round (1: plain greedy)."""
 
     TEST_CONFIG = {"random_rotations": 64, "twists": 24}
 
@@ -74,12 +75,15 @@ class FractureMatch(Registrar):
         region_rotations: int = 1000,
         assembly: str = "greedy",
         min_mated_share: float = 0.05,
+        beam: int = 1,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share),
                             ("min_mated_share", min_mated_share)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
+        if beam < 1:
+            raise ValueError(f"beam must be at least 1, got {beam}")
         if tolerance <= 0 or crease_angle <= 0:
             raise ValueError("tolerance and crease_angle must be positive")
         if pair_patches not in PAIR_PATCHES:
@@ -90,7 +94,7 @@ class FractureMatch(Registrar):
         self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
-        self.clear_margin = clear_margin
+        self.clear_margin, self.beam = clear_margin, beam
         self.pair = PairSettings(twists, tilt_deg, random_rotations, subsample, refine_top, icp_iterations, tolerance,
                                  penetration_weight, patch_pairs, region_rotations)
 
@@ -142,7 +146,7 @@ class FractureMatch(Registrar):
         """Poses from :func:`greedy_assembly`; each free fragment's evidence as an edge from the
         placed fragment it mates most with."""
         poses, placements = greedy_assembly(frags, contact_sym, roots, self.pair, rng, self.contact_threshold, self.min_mated_share,
-                                            self.max_penetration, self.clear_margin)
+                                            self.max_penetration, self.clear_margin, self.beam)
         via, edges = {}, []
         for p in placements:
             h, kept = p.hypothesis, p.fragment in poses

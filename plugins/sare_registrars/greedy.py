@@ -29,6 +29,7 @@ from sare_registrars.pairwise import (
     continuity,
     inside,
     register_pair,
+    same_pose,
 )
 
 
@@ -113,61 +114,117 @@ def judge(target: PreparedFragment, frag: PreparedFragment, target_area: np.ndar
     return Hypothesis(transform, fit, rmse, penetration, share, share * smooth - pen_weight * penetration)
 
 
+@dataclass
+class _State:
+    """A partial assembly: placed poses, the fracture samples still exposed, the placements in
+    order, every free fragment's last attempt, and the share of all fracture area mated so far."""
+
+    poses: dict[int, np.ndarray]
+    exposed: dict[int, np.ndarray]
+    placements: list[Placement]
+    attempts: dict[int, Placement]
+    last: int | None = None  # the fragment placed in the previous round
+    value: float = 0.0
+
+
+#: (rank, placement, mated samples of the composite, mated samples of the fragment, mated area of both)
+_Candidate = tuple[float, Placement, np.ndarray, np.ndarray, float]
+
+
 def greedy_assembly(
     frags: list[PreparedFragment], contact_prob: np.ndarray, roots: list[int], cfg: PairSettings, rng: np.random.Generator,
-    contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float,
+    contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, beam: int = 1,
 ) -> tuple[dict[int, np.ndarray], list[Placement]]:
     """World poses of the fragments the greedy assembly could place (the roots at identity), and
     the placement evidence of every free fragment it tried (the last attempt for unplaced ones).
 
     Each round places the candidate whose score, scaled down when a clearly different pose scored
     nearly as well (margin below ``clear_margin``), is highest: ambiguous fragments wait until
-    more of their neighbours are placed."""
-    k = len(frags)
-    poses = {r: np.eye(4) for r in roots}
-    exposed = {i: frags[i].fracture.copy() for i in range(k)}
+    more of their neighbours are placed. With ``beam`` > 1 the ``beam`` best placements of every
+    kept partial assembly are each tried, the ``beam`` partial assemblies that mate the largest
+    share of all fracture area are kept, and the finished one that mates most wins: the fracture
+    surfaces of a right assembly all mate, while an early wrong placement leaves the later
+    fragments less to mate with."""
     areas = [sample_area(f) for f in frags]
+    fracture_area = sum(float(a[f.fracture].sum()) for a, f in zip(areas, frags))
     tol = cfg.tolerance * max(f.spacing for f in frags)
-    attempts: dict[int, Placement] = {}
-    placements: list[Placement] = []
-    last: int | None = None  # the fragment placed in the previous round
-    while True:
-        free = [f for f in range(k) if f not in poses and max(contact_prob[f, o] for o in poses) >= contact_threshold]
-        if not free:
-            break
-        target, owner, local = composite(frags, poses, exposed)
-        if not target.fracture.any():
-            break
-        target_area = np.concatenate([areas[o] for o in sorted(poses)])
-        best: tuple[float, Placement, np.ndarray, np.ndarray] | None = None
-        for f in free:  # a free fragment has nothing consumed: its whole fracture region is exposed
-            score: Judge = partial(judge, target, frags[f], target_area, areas[f], tol, cfg.penetration_weight)
-            if last is not None and f in attempts and contact_prob[f, last] < contact_threshold:
-                # not expected to touch the newcomer: its previous pose, judged again on what is exposed now
-                margin = attempts[f].hypothesis.margin
-                hyp = score(np.zeros(0, int), np.zeros(0, int), attempts[f].pose)
-                hyp.margin = margin
-            else:
-                hyp = register_pair(target, frags[f], cfg, rng, judge=score)
-            if hyp is None:
+    settings = (contact_threshold, min_share, max_penetration, clear_margin, beam > 1)
+    live = [_State({r: np.eye(4) for r in roots}, {i: f.fracture.copy() for i, f in enumerate(frags)}, [], {})]
+    done: list[_State] = []
+    while live:
+        children = []
+        for state in live:
+            found = _candidates(state, frags, areas, contact_prob, cfg, rng, tol, *settings)
+            if found is None:
+                done.append(state)
                 continue
-            mated_t, mated_f, _ = mated(target, frags[f], hyp.transform, tol)
-            parents = owner[mated_t]
-            parent = int(np.bincount(parents).argmax()) if len(parents) else sorted(poses)[0]
-            attempts[f] = Placement(f, parent, hyp)
-            ok = hyp.penetration <= max_penetration and hyp.coverage >= min_share
-            rank = hyp.score * min(1.0, max(0.0, hyp.margin) / clear_margin)
-            if ok and (best is None or rank > best[0]):
-                best = (rank, attempts[f], mated_t, mated_f)
-        if best is None:
-            break
-        _, placement, mated_t, mated_f = best
-        poses[placement.fragment] = placement.pose
-        placements.append(placement)
-        last = placement.fragment
-        exposed[placement.fragment][mated_f] = False
-        for o in np.unique(owner[mated_t]):
-            exposed[int(o)][local[mated_t[owner[mated_t] == o]]] = False
-    placed = {p.fragment for p in placements}
-    return poses, placements + [a for f, a in sorted(attempts.items()) if f not in placed]
+            candidates, owner, local = found
+            children.extend(_place(state, c, owner, local, fracture_area) for c in candidates[:beam])
+        live = _distinct(sorted(children, key=lambda s: -s.value), tol)[:beam]
+    final = max(done, key=lambda s: s.value)
+    placed = {p.fragment for p in final.placements}
+    return final.poses, final.placements + [a for f, a in sorted(final.attempts.items()) if f not in placed]
 
+
+def _candidates(
+    state: _State, frags: list[PreparedFragment], areas: list[np.ndarray], contact_prob: np.ndarray, cfg: PairSettings, rng: np.random.Generator,
+    tol: float, contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, rivals: bool,
+) -> tuple[list[_Candidate], np.ndarray, np.ndarray] | None:
+    """The placeable candidates of one round, best rank first, with the composite's sample owners
+    and their indices in the owners (None when nothing can be placed). Records every attempt.
+    With ``rivals`` a fragment's best clearly different pose is a candidate too, ranked as
+    ambiguous as its best one."""
+    poses = state.poses
+    free = [f for f in range(len(frags)) if f not in poses and max(contact_prob[f, o] for o in poses) >= contact_threshold]
+    if not free:
+        return None
+    target, owner, local = composite(frags, poses, state.exposed)
+    if not target.fracture.any():
+        return None
+    target_area = np.concatenate([areas[o] for o in sorted(poses)])
+    out: list[_Candidate] = []
+    for f in free:  # a free fragment has nothing consumed: its whole fracture region is exposed
+        score: Judge = partial(judge, target, frags[f], target_area, areas[f], tol, cfg.penetration_weight)
+        previous = state.attempts.get(f)
+        if state.last is not None and previous is not None and contact_prob[f, state.last] < contact_threshold:
+            # not expected to touch the newcomer: its previous pose, judged again on what is exposed now
+            hyp = score(np.zeros(0, int), np.zeros(0, int), previous.pose)
+            hyp.margin = previous.hypothesis.margin
+        else:
+            hyp = register_pair(target, frags[f], cfg, rng, judge=score)
+        if hyp is None:
+            continue
+        clarity = min(1.0, max(0.0, hyp.margin) / clear_margin)
+        for option in [hyp] if not rivals or hyp.rival is None else [hyp, hyp.rival]:
+            mated_t, mated_f, _ = mated(target, frags[f], option.transform, tol)
+            parents = owner[mated_t]
+            placement = Placement(f, int(np.bincount(parents).argmax()) if len(parents) else sorted(poses)[0], option)
+            if option is hyp:
+                state.attempts[f] = placement
+            if option.penetration <= max_penetration and option.coverage >= min_share:
+                gain = float(target_area[mated_t].sum() + areas[f][mated_f].sum())
+                out.append((option.score * clarity, placement, mated_t, mated_f, gain))
+    if not out:
+        return None
+    return sorted(out, key=lambda c: -c[0]), owner, local
+
+
+def _place(state: _State, candidate: _Candidate, owner: np.ndarray, local: np.ndarray, fracture_area: float) -> _State:
+    """``state`` with the candidate placed and the samples it mated on both sides consumed."""
+    _, placement, mated_t, mated_f, gain = candidate
+    exposed = {i: e.copy() for i, e in state.exposed.items()}
+    exposed[placement.fragment][mated_f] = False
+    for o in np.unique(owner[mated_t]):
+        exposed[int(o)][local[mated_t[owner[mated_t] == o]]] = False
+    return _State({**state.poses, placement.fragment: placement.pose}, exposed, [*state.placements, placement], dict(state.attempts),
+                  placement.fragment, state.value + gain / max(fracture_area, 1e-12))
+
+
+def _distinct(states: list[_State], tol: float) -> list[_State]:
+    """``states`` without those placing the same fragments at the same poses as an earlier one
+    (the same assembly reached in another order)."""
+    kept: list[_State] = []
+    for s in states:
+        if not any(s.poses.keys() == k.poses.keys() and all(same_pose(s.poses[f], k.poses[f], 10.0, 5 * tol) for f in s.poses) for k in kept):
+            kept.append(s)
+    return kept
