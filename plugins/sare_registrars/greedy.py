@@ -148,7 +148,7 @@ def greedy_assembly(
     areas = [sample_area(f) for f in frags]
     fracture_area = sum(float(a[f.fracture].sum()) for a, f in zip(areas, frags))
     tol = cfg.tolerance * max(f.spacing for f in frags)
-    settings = (contact_threshold, min_share, max_penetration, clear_margin, beam > 1)
+    settings = (contact_threshold, min_share, max_penetration, clear_margin)
     live = [_State({r: np.eye(4) for r in roots}, {i: f.fracture.copy() for i, f in enumerate(frags)}, [], {})]
     done: list[_State] = []
     while live:
@@ -168,12 +168,10 @@ def greedy_assembly(
 
 def _candidates(
     state: _State, frags: list[PreparedFragment], areas: list[np.ndarray], contact_prob: np.ndarray, cfg: PairSettings, rng: np.random.Generator,
-    tol: float, contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, rivals: bool,
+    tol: float, contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float,
 ) -> tuple[list[_Candidate], np.ndarray, np.ndarray] | None:
     """The placeable candidates of one round, best rank first, with the composite's sample owners
-    and their indices in the owners (None when nothing can be placed). Records every attempt.
-    With ``rivals`` a fragment's best clearly different pose is a candidate too, ranked as
-    ambiguous as its best one."""
+    and their indices in the owners (None when nothing can be placed). Records every attempt."""
     poses = state.poses
     free = [f for f in range(len(frags)) if f not in poses and max(contact_prob[f, o] for o in poses) >= contact_threshold]
     if not free:
@@ -194,16 +192,12 @@ def _candidates(
             hyp = register_pair(target, frags[f], cfg, rng, judge=score)
         if hyp is None:
             continue
-        clarity = min(1.0, max(0.0, hyp.margin) / clear_margin)
-        for option in [hyp] if not rivals or hyp.rival is None else [hyp, hyp.rival]:
-            mated_t, mated_f, _ = mated(target, frags[f], option.transform, tol)
-            parents = owner[mated_t]
-            placement = Placement(f, int(np.bincount(parents).argmax()) if len(parents) else sorted(poses)[0], option)
-            if option is hyp:
-                state.attempts[f] = placement
-            if option.penetration <= max_penetration and option.coverage >= min_share:
-                gain = float(target_area[mated_t].sum() + areas[f][mated_f].sum())
-                out.append((option.score * clarity, placement, mated_t, mated_f, gain))
+        mated_t, mated_f, _ = mated(target, frags[f], hyp.transform, tol)
+        parents = owner[mated_t]
+        state.attempts[f] = Placement(f, int(np.bincount(parents).argmax()) if len(parents) else sorted(poses)[0], hyp)
+        if hyp.penetration <= max_penetration and hyp.coverage >= min_share:
+            gain = float(target_area[mated_t].sum() + areas[f][mated_f].sum())
+            out.append((hyp.score * min(1.0, max(0.0, hyp.margin) / clear_margin), state.attempts[f], mated_t, mated_f, gain))
     if not out:
         return None
     return sorted(out, key=lambda c: -c[0]), owner, local

@@ -102,7 +102,6 @@ class Hypothesis:
     coverage: float
     score: float
     margin: float = 0.0  # score lead over the best clearly different pose (small: ambiguous)
-    rival: Hypothesis | None = None  # that clearly different pose
 
 
 def _matrix(rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
@@ -383,9 +382,8 @@ def register_pair(
     if top is not None and top.score > best.score:  # a turned pose fits better than every start
         tried.append(judge(target, source, polish(top.transform)))
         best = max(tried, key=lambda h: h.score)
-    rivals = [h for h in tried if not same_pose(h.transform, best.transform, 10.0, 5 * tol)]
-    best.rival = max(rivals, key=lambda h: h.score, default=None)
-    best.margin = best.score - best.rival.score if best.rival is not None else best.score
+    rivals = [h.score for h in tried if not same_pose(h.transform, best.transform, 10.0, 5 * tol)]
+    best.margin = best.score - max(rivals) if rivals else best.score
     return best
 
 
