@@ -184,4 +184,3 @@ def test_a_registrar_workers_cannot_receive_is_refused_in_one_line(registry, bat
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         with pytest.raises(SareError, match="eval.workers.*Local.*set eval.workers=1"):
             infer(model, batch, samples, Pipeline(sampler, registrar=Local(), executor=pool), seed=0, indices=list(range(len(samples))))
-

@@ -123,8 +123,12 @@ class _State:
     exposed: dict[int, np.ndarray]
     placements: list[Placement]
     attempts: dict[int, Placement]
-    last: int | None = None  # the fragment placed in the previous round
     value: float = 0.0
+
+    @property
+    def last(self) -> int | None:
+        """The fragment placed in the previous round."""
+        return self.placements[-1].fragment if self.placements else None
 
 
 #: (rank, placement, mated samples of the composite, mated samples of the fragment, mated area of both)
@@ -148,13 +152,12 @@ def greedy_assembly(
     areas = [sample_area(f) for f in frags]
     fracture_area = sum(float(a[f.fracture].sum()) for a, f in zip(areas, frags))
     tol = cfg.tolerance * max(f.spacing for f in frags)
-    settings = (contact_threshold, min_share, max_penetration, clear_margin)
     live = [_State({r: np.eye(4) for r in roots}, {i: f.fracture.copy() for i, f in enumerate(frags)}, [], {})]
     done: list[_State] = []
     while live:
         children = []
         for state in live:
-            found = _candidates(state, frags, areas, contact_prob, cfg, rng, tol, *settings)
+            found = _candidates(state, frags, areas, contact_prob, cfg, rng, tol, contact_threshold, min_share, max_penetration, clear_margin)
             if found is None:
                 done.append(state)
                 continue
@@ -211,7 +214,7 @@ def _place(state: _State, candidate: _Candidate, owner: np.ndarray, local: np.nd
     for o in np.unique(owner[mated_t]):
         exposed[int(o)][local[mated_t[owner[mated_t] == o]]] = False
     return _State({**state.poses, placement.fragment: placement.pose}, exposed, [*state.placements, placement], dict(state.attempts),
-                  placement.fragment, state.value + gain / max(fracture_area, 1e-12))
+                  state.value + gain / max(fracture_area, 1e-12))
 
 
 def _distinct(states: list[_State], tol: float) -> list[_State]:
