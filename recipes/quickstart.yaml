@@ -3,7 +3,8 @@
 # heads on the 2-core CPU, then evaluates on held-out objects: the flow places fragments, the
 # `fracture_match` registrar grows the assembly from the anchor, registering each fragment in
 # predicted contact against the predicted fracture surface the placed ones leave exposed
-# (rotation and translation), and fragments it cannot place keep the flow's pose.
+# (rotation and translation; regrown from other fragments when too little of it mates), and
+# fragments it cannot place keep the flow's pose.
 #
 # At this budget the flow itself does not learn rotations (README, Results); the heads do the
 # learned part of the rotation path: where the fracture surfaces are and which fragments touch.
@@ -49,7 +50,9 @@ train:
 eval:
   precision: fp32
   sampler: {name: euler, steps: 20, rigid_projection: true}
-  registrar: {name: fracture_match}   # assembly: greedy; `assembly: tree` uses the partner head's per-pair patches
+  # assembly: greedy, regrown from up to 4 other fragments when it mates < 80 % of the fracture surface
+  # (starts: 5, enough: 0.8; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches
+  registrar: {name: fracture_match}
   structure_time: 1.0      # read the heads on the noise (shape only): the sampled assembly's rotations are wrong at this scale
   batch_size: 8
   workers: 2               # the registrar registers a batch's objects in two processes (same results, half the time)

@@ -100,16 +100,19 @@ def test_an_unknown_assembly_is_refused_with_the_options(registry):
         registry.build("registrar", {"name": "fracture_match", "assembly": "gredy"}, key="test")
     with pytest.raises(ConfigError, match="beam must be at least 1, got 0"):
         registry.build("registrar", {"name": "fracture_match", "beam": 0}, key="test")
+    with pytest.raises(ConfigError, match="starts must be at least 1, got 0"):
+        registry.build("registrar", {"name": "fracture_match", "starts": 0}, key="test")
 
 
-@pytest.mark.parametrize("beam", [1, 2])
+@pytest.mark.parametrize("search", [{"beam": 1}, {"beam": 2}, {"starts": 4, "enough": 1.0}])
 @pytest.mark.parametrize("family,pieces,seed", [("blob", 4, 2), ("box", 3, 0)])
-def test_greedy_assembly_needs_no_partner_labels(registry, family, pieces, seed, beam):
+def test_greedy_assembly_needs_no_partner_labels(registry, family, pieces, seed, search):
     """Given only which samples are fracture surface (no partner labels), the greedy assembly
     registers each fragment against what the placed ones leave exposed and recovers every pose,
-    alone or as a beam over partial assemblies."""
+    alone, as a beam over partial assemblies, or grown from every fragment in turn (the poses then
+    come back in the anchor's frame)."""
     _, sample, surfaces, probs = _instance(registry, family, pieces, seed)
-    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": "greedy", "beam": beam}, key="test")
+    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": "greedy", **search}, key="test")
     reg = registrar.register(surfaces, probs, sample.contact, sample.anchor, seed=0)
     extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
     for i in range(pieces):
@@ -117,6 +120,41 @@ def test_greedy_assembly_needs_no_partner_labels(registry, family, pieces, seed,
         assert reg.placed[i] and angle < 2.0 and shift < 1e-2 * extent, (i, angle, shift)
     kept = [e for e in reg.edges if e.kept]
     assert len(kept) == pieces - 1 and reg.subassemblies == [list(range(pieces))]
+
+
+def test_restarts_keep_the_start_whose_assembly_mates_most(registry):
+    """Grown from each fragment in turn, the assembly that mates the largest share of all fracture
+    area is returned, rebased so that the anchor stays at identity; a start whose assembly never
+    reaches the anchor is ignored."""
+    from sare_registrars.greedy import greedy_assembly, restarted_assembly, sample_area
+    from sare_registrars.pairwise import PreparedFragment
+
+    _, sample, surfaces, probs = _instance(registry, "blob", 4, 2)
+    r = registry.build("registrar", {"name": "fracture_match"}, key="test")
+    frags = [PreparedFragment.build(s.points, s.normals, np.asarray(p), r.fracture_threshold, r.crease_angle, r.min_patch_share)
+             for s, p in zip(surfaces, probs)]
+    contact, anchor = sample.contact.astype(float), sample.anchor
+    settings = (r.contact_threshold, r.min_mated_share, r.max_penetration, r.clear_margin, 1)
+    poses, placements, value = restarted_assembly(frags, contact, anchor, r.pair, np.random.default_rng(0), *settings, 4, 2.0)
+    rng = np.random.default_rng(0)
+    runs = {anchor: greedy_assembly(frags, contact, [anchor], r.pair, rng, *settings)}
+    area = [float(sample_area(f)[f.fracture].sum()) for f in frags]
+    others = sorted((f for f in range(4) if f != anchor), key=lambda f: -area[f])
+    for start, seed in zip(others, rng.integers(0, 2**63 - 1, size=3)):
+        runs[start] = greedy_assembly(frags, contact, [start], r.pair, np.random.default_rng(seed), *settings)
+    best = anchor
+    for start in others:  # a later start wins only by mating more, and only when it reaches the anchor
+        if anchor in runs[start][0] and runs[start][2] > runs[best][2]:
+            best = start
+    assert value == runs[best][2] == max(run[2] for run in runs.values() if anchor in run[0])
+    np.testing.assert_allclose(poses[anchor], np.eye(4), atol=1e-9)
+    frame = np.linalg.inv(runs[best][0][anchor])
+    for f, pose in runs[best][0].items():
+        np.testing.assert_allclose(poses[f], frame @ pose, atol=1e-9)
+    assert sorted(p.fragment for p in placements if p.fragment in poses) == sorted(f for f in poses if f != anchor)
+    for p in placements:
+        if p.fragment in poses:
+            np.testing.assert_allclose(p.pose, poses[p.fragment], atol=1e-9)
 
 
 class _PlaceAnchorOnly:

@@ -14,11 +14,15 @@
 
 With ``assembly: greedy`` steps 1-3 are replaced by :mod:`sare_registrars.greedy`: the assembly
 grows from the anchor, each candidate registered against the fracture samples the placed
-fragments leave exposed, so no partner labels are needed; the joint refinement follows.
+fragments leave exposed, so no partner labels are needed; when it mates too little of the
+fracture surface it is grown again from other fragments and the one that mates most is kept;
+the joint refinement follows.
 
-Confidence per fragment is the smaller of its final contact share and the mated share of the
-patches that placed it, scaled down when the pair registration that
-placed it had a rival pose of nearly the same score (``clear_margin``: planar or symmetric cuts).
+Confidence is shared by the fragments of one subassembly: the mean, over its free fragments, of
+the smaller of each one's final contact share and the mated share that placed it. A right
+assembly mates nearly all its fracture surface, while a wrong placement strands its
+neighbours' surfaces too, so how well the whole subassembly mates tracks each pose's correctness
+better than one fragment's own evidence (measured: `docs/results/rotation/README.md`, session 11).
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import numpy as np
 
 from sare.interfaces import PairEvidence, Registrar, Registration, SurfacePoints
 from sare_registrars.assembly import joint_refine, placement_evidence, spanning_tree
-from sare_registrars.greedy import greedy_assembly
+from sare_registrars.greedy import greedy_assembly, restarted_assembly
 from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pair
 
 #: how per-pair patches are formed from partner probabilities: ``crease`` gives each sample of the
@@ -48,7 +52,9 @@ class FractureMatch(Registrar):
     """``assembly``: one of :data:`ASSEMBLIES`; ``region_rotations``: uniform rotations tried for
     the whole fracture regions of a registration; ``min_mated_share`` (greedy): the smallest share
     of a fragment's fracture area that must mate for it to be placed; ``beam`` (greedy): partial
-    assemblies kept per round (1: plain greedy)."""
+    assemblies kept per round (1: plain greedy); ``starts`` (greedy, anchor only): while the
+    assembly mates less than ``enough`` of all fracture area, it is grown again from up to
+    ``starts`` - 1 other fragments and the one that mates most is kept (1: the anchor only)."""
 
     TEST_CONFIG = {"random_rotations": 64, "twists": 24}
 
@@ -76,14 +82,17 @@ class FractureMatch(Registrar):
         assembly: str = "greedy",
         min_mated_share: float = 0.05,
         beam: int = 1,
+        starts: int = 5,
+        enough: float = 0.8,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share),
-                            ("min_mated_share", min_mated_share)):
+                            ("min_mated_share", min_mated_share), ("enough", enough)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
-        if beam < 1:
-            raise ValueError(f"beam must be at least 1, got {beam}")
+        for name, count in (("beam", beam), ("starts", starts)):
+            if count < 1:
+                raise ValueError(f"{name} must be at least 1, got {count}")
         if tolerance <= 0 or crease_angle <= 0:
             raise ValueError("tolerance and crease_angle must be positive")
         if pair_patches not in PAIR_PATCHES:
@@ -94,7 +103,7 @@ class FractureMatch(Registrar):
         self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
-        self.clear_margin, self.beam = clear_margin, beam
+        self.clear_margin, self.beam, self.starts, self.enough = clear_margin, beam, starts, enough
         self.pair = PairSettings(twists, tilt_deg, random_rotations, subsample, refine_top, icp_iterations, tolerance,
                                  penetration_weight, patch_pairs, region_rotations)
 
@@ -126,27 +135,34 @@ class FractureMatch(Registrar):
             poses, via = spanning_tree(k, roots, edges)
         tol = self.tolerance * max(f.spacing for f in frags)
         poses = joint_refine(frags, poses, roots, tol, self.sweeps)
-        confidence = np.zeros(k)
-        for r in roots:
-            confidence[r] = 1.0
+        mated = {}  # per placed free fragment: the smaller of its final contact share and the share that placed it
         for f in [i for i in list(poses) if i not in roots]:
             share, penetration = placement_evidence(frags, poses, f, tol)
             if penetration > 2 * self.max_penetration or share == 0.0:
                 del poses[f]
                 continue
-            confidence[f] = min(share, via[f].coverage) * min(1.0, max(0.0, via[f].margin) / self.clear_margin)
+            mated[f] = min(share, via[f].coverage)
+        components = _components(k, poses, edges)
+        confidence = np.zeros(k)
+        for group in components:
+            free = [mated[f] for f in group if f in mated]
+            for f in group:
+                confidence[f] = 1.0 if f in roots else float(np.mean(free))
         rotations, translations = np.tile(np.eye(3), (k, 1, 1)), np.zeros((k, 3))
         placed = np.zeros(k, bool)
         for f, pose in poses.items():
             rotations[f], translations[f], placed[f] = pose[:3, :3], pose[:3, 3], True
-        return Registration(rotations, translations, placed, confidence, edges, _components(k, poses, edges))
+        return Registration(rotations, translations, placed, confidence, edges, components)
 
     def _greedy(self, frags: list[PreparedFragment], contact_sym: np.ndarray, roots: list[int], rng: np.random.Generator
                 ) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence], list[PairEvidence]]:
         """Poses from :func:`greedy_assembly`; each free fragment's evidence as an edge from the
         placed fragment it mates most with."""
-        poses, placements = greedy_assembly(frags, contact_sym, roots, self.pair, rng, self.contact_threshold, self.min_mated_share,
-                                            self.max_penetration, self.clear_margin, self.beam)
+        settings = (self.pair, rng, self.contact_threshold, self.min_mated_share, self.max_penetration, self.clear_margin, self.beam)
+        if len(roots) == 1 and self.starts > 1:
+            poses, placements, _ = restarted_assembly(frags, contact_sym, roots[0], *settings, self.starts, self.enough)
+        else:
+            poses, placements, _ = greedy_assembly(frags, contact_sym, roots, *settings)
         via, edges = {}, []
         for p in placements:
             h, kept = p.hypothesis, p.fragment in poses

@@ -5,12 +5,13 @@ Pairwise registration must know which part of a fragment's fracture region mates
 neighbour. Here the assembly decides instead: a fragment's candidate poses are registered against
 the union of the placed fragments' unmated fracture samples, every candidate fragment is judged
 by the area it mates (both sides) without interpenetration, the best one is placed, and the
-samples it mated on both sides are consumed, so no facet is used twice.
+samples it mated on both sides are consumed, so no facet is used twice. An assembly that mates
+little of its fracture surface is grown again from other fragments (:func:`restarted_assembly`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import numpy as np
@@ -138,9 +139,10 @@ _Candidate = tuple[float, Placement, np.ndarray, np.ndarray, float]
 def greedy_assembly(
     frags: list[PreparedFragment], contact_prob: np.ndarray, roots: list[int], cfg: PairSettings, rng: np.random.Generator,
     contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, beam: int = 1,
-) -> tuple[dict[int, np.ndarray], list[Placement]]:
-    """World poses of the fragments the greedy assembly could place (the roots at identity), and
-    the placement evidence of every free fragment it tried (the last attempt for unplaced ones).
+) -> tuple[dict[int, np.ndarray], list[Placement], float]:
+    """World poses of the fragments the greedy assembly could place (the roots at identity), the
+    placement evidence of every free fragment it tried (the last attempt for unplaced ones), and
+    the share of all fracture area the assembly mates.
 
     Each round places the candidate whose score, scaled down when a clearly different pose scored
     nearly as well (margin below ``clear_margin``), is highest: ambiguous fragments wait until
@@ -166,7 +168,37 @@ def greedy_assembly(
         live = _distinct(sorted(children, key=lambda s: -s.value), tol)[:beam]
     final = max(done, key=lambda s: s.value)
     placed = {p.fragment for p in final.placements}
-    return final.poses, final.placements + [a for f, a in sorted(final.attempts.items()) if f not in placed]
+    return final.poses, final.placements + [a for f, a in sorted(final.attempts.items()) if f not in placed], final.value
+
+
+def restarted_assembly(
+    frags: list[PreparedFragment], contact_prob: np.ndarray, anchor: int, cfg: PairSettings, rng: np.random.Generator,
+    contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, beam: int, starts: int, enough: float,
+) -> tuple[dict[int, np.ndarray], list[Placement], float]:
+    """:func:`greedy_assembly` grown from the anchor and, while the best assembly so far mates less
+    than ``enough`` of all fracture area, from up to ``starts`` - 1 other fragments (largest
+    fracture area first), each expressed in the anchor's frame; the assembly that mates most
+    wins. A right assembly mates nearly all its fracture surface, while a wrong early placement
+    strands the rest; another start grows in another order and avoids that placement."""
+    settings = (contact_threshold, min_share, max_penetration, clear_margin, beam)
+    best = greedy_assembly(frags, contact_prob, [anchor], cfg, rng, *settings)
+    area = [float(sample_area(f)[f.fracture].sum()) for f in frags]
+    others = sorted((f for f in range(len(frags)) if f != anchor), key=lambda f: -area[f])[: starts - 1]
+    seeds = rng.integers(0, 2**63 - 1, size=len(others))  # each start its own stream: the same run however many came before
+    for start, seed in zip(others, seeds):
+        if best[2] >= enough:
+            break
+        poses, placements, value = greedy_assembly(frags, contact_prob, [start], cfg, np.random.default_rng(seed), *settings)
+        if anchor not in poses or value <= best[2]:
+            continue
+        frame = np.linalg.inv(poses[anchor])
+        # every pose into the anchor's frame; the start hangs off the anchor, with the evidence of
+        # the placement that joined the anchor to it
+        placements = [Placement(start, anchor, replace(p.hypothesis, transform=frame)) if p.fragment == anchor
+                      else replace(p, hypothesis=replace(p.hypothesis, transform=frame @ p.pose)) for p in placements]
+        poses = {f: frame @ p for f, p in poses.items()}
+        best = (poses, placements, value)
+    return best
 
 
 def _candidates(
