@@ -53,6 +53,9 @@ eval:
   # assembly: greedy, regrown from up to 4 other fragments when it mates < 80 % of the fracture surface
   # (starts: 5, enough: 0.8; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches
   registrar: {name: fracture_match}
+  # the flow checks the registrar's assembly: a fragment the denoiser pulls away loses confidence
+  # (report.json), even where its subassembly mates well; poses unchanged
+  flow_check: true
   structure_time: 1.0      # read the heads on the noise (shape only): the sampled assembly's rotations are wrong at this scale
   batch_size: 8
   workers: 2               # the registrar registers a batch's objects in two processes (same results, half the time)

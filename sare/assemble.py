@@ -69,12 +69,14 @@ def assemble(
     gt: Path | None = None,
     registrar: str | None = None,
     no_registrar: bool = False,
+    flow_check: bool | None = None,
 ) -> AssembleResult:
     """Assemble ``inputs`` and write ``poses.json``, ``report.json``, ``assembled.ply`` and the
     views of :func:`sare.viz.write_views` into ``out``; ``gt``: a ``gt_poses.json`` drawn in the preview.
 
     The registrar is the one the checkpoint was evaluated with (``eval.registrar``), unless
-    ``registrar`` names another or ``no_registrar`` turns it off."""
+    ``registrar`` names another or ``no_registrar`` turns it off; likewise the flow's check of the
+    registrar's assembly (``eval.flow_check``) unless ``flow_check`` says otherwise."""
     paths = piece_paths(inputs)
     fragments = [load_fragment(p, name=p.name) for p in paths]
     names = [f.name for f in fragments]
@@ -98,7 +100,9 @@ def assemble(
     batch = collate([sample])
     registrar_node = None if no_registrar else ({"name": registrar} if registrar else meta.get("registrar"))
     surface = model.surface_head if meta.get("surface_head", True) else None
-    pipeline = assembly_pipeline(meta, registry, refine=refine, samples=samples, steps=steps, registrar=registrar_node, surface_head=surface)
+    checked = bool(meta.get("flow_check", False)) if flow_check is None else flow_check
+    pipeline = assembly_pipeline(meta, registry, refine=refine, samples=samples, steps=steps, registrar=registrar_node, surface_head=surface,
+                                 flow_check=checked)
     outcome = infer(model, batch, [sample], pipeline, seed=seed, indices=[0], fragment_sets=[fs])[0][0]
     poses_own = own_frame_poses(sample, outcome.rotations, outcome.translations)
     poses = {sample.names[i]: poses_own[i] for i in range(len(sample.names))}
@@ -117,6 +121,7 @@ def assemble(
         "samples": samples,
         "refine": refine,
         "registrar": registrar_node["name"] if registrar_node else None,
+        "flow_check": checked and registrar_node is not None,
         "confidence": fragment_confidence(sample, outcome),
         "contact_probability": outcome.contact_prob.round(4).tolist() if outcome.contact_prob is not None else None,
         "fragment_order": sample.names,
@@ -133,7 +138,7 @@ def assemble(
 
 
 def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool, samples: int, steps: int | None, registrar: dict[str, Any] | None,
-                      surface_head: SurfaceHead | None = None) -> Pipeline:
+                      surface_head: SurfaceHead | None = None, flow_check: bool = False) -> Pipeline:
     """The inference settings a checkpoint was evaluated with, overridden by the command line."""
     sampler_node = dict(meta["sampler"], **({"steps": steps} if steps else {}))
     sampler = registry.build("sampler", sampler_node, key="eval.sampler")
@@ -144,7 +149,8 @@ def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool,
         refiner = Refiner(registry.build("verifier", meta.get("verifier") or {"name": "voxel"}, key="eval.verifier"),
                           registry.build("sampler", refine_node, key="eval.refine_sampler"))
     reg = registry.build("registrar", registrar, key="--registrar") if registrar else None
-    return Pipeline(sampler, samples, refiner, reg, structure_time=float(meta.get("structure_time", 0.0)), surface_head=surface_head)
+    return Pipeline(sampler, samples, refiner, reg, structure_time=float(meta.get("structure_time", 0.0)), surface_head=surface_head,
+                    flow_check=flow_check)
 
 
 def fragment_confidence(sample: Sample, outcome: Outcome) -> dict[str, float]:

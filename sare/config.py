@@ -166,6 +166,9 @@ class EvalSection:
     allocator: Any = None  # test-time allocator; None = data.allocator
     registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
     structure_time: float = bounded(0.0, ge=0.0, le=1.0)  # flow time the structure heads are read at: 0 the sampled assembly (paper), 1 the noise (shape only)
+    # the flow model checks the registrar's assembly: each placed fragment's confidence is scaled by
+    # how little the denoiser moves it (false: the registrar's confidence alone)
+    flow_check: bool = False
     registrar_labels: str = "predicted"  # predicted | predicted_fracture | predicted_contact (the heads) | oracle | oracle_fracture (ground truth, upper bounds) | none (all points, all pairs)
     batch_size: int = bounded(8, ge=1)
     gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder

@@ -67,6 +67,13 @@ POOL = 4
 NOISE_STREAM = 5
 #: draw offset of the second pass's noise
 SECOND_PASS_DRAW = 1000
+#: noise draws of the flow's check of the registrar's assembly (``Pipeline.flow_check``), and its flow times:
+#: near the data end, where a right assembly is nearly a fixed point of the denoiser
+CHECK_DRAW, CHECK_DRAWS, CHECK_TIMES = 2000, 4, (0.05, 0.15, 0.3)
+#: the flow's check scales a fragment's confidence by exp(-max(0, error - FLOW_FLOOR) / FLOW_SCALE)
+#: (squared distances, normalised units): right fragments of the quickstart's checkpoint have a median
+#: error of 0.063, wrong ones 0.10 (chosen on its 36 held-out objects: docs/results/rotation/README.md)
+FLOW_FLOOR, FLOW_SCALE = 0.06, 0.05
 
 
 @dataclass
@@ -109,6 +116,7 @@ class Pipeline:
     structure_time: float = 0.0  # flow time at which the structure heads are read (SAReGen.predict)
     executor: Executor | None = None  # worker processes the registrar runs objects in (eval.workers); None = here
     surface_head: SurfaceHead | None = None  # fracture probabilities on the dense samples (the model's, eval.surface_head)
+    flow_check: bool = False  # the flow checks the registrar's assembly and scales each fragment's confidence (eval.flow_check)
 
     def __post_init__(self) -> None:
         if self.labels not in LABELS:
@@ -138,6 +146,7 @@ class Outcome:
     partner_prob: np.ndarray | None = None  # (M, K) probability that a query touches fragment j
     registration: Registration | None = None
     verification: ObjectVerification | None = None
+    flow_error: np.ndarray | None = None  # (K,) how far the flow moves each fragment of the assembly (Pipeline.flow_check)
 
     def record(self) -> dict[str, Any]:
         """JSON-able summary for results rows and ``report.json``."""
@@ -146,6 +155,8 @@ class Outcome:
             out["verification"] = self.verification.to_dict()
         if self.registration is not None:
             out["registration"] = self.registration.to_dict()
+        if self.flow_error is not None:
+            out["flow_error"] = [round(float(e), 6) for e in self.flow_error]
         return out
 
 
@@ -283,13 +294,47 @@ def infer(
         outcomes = [o for o in best if o is not None]
         if pipeline.registrar is not None:
             sets = fragment_sets or [None] * len(samples)
-            for outcome, reg in zip(outcomes, _register_all(pipeline, samples, sets, outcomes, seed, indices)):
+            registrations = _register_all(pipeline, samples, sets, outcomes, seed, indices)
+            if pipeline.flow_check:
+                registrations = _checked_by_flow(model, batch, samples, outcomes, registrations, seed, indices)
+            for outcome, reg in zip(outcomes, registrations):
                 outcome.registration = reg
                 outcome.rotations = np.where(reg.placed[:, None, None], reg.rotations, outcome.rotations)
                 outcome.translations = np.where(reg.placed[:, None], reg.translations, outcome.translations)
             if pipeline.refiner is not None:
                 _second_pass(model, batch, samples, outcomes, pipeline.refiner, seed, indices)
     return outcomes, pred
+
+
+def flow_factor(error: np.ndarray) -> np.ndarray:
+    """What the flow's check multiplies a fragment's confidence by, given its error."""
+    return np.exp(-np.maximum(0.0, error - FLOW_FLOOR) / FLOW_SCALE)
+
+
+def _checked_by_flow(model: SAReGen, batch: QueryBatch, samples: list[Sample], outcomes: list[Outcome], registrations: list[Registration],
+                     seed: int, indices: list[int]) -> list[Registration]:
+    """The flow checks the registrar's assemblies (:meth:`SAReGen.assembly_error`, each with the
+    flow's own poses where the registrar placed nothing): every placed free fragment's confidence
+    is scaled by ``exp(-max(0, error - FLOW_FLOOR) / FLOW_SCALE)``, with its own queries' mean error. A wrong fragment
+    is pulled away even where its subassembly mates well, which the registrar's confidence (shared
+    by a subassembly) cannot see. Sets each outcome's ``flow_error``."""
+    device, dtype = batch.device, batch.coord_in.dtype
+    rot = np.concatenate([np.where(r.placed[:, None, None], r.rotations, o.rotations) for r, o in zip(registrations, outcomes)])
+    trans = np.concatenate([np.where(r.placed[:, None], r.translations, o.translations) for r, o in zip(registrations, outcomes)])
+    coords = apply_segments(torch.as_tensor(rot, dtype=dtype, device=device), torch.as_tensor(trans, dtype=dtype, device=device),
+                            batch.coord_in, batch.offset_part)
+    noises = [object_noise(samples, indices, seed, CHECK_DRAW + d, device) for d in range(CHECK_DRAWS)]
+    error = model.assembly_error(batch, coords, noises, CHECK_TIMES).cpu().double().numpy()
+    part_of, parts = batch.part.cpu().numpy(), int(batch.num_parts.sum())
+    per_part = np.bincount(part_of, error, minlength=parts) / np.maximum(np.bincount(part_of, minlength=parts), 1)
+    checked, start = [], 0
+    for reg, outcome, sample in zip(registrations, outcomes, samples):
+        k = len(sample.counts)
+        outcome.flow_error = per_part[start : start + k]
+        start += k
+        free = reg.placed & ~np.asarray(sample.hard, bool)
+        checked.append(replace(reg, confidence=np.where(free, reg.confidence * flow_factor(outcome.flow_error), reg.confidence)))
+    return checked
 
 
 def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outcomes: list[Outcome], refiner: Refiner, seed: int, indices: list[int]) -> None:

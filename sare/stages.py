@@ -182,6 +182,7 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
         "sampler": container(recipe.eval.sampler),
         # how the checkpoint is evaluated, so `sare assemble` infers the same way by default
         "registrar": container(recipe.eval.registrar),
+        "flow_check": bool(recipe.eval.flow_check),
         "structure_time": float(recipe.eval.structure_time),
         "surface_head": bool(recipe.eval.surface_head),
         "verifier": container(recipe.eval.verifier),
@@ -290,7 +291,7 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
                        device=device, subset=subset, progress=progress, gallery=int(e.gallery), registrar=registrar,
                        registrar_labels=str(e.registrar_labels), precision=str(e.precision), structure_time=float(e.structure_time),
-                       workers=int(e.workers), surface_head=bool(e.surface_head))
+                       workers=int(e.workers), surface_head=bool(e.surface_head), flow_check=bool(e.flow_check))
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe, registry)}) + "\n")
     return summary

@@ -91,3 +91,31 @@ def test_assemble_rejects_bad_inputs(tmp_path, capsys):
     assert main(["assemble", str(tmp_path / "missing.obj"), str(tmp_path / "b.obj"), "--checkpoint", "x", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "fragment file not found" in err and err.count("\n") == 1
+
+
+def test_assemble_flow_check_follows_the_checkpoint_unless_told(registry, scrambled, tmp_path):
+    """A checkpoint evaluated with ``eval.flow_check`` has ``sare assemble`` check the registrar's
+    assembly with the flow (``flow_error`` per fragment in report.json); ``--no-flow-check`` turns
+    it off."""
+    inst, _ = scrambled
+    from sare.model.build import build_model
+    from sare.model.checkpoint import save_weights
+
+    model_cfg = {
+        "encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "frozen": False},
+        "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4},
+        "heads": ["fracture", "contact"], "head_layer": 1, "max_parts": 8, "fourier_freqs": 4,
+    }
+    meta = {"model": model_cfg, "timestep": "uniform", "sampler": {"name": "euler", "steps": 2}, "flow_check": True,
+            "registrar": {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "starts": 1, "contact_threshold": 0.0},
+            "data": {"queries": 96, "dense_per_query": 3, "min_dense": 64, "allocator": {"name": "area", "min_per_part": 8},
+                     "max_parts": 8, "frac_tau": None, "contact_min_queries": 3, "canonical": "none"}}
+    save_weights(tmp_path / "model.safetensors", build_model(model_cfg, registry), meta)
+    reports = {}
+    for flag in ([], ["--no-flow-check"]):
+        out = tmp_path / f"result{len(flag)}"
+        assert main(["assemble", str(inst), "--checkpoint", str(tmp_path / "model.safetensors"), "--out", str(out), *flag]) == 0
+        reports[len(flag)] = json.loads((out / "report.json").read_text())
+    checked, plain = reports[0], reports[1]
+    assert checked["flow_check"] is True and len(checked["flow_error"]) == 3 and checked["flow_error"][checked["fragment_order"].index(checked["anchor"])] == 0.0
+    assert plain["flow_check"] is False and "flow_error" not in plain

@@ -17,7 +17,8 @@ def run(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "--out")  # before the model runs, not after
     result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), args.plugins.registry, refine=args.refine,
                       samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
-                      gt=Path(args.gt) if args.gt else None, registrar=args.registrar, no_registrar=args.no_registrar)
+                      gt=Path(args.gt) if args.gt else None, registrar=args.registrar, no_registrar=args.no_registrar,
+                      flow_check=args.flow_check)
     print(f"anchor: {result.anchor}; wrote {args.out}/poses.json, report.json, assembled.ply, assembled.glb, preview.png")
     return 0
 
@@ -36,4 +37,6 @@ def add_parser(subparsers: Any) -> None:
     which = p.add_mutually_exclusive_group()
     which.add_argument("--registrar", default=None, help="registrar to use (default: the one the checkpoint was evaluated with; see `sare plugins`)")
     which.add_argument("--no-registrar", action="store_true", help="poses from the flow alone")
+    p.add_argument("--flow-check", action=argparse.BooleanOptionalAction, default=None,
+                   help="the flow checks the registrar's assembly, scaling each fragment's confidence (default: as the checkpoint was evaluated)")
     p.set_defaults(func=run)

@@ -116,11 +116,13 @@ def evaluate(
     structure_time: float = 0.0,
     workers: int = 1,
     surface_head: bool = True,
+    flow_check: bool = False,
 ) -> dict[str, Any]:
     """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
     and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`).
     With ``workers`` > 1 the registrar runs a batch's objects in that many processes (same results).
-    ``surface_head``: the registrar reads the model's surface head, when it has one."""
+    ``surface_head``: the registrar reads the model's surface head, when it has one; ``flow_check``:
+    the flow checks the registrar's assembly (each fragment's confidence)."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
@@ -129,7 +131,7 @@ def evaluate(
     elapsed = 0.0
     with _registrar_pool(registrar, workers) as executor:
         pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time,
-                            executor=executor, surface_head=model.surface_head if surface_head else None)
+                            executor=executor, surface_head=model.surface_head if surface_head else None, flow_check=flow_check)
         for indices in _track(list(_chunks(len(dataset), batch_size)), progress):
             batch_samples = [dataset.get(i) for i in indices]
             batch = collate(batch_samples).to(device)

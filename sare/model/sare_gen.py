@@ -140,6 +140,24 @@ class SAReGen(nn.Module):
         rot, trans = kabsch_segments(batch.coord_in, coords, batch.offset_part)
         return Prediction(coords, rot, trans, structure, noise)
 
+    @torch.no_grad()
+    def assembly_error(self, batch: QueryBatch, coords: Tensor, noises: list[Tensor], times: tuple[float, ...]) -> Tensor:
+        """(N,) how far the flow moves each query of a candidate assembly ``coords`` (N, 3): the
+        mean, over every noise in ``noises`` and flow time in ``times``, of the squared distance
+        from the clean assembly the network predicts from ``coords`` noised to that time (0 for
+        hard-clamped queries). A right assembly is nearly a fixed point of the denoiser; a wrong
+        fragment is pulled away."""
+        cond = self.condition(batch)
+        hard = batch.query_mask(batch.hard)[:, None]
+        total = coords.new_zeros(len(coords))
+        for noise in noises:
+            for t in times:
+                x_t = _blend(coords, noise, t, hard)
+                out = self.backbone(x_t, torch.full((batch.num_objects,), t, device=coords.device), cond, batch).velocity
+                clean = out if self.prediction == "x0" else x_t - t * out  # x_t = (1 - t) x0 + t noise, v = noise - x0
+                total += ((clean - coords) ** 2).sum(-1)
+        return torch.where(hard[:, 0], 0.0, total / (len(noises) * len(times)))
+
 
 def _blend(clean: Tensor, noise: Tensor, t: Tensor | float, hard: Tensor) -> Tensor:
     """The flow's state at time ``t``: ``(1 - t) * clean + t * noise``, hard (known) queries clean."""
