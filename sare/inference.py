@@ -294,13 +294,12 @@ def infer(
         outcomes = [o for o in best if o is not None]
         if pipeline.registrar is not None:
             sets = fragment_sets or [None] * len(samples)
-            registrations = _register_all(pipeline, samples, sets, outcomes, seed, indices)
-            if pipeline.flow_check:
-                registrations = _checked_by_flow(model, batch, samples, outcomes, registrations, seed, indices)
-            for outcome, reg in zip(outcomes, registrations):
+            for outcome, reg in zip(outcomes, _register_all(pipeline, samples, sets, outcomes, seed, indices)):
                 outcome.registration = reg
                 outcome.rotations = np.where(reg.placed[:, None, None], reg.rotations, outcome.rotations)
                 outcome.translations = np.where(reg.placed[:, None], reg.translations, outcome.translations)
+            if pipeline.flow_check:
+                _check_by_flow(model, batch, samples, outcomes, seed, indices)
             if pipeline.refiner is not None:
                 _second_pass(model, batch, samples, outcomes, pipeline.refiner, seed, indices)
     return outcomes, pred
@@ -311,30 +310,27 @@ def flow_factor(error: np.ndarray) -> np.ndarray:
     return np.exp(-np.maximum(0.0, error - FLOW_FLOOR) / FLOW_SCALE)
 
 
-def _checked_by_flow(model: SAReGen, batch: QueryBatch, samples: list[Sample], outcomes: list[Outcome], registrations: list[Registration],
-                     seed: int, indices: list[int]) -> list[Registration]:
-    """The flow checks the registrar's assemblies (:meth:`SAReGen.assembly_error`, each with the
-    flow's own poses where the registrar placed nothing): every placed free fragment's confidence
-    is scaled by ``exp(-max(0, error - FLOW_FLOOR) / FLOW_SCALE)``, with its own queries' mean error. A wrong fragment
-    is pulled away even where its subassembly mates well, which the registrar's confidence (shared
-    by a subassembly) cannot see. Sets each outcome's ``flow_error``."""
+def _check_by_flow(model: SAReGen, batch: QueryBatch, samples: list[Sample], outcomes: list[Outcome], seed: int, indices: list[int]) -> None:
+    """The flow checks the registered assemblies (:meth:`SAReGen.assembly_error` on the outcomes'
+    poses: the registrar's, the flow's where it placed nothing): every placed free fragment's
+    confidence is scaled by :func:`flow_factor` of its own queries' mean error. A wrong fragment is
+    pulled away even where its subassembly mates well, which the registrar's confidence (shared by
+    a subassembly) cannot see. Sets each outcome's ``flow_error``."""
     device, dtype = batch.device, batch.coord_in.dtype
-    rot = np.concatenate([np.where(r.placed[:, None, None], r.rotations, o.rotations) for r, o in zip(registrations, outcomes)])
-    trans = np.concatenate([np.where(r.placed[:, None], r.translations, o.translations) for r, o in zip(registrations, outcomes)])
-    coords = apply_segments(torch.as_tensor(rot, dtype=dtype, device=device), torch.as_tensor(trans, dtype=dtype, device=device),
-                            batch.coord_in, batch.offset_part)
+    rot = torch.as_tensor(np.concatenate([o.rotations for o in outcomes]), dtype=dtype, device=device)
+    trans = torch.as_tensor(np.concatenate([o.translations for o in outcomes]), dtype=dtype, device=device)
+    coords = apply_segments(rot, trans, batch.coord_in, batch.offset_part)
     noises = [object_noise(samples, indices, seed, CHECK_DRAW + d, device) for d in range(CHECK_DRAWS)]
-    error = model.assembly_error(batch, coords, noises, CHECK_TIMES).cpu().double().numpy()
-    part_of, parts = batch.part.cpu().numpy(), int(batch.num_parts.sum())
-    per_part = np.bincount(part_of, error, minlength=parts) / np.maximum(np.bincount(part_of, minlength=parts), 1)
-    checked, start = [], 0
-    for reg, outcome, sample in zip(registrations, outcomes, samples):
-        k = len(sample.counts)
+    error = model.assembly_error(batch, coords, noises, CHECK_TIMES)
+    per_part = (error.new_zeros(len(batch.part_counts())).index_add_(0, batch.part, error) / batch.part_counts()).cpu().double().numpy()
+    start = 0
+    for outcome, sample in zip(outcomes, samples):
+        reg, k = outcome.registration, len(sample.counts)
+        assert reg is not None
         outcome.flow_error = per_part[start : start + k]
         start += k
         free = reg.placed & ~np.asarray(sample.hard, bool)
-        checked.append(replace(reg, confidence=np.where(free, reg.confidence * flow_factor(outcome.flow_error), reg.confidence)))
-    return checked
+        outcome.registration = replace(reg, confidence=np.where(free, reg.confidence * flow_factor(outcome.flow_error), reg.confidence))
 
 
 def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outcomes: list[Outcome], refiner: Refiner, seed: int, indices: list[int]) -> None:
