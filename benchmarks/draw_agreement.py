@@ -15,9 +15,7 @@ them, as PA counts them right. Prints AUROCs of these signals and their combinat
 from __future__ import annotations
 
 import json
-import multiprocessing
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +25,7 @@ from sare.data.preprocess import collate, own_frame_poses
 from sare.eval.evaluator import score_sample
 from sare.eval.metrics import auroc, score_object
 from sare.inference import Pipeline, _split, infer, object_noise
+from sare.workers import process_pool
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from heads_by_time import held_out_parser, load_held_out  # noqa: E402
@@ -52,7 +51,7 @@ def main() -> None:
     registrar = registry.build("registrar", e.registrar, key="eval.registrar")
     n = min(args.objects, len(dataset))
     rows: dict[str, list] = {"correct": [], "placed": [], "conf": [], "agree": [], "flow_correct": [], "flow_agree": [], "K": []}
-    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool, torch.no_grad():
+    with process_pool(args.workers) as pool, torch.no_grad():
         pipeline = Pipeline(sampler, registrar=registrar, structure_time=float(e.structure_time), executor=pool)
         for start in range(0, n, int(e.batch_size)):
             indices = list(range(start, min(n, start + int(e.batch_size))))

@@ -230,12 +230,16 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
 def _register_all(pipeline: Pipeline, samples: list[Sample], sets: list[FragmentSet | None], outcomes: list[Outcome],
                   seed: int, indices: list[int]) -> list[Registration]:
     """:func:`register_object` for every object, in ``pipeline.executor``'s processes when it has
-    one. Each object's registration is seeded by its index, so the result does not depend on it."""
+    one. Each object's registration is seeded by its index, so the result does not depend on it.
+    The workers take the objects with the most fragments first (the slowest to register), so
+    that none is left alone with a long one at the end of the batch."""
     n = len(samples)
     if pipeline.executor is None or n < 2:
         return [register_object(pipeline, s, fs, o, seed, i) for s, fs, o, i in zip(samples, sets, outcomes, indices)]
     portable = replace(pipeline, refiner=None, executor=None)
-    return list(pipeline.executor.map(register_object, [portable] * n, samples, sets, outcomes, [seed] * n, indices))
+    order = sorted(range(n), key=lambda b: -len(samples[b].counts))
+    futures = {b: pipeline.executor.submit(register_object, portable, samples[b], sets[b], outcomes[b], seed, indices[b]) for b in order}
+    return [futures[b].result() for b in range(n)]
 
 
 def _labels(labels: str, sample: Sample, surfaces: list[SurfacePoints], outcome: Outcome) -> tuple[PartnerField | None, ProbabilityField, np.ndarray]:

@@ -5,7 +5,6 @@ optional best-of-N sampling selected by a model-side score, metrics per object a
 from __future__ import annotations
 
 import json
-import multiprocessing
 import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
@@ -33,6 +32,7 @@ from sare.inference import Pipeline, Refiner, infer
 from sare.interfaces import Registrar, Sampler
 from sare.io import atomic_write_text
 from sare.model.sare_gen import Prediction, SAReGen
+from sare.workers import process_pool
 
 
 def registration_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -177,11 +177,11 @@ def evaluate(
 
 
 def _registrar_pool(registrar: Registrar | None, workers: int) -> AbstractContextManager[ProcessPoolExecutor | None]:
-    """Worker processes for the registrar when there is one and ``workers`` > 1 (else None).
-    Spawned, so they never inherit torch's thread pools."""
+    """Worker processes for the registrar when there is one and ``workers`` > 1 (else None),
+    sharing the cores (:func:`sare.workers.process_pool`)."""
     if registrar is None or workers < 2:
         return nullcontext()
-    return ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    return process_pool(workers)
 
 
 def _track(chunks: list[list[int]], enabled: bool) -> Iterator[list[int]]:
