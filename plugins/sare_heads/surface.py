@@ -9,6 +9,7 @@ them far better than the per-query head read at the nearest query (docs/results/
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import torch
@@ -16,6 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sare.interfaces import SurfaceHead, SurfacePoints
+from sare.workers import available_cores
 from sare_heads.descriptors import SCALES, describe, descriptor_dim
 
 
@@ -44,7 +46,9 @@ class DescriptorMLP(SurfaceHead):
         return self.mlp((descriptors - self.mean) / self.spread)[:, 0]
 
     def fit(self, surfaces: Sequence[SurfacePoints], labels: Sequence[np.ndarray], seed: int) -> dict[str, float]:
-        x = torch.from_numpy(np.concatenate([describe(s.points, s.normals) for s in surfaces]))
+        # numpy and the KD-tree release the GIL: one thread per core, the same descriptors, in order
+        with ThreadPoolExecutor(available_cores()) as pool:
+            x = torch.from_numpy(np.concatenate(list(pool.map(lambda s: describe(s.points, s.normals), surfaces))))
         y = torch.from_numpy(np.concatenate(labels).astype(np.float32))
         if len(x) != len(y):
             raise ValueError(f"{len(x)} samples but {len(y)} labels")
