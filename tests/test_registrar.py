@@ -157,6 +157,65 @@ def test_restarts_keep_the_start_whose_assembly_mates_most(registry):
             np.testing.assert_allclose(p.pose, poses[p.fragment], atol=1e-9)
 
 
+def _prepared(r, surfaces, probs):
+    from sare_registrars.pairwise import PreparedFragment
+
+    return [PreparedFragment.build(s.points, s.normals, np.asarray(p), r.fracture_threshold, r.crease_angle, r.min_patch_share)
+            for s, p in zip(surfaces, probs)]
+
+
+def test_mated_share_is_the_fracture_area_that_touches_a_placed_neighbour(registry):
+    """At the true poses nearly all fracture area of a 3-piece box mates; with one fragment moved
+    away its own fracture area and what it covered on the others no longer do; a lone fragment
+    mates nothing."""
+    from sare_registrars.greedy import mated_share, sample_area
+
+    _, sample, surfaces, probs = _instance(registry, "box", 3, 0)
+    r = registry.build("registrar", {"name": "fracture_match"}, key="test")
+    frags = _prepared(r, surfaces, probs)
+    areas = [sample_area(f) for f in frags]
+    tol = r.tolerance * max(f.spacing for f in frags)
+    truth = {i: sample.gt_rel[i] for i in range(3)}
+    assert mated_share(frags, areas, truth, tol) > 0.9
+    moved_away = dict(truth)
+    moved_away[1] = truth[1].copy()
+    moved_away[1][:3, 3] += 10.0
+    total = sum(float(a[f.fracture].sum()) for a, f in zip(areas, frags))
+    lost = float(areas[1][frags[1].fracture].sum()) / total
+    assert mated_share(frags, areas, moved_away, tol) < mated_share(frags, areas, truth, tol) - lost + 1e-9
+    assert mated_share(frags, areas, {0: truth[0]}, tol) == 0.0
+
+
+def test_searches_keep_the_search_whose_assembly_mates_most(registry):
+    """``searches: N`` runs N whole searches, the first from the object's seed (so ``searches: 1``
+    is the single search) and the others from streams spawned from it, and returns the one whose
+    final poses mate the largest share of all fracture area."""
+    from sare_registrars.greedy import mated_share, sample_area
+
+    _, sample, surfaces, probs = _instance(registry, "blob", 4, 2)
+    settings = {"name": "fracture_match", "starts": 1, "random_rotations": 8, "region_rotations": 60, "twists": 6}
+    r = registry.build("registrar", {**settings, "searches": 3}, key="test")
+    reg = r.register(surfaces, probs, sample.contact, sample.anchor, seed=7)
+    frags = _prepared(r, surfaces, probs)
+    areas = [sample_area(f) for f in frags]
+    tol = r.tolerance * max(f.spacing for f in frags)
+    contact = 0.5 * (sample.contact + sample.contact.T)
+    streams = [np.random.default_rng(7)] + [np.random.default_rng(s) for s in np.random.SeedSequence(7).spawn(2)]
+    found = [r._search(frags, contact, [sample.anchor], None, rng, tol)[0] for rng in streams]
+    shares = [mated_share(frags, areas, poses, tol) for poses in found]
+    best = found[int(np.argmax(shares))]
+    assert sorted(best) == sorted(np.flatnonzero(reg.placed).tolist())
+    for f, pose in best.items():
+        np.testing.assert_array_equal(reg.rotations[f], pose[:3, :3])
+        np.testing.assert_array_equal(reg.translations[f], pose[:3, 3])
+    one = registry.build("registrar", {**settings, "searches": 1}, key="test").register(surfaces, probs, sample.contact, sample.anchor, seed=7)
+    assert sorted(found[0]) == sorted(np.flatnonzero(one.placed).tolist())
+    for f, pose in found[0].items():
+        np.testing.assert_array_equal(one.rotations[f], pose[:3, :3])
+    with pytest.raises(ConfigError, match="searches must be at least 1, got 0"):
+        registry.build("registrar", {"name": "fracture_match", "searches": 0}, key="test")
+
+
 class _PlaceAnchorOnly:
     """A registrar that places nothing but the anchor (fixed input) with a marker pose."""
 

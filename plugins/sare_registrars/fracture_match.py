@@ -33,7 +33,7 @@ import numpy as np
 
 from sare.interfaces import PairEvidence, Registrar, Registration, SurfacePoints
 from sare_registrars.assembly import joint_refine, placement_evidence, spanning_tree
-from sare_registrars.greedy import greedy_assembly, restarted_assembly
+from sare_registrars.greedy import greedy_assembly, mated_share, restarted_assembly, sample_area
 from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pair
 
 #: how per-pair patches are formed from partner probabilities: ``crease`` gives each sample of the
@@ -54,7 +54,9 @@ class FractureMatch(Registrar):
     of a fragment's fracture area that must mate for it to be placed; ``beam`` (greedy): partial
     assemblies kept per round (1: plain greedy); ``starts`` (greedy, anchor only): while the
     assembly mates less than ``enough`` of all fracture area, it is grown again from up to
-    ``starts`` - 1 other fragments and the one that mates most is kept (1: the anchor only)."""
+    ``starts`` - 1 other fragments and the one that mates most is kept (1: the anchor only);
+    ``searches``: independent searches of the whole assembly, each its own random stream, of
+    which the one whose final poses mate the largest share of all fracture area wins (1: one)."""
 
     TEST_CONFIG = {"random_rotations": 64, "twists": 24}
 
@@ -84,13 +86,14 @@ class FractureMatch(Registrar):
         beam: int = 1,
         starts: int = 5,
         enough: float = 0.8,
+        searches: int = 1,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share),
                             ("min_mated_share", min_mated_share), ("enough", enough)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
-        for name, count in (("beam", beam), ("starts", starts)):
+        for name, count in (("beam", beam), ("starts", starts), ("searches", searches)):
             if count < 1:
                 raise ValueError(f"{name} must be at least 1, got {count}")
         if tolerance <= 0 or crease_angle <= 0:
@@ -103,7 +106,7 @@ class FractureMatch(Registrar):
         self.fracture_threshold, self.contact_threshold = fracture_threshold, contact_threshold
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
-        self.clear_margin, self.beam, self.starts, self.enough = clear_margin, beam, starts, enough
+        self.clear_margin, self.beam, self.starts, self.enough, self.searches = clear_margin, beam, starts, enough, searches
         self.pair = PairSettings(twists, tilt_deg, random_rotations, subsample, refine_top, icp_iterations, tolerance,
                                  penetration_weight, patch_pairs, region_rotations)
 
@@ -118,7 +121,6 @@ class FractureMatch(Registrar):
         partner_prob: Sequence[np.ndarray] | None = None,
     ) -> Registration:
         k = len(surfaces)
-        rng = np.random.default_rng(seed)
         touching = None if partner_prob is None else [self._pair_masks(np.asarray(p)[:, :k]) for p in partner_prob]
         given = touching if self.pair_patches == "given" else None  # fracture masks as the partners mark them
         frags = [PreparedFragment.build(s.points, s.normals, np.asarray(p), self.fracture_threshold, self.crease_angle, self.min_patch_share,
@@ -128,20 +130,12 @@ class FractureMatch(Registrar):
             touching = [t & frag.fracture[:, None] for t, frag in zip(touching, frags)]
         roots = sorted({anchor, *fixed})
         contact_sym = 0.5 * (np.asarray(contact_prob) + np.asarray(contact_prob).T)
-        if self.assembly == "greedy":
-            poses, via, edges = self._greedy(frags, contact_sym, roots, rng)
-        else:
-            edges = self._pair_edges(frags, contact_sym, roots, touching, rng)
-            poses, via = spanning_tree(k, roots, edges)
         tol = self.tolerance * max(f.spacing for f in frags)
-        poses = joint_refine(frags, poses, roots, tol, self.sweeps)
-        mated = {}  # per placed free fragment: the smaller of its final contact share and the share that placed it
-        for f in [i for i in list(poses) if i not in roots]:
-            share, penetration = placement_evidence(frags, poses, f, tol)
-            if penetration > 2 * self.max_penetration or share == 0.0:
-                del poses[f]
-                continue
-            mated[f] = min(share, via[f].coverage)
+        # search 0 draws from the object's seed itself, so `searches: 1` is the single search
+        streams = [np.random.default_rng(seed)] + [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(self.searches - 1)]
+        found = [self._search(frags, contact_sym, roots, touching, rng, tol) for rng in streams]
+        areas = [sample_area(f) for f in frags]
+        poses, mated, edges = max(found, key=lambda s: mated_share(frags, areas, s[0], tol)) if len(found) > 1 else found[0]
         components = _components(k, poses, edges)
         confidence = np.zeros(k)
         for group in components:
@@ -153,6 +147,25 @@ class FractureMatch(Registrar):
         for f, pose in poses.items():
             rotations[f], translations[f], placed[f] = pose[:3, :3], pose[:3, 3], True
         return Registration(rotations, translations, placed, confidence, edges, components)
+
+    def _search(self, frags: list[PreparedFragment], contact_sym: np.ndarray, roots: list[int], touching: list[np.ndarray] | None,
+                rng: np.random.Generator, tol: float) -> tuple[dict[int, np.ndarray], dict[int, float], list[PairEvidence]]:
+        """One search of the whole assembly: (final poses, each placed free fragment's mated share
+        (the smaller of its final contact share and the share that placed it), pair evidence)."""
+        if self.assembly == "greedy":
+            poses, via, edges = self._greedy(frags, contact_sym, roots, rng)
+        else:
+            edges = self._pair_edges(frags, contact_sym, roots, touching, rng)
+            poses, via = spanning_tree(len(frags), roots, edges)
+        poses = joint_refine(frags, poses, roots, tol, self.sweeps)
+        mated = {}
+        for f in [i for i in list(poses) if i not in roots]:
+            share, penetration = placement_evidence(frags, poses, f, tol)
+            if penetration > 2 * self.max_penetration or share == 0.0:
+                del poses[f]
+                continue
+            mated[f] = min(share, via[f].coverage)
+        return poses, mated, edges
 
     def _greedy(self, frags: list[PreparedFragment], contact_sym: np.ndarray, roots: list[int], rng: np.random.Generator
                 ) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence], list[PairEvidence]]:

@@ -55,6 +55,25 @@ def sample_area(frag: PreparedFragment) -> np.ndarray:
     return np.pi * ring[:, -1] ** 2 / max(1, ring.shape[1] - 1)
 
 
+def mated_share(frags: list[PreparedFragment], areas: list[np.ndarray], poses: dict[int, np.ndarray], tol: float) -> float:
+    """The share of all fragments' fracture area (``areas``: per sample) that touches another
+    placed fragment's fracture samples at ``poses``: near 1 for a right assembly, while a wrong
+    placement strands its own and its neighbours' surfaces."""
+    total = sum(float(a[f.fracture].sum()) for a, f in zip(areas, frags))
+    mated_area = 0.0
+    for f, pose in poses.items():
+        region = np.flatnonzero(frags[f].fracture)
+        pf, nf = moved(pose, frags[f])
+        touched = np.zeros(len(region), bool)
+        for o, other in poses.items():
+            if o != f:
+                inv = np.linalg.inv(other)
+                hit, _ = contact(pf[region] @ inv[:3, :3].T + inv[:3, 3], nf[region] @ inv[:3, :3].T, frags[o], tol)
+                touched |= hit
+        mated_area += float(areas[f][region[touched]].sum())
+    return mated_area / total if total > 0 else 0.0
+
+
 def composite(frags: list[PreparedFragment], poses: dict[int, np.ndarray], exposed: dict[int, np.ndarray]) -> tuple[PreparedFragment, np.ndarray, np.ndarray]:
     """The placed fragments as one fragment in the assembled frame whose fracture samples are the
     exposed ones (its crease patches cut to what is exposed); the owner of every sample and its
