@@ -51,11 +51,12 @@ eval:
   precision: fp32
   sampler: {name: euler, steps: 20, rigid_projection: true}
   # assembly: greedy, regrown from up to 4 other fragments when it mates < 80 % of the fracture surface
-  # (starts: 5, enough: 0.8; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches
+  # (starts: 5, enough: 0.8; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches;
+  # `searches: N` runs N whole searches and keeps the one whose poses mate most (N x the time; README, session 14)
   registrar: {name: fracture_match}
   # the flow checks the registrar's assembly: a fragment the denoiser pulls away loses confidence
   # (report.json), even where its subassembly mates well; poses unchanged
   flow_check: true
   structure_time: 1.0      # read the heads on the noise (shape only): the sampled assembly's rotations are wrong at this scale
   batch_size: 8
-  workers: 2               # the registrar registers a batch's objects in two processes (same results, half the time)
+  workers: 2               # the registrar registers a batch's objects in two processes, one core each (same results)
