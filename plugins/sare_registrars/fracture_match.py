@@ -134,8 +134,11 @@ class FractureMatch(Registrar):
         # search 0 draws from the object's seed itself, so `searches: 1` is the single search
         streams = [np.random.default_rng(seed)] + [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(self.searches - 1)]
         found = [self._search(frags, contact_sym, roots, touching, rng, tol) for rng in streams]
-        areas = [sample_area(f) for f in frags]
-        poses, mated, edges = max(found, key=lambda s: mated_share(frags, areas, s[0], tol)) if len(found) > 1 else found[0]
+        best = found[0]
+        if len(found) > 1:  # the areas only matter to choose between searches
+            areas = [sample_area(f) for f in frags]
+            best = max(found, key=lambda s: mated_share(frags, areas, s[0], tol))
+        poses, mated, edges = best
         components = _components(k, poses, edges)
         confidence = np.zeros(k)
         for group in components:
