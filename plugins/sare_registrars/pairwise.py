@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -61,6 +62,11 @@ class PreparedFragment:
     probe: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # evenly spread samples for volume tests
     dipoles: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # samples of the winding-number test
     dipole_area: np.ndarray = field(default_factory=lambda: np.zeros(0))  # their area shares
+
+    @cached_property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The samples' bounding box (lowest, highest corner)."""
+        return self.points.min(0), self.points.max(0)
 
     @classmethod
     def build(
@@ -211,8 +217,10 @@ def mating_icp(src: np.ndarray, src_n: np.ndarray, dst: np.ndarray, dst_n: np.nd
     rot, t = transform[:3, :3], transform[:3, 3]
     for _ in range(iterations):
         moved, moved_n = src @ rot.T + t, src_n @ rot.T
-        d1, i1 = dst_tree.query(moved)
-        d2, i2 = src_tree.query((dst - t) @ rot)  # dst in src's frame: same distances, no rebuild
+        # bounded queries prune the trees' search; a miss (inf, index n) is no correspondence
+        d1, i1 = dst_tree.query(moved, distance_upper_bound=radius)
+        d2, i2 = src_tree.query((dst - t) @ rot, distance_upper_bound=radius)  # dst in src's frame: same distances, no rebuild
+        i1, i2 = np.minimum(i1, len(dst) - 1), np.minimum(i2, len(src) - 1)
         ok1 = (d1 < radius) & (np.einsum("ij,ij->i", moved_n, dst_n[i1]) < OPPOSED)
         ok2 = (d2 < radius) & (np.einsum("ij,ij->i", moved_n[i2], dst_n) < OPPOSED)
         if ok1.sum() + ok2.sum() < 6:
@@ -242,11 +250,14 @@ def inside(points: np.ndarray, frag: PreparedFragment, margin: float) -> np.ndar
 
     The generalised winding number of the oriented samples (each a dipole weighted by its share
     of the area) is ~1 inside and ~0 outside, for solids and thin shells alike, where the sign of
-    the nearest sample's normal is only right close to the surface."""
-    d, _ = frag.tree.query(points)
-    near = d > margin
+    the nearest sample's normal is only right close to the surface. Points outside the samples'
+    bounding box are outside without the test."""
     out = np.zeros(len(points), bool)
-    if not near.any():
+    low, high = frag.bounds
+    boxed = np.flatnonzero(((points > low) & (points < high)).all(1))
+    d, _ = frag.tree.query(points[boxed], distance_upper_bound=margin)
+    near = boxed[~np.isfinite(d)]  # no sample within the margin
+    if len(near) == 0:
         return out
     src = frag.points[frag.dipoles]
     moment = frag.normals[frag.dipoles] * frag.dipole_area[:, None]
@@ -260,13 +271,13 @@ def inside(points: np.ndarray, frag: PreparedFragment, margin: float) -> np.ndar
 
 
 def contact(points: np.ndarray, normals: np.ndarray, frag: PreparedFragment, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """(in contact (n,) bool, distance (n,)): within ``tol`` of one of ``frag``'s fracture samples,
-    with opposed normals."""
+    """(in contact (n,) bool, distance (n,); inf beyond ``tol``): within ``tol`` of one of
+    ``frag``'s fracture samples, with opposed normals."""
     region = np.flatnonzero(frag.fracture)
     if len(region) == 0:
         return np.zeros(len(points), bool), np.full(len(points), np.inf)
-    d, idx = frag.region_tree.query(points)
-    opp = np.einsum("ij,ij->i", normals, frag.normals[region[idx]])
+    d, idx = frag.region_tree.query(points, distance_upper_bound=tol)  # farther: inf, index len(region)
+    opp = np.einsum("ij,ij->i", normals, frag.normals[region[np.minimum(idx, len(region) - 1)]])
     return (d < tol) & (opp < OPPOSED), d
 
 

@@ -1,0 +1,77 @@
+"""The registrar's geometric kernels against their definitions: the winding-number inside test,
+contact within a tolerance, and the mating ICP's bounded correspondences."""
+
+from __future__ import annotations
+
+import numpy as np
+from sare_registrars.pairwise import PreparedFragment, contact, inside, mating_icp
+from scipy.spatial.transform import Rotation
+
+
+def _sphere(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-sphere samples with outward normals (Fibonacci lattice, turned by a random rotation)."""
+    i = np.arange(n) + 0.5
+    phi, theta = np.arccos(1 - 2 * i / n), np.pi * (1 + 5**0.5) * i
+    points = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], 1)
+    points = Rotation.random(random_state=seed).apply(points)
+    return points, points.copy()
+
+
+def _fragment(points: np.ndarray, normals: np.ndarray, fracture: np.ndarray) -> PreparedFragment:
+    return PreparedFragment.build(points, normals, fracture.astype(float), 0.5, 35.0, 0.03, mask=fracture)
+
+
+def test_inside_is_the_solid_away_from_its_surface_and_false_outside_the_bounding_box():
+    points, normals = _sphere(3000)
+    frag = _fragment(points, normals, np.zeros(len(points), bool))
+    rng = np.random.default_rng(1)
+    query = rng.uniform(-2.0, 2.0, (4000, 3))  # most outside the box, many in its corners outside the sphere
+    radius = np.linalg.norm(query, axis=1)
+    margin = 0.05
+    got = inside(query, frag, margin)
+    clear = np.abs(radius - 1.0) > 2 * margin  # away from the surface the answer is the solid's
+    np.testing.assert_array_equal(got[clear], radius[clear] < 1.0)
+    assert not got[np.abs(radius - 1.0) < 0.5 * margin].any()  # within the margin: never inside
+    assert ((radius < 1.0 - 2 * margin).sum() > 100) and ((np.abs(query) > 1.0).any(1).sum() > 1000)
+    assert not inside(np.zeros((0, 3)), frag, margin).any()
+
+
+def test_contact_is_a_fracture_sample_within_tolerance_with_opposed_normals():
+    points, normals = _sphere(2000)
+    fracture = points[:, 2] > 0.3
+    frag = _fragment(points, normals, fracture)
+    rng = np.random.default_rng(2)
+    query = points[rng.choice(len(points), 600, replace=False)] * rng.uniform(0.9, 1.1, (600, 1))
+    query_n = -query / np.linalg.norm(query, axis=1, keepdims=True)
+    query_n[::3] *= -1  # a third faces the same way: not mating
+    tol = 0.04
+    hit, dist = contact(query, query_n, frag, tol)
+    region = np.flatnonzero(fracture)
+    gaps = np.linalg.norm(query[:, None] - points[region][None], axis=2)
+    nearest = gaps.argmin(1)
+    expected = (gaps.min(1) < tol) & ((query_n * normals[region[nearest]]).sum(1) < -0.5)
+    np.testing.assert_array_equal(hit, expected)
+    near = gaps.min(1) < tol
+    np.testing.assert_allclose(dist[near], gaps.min(1)[near])
+    assert np.isinf(dist[~near]).all() and hit.any() and (~hit).any()
+
+
+def test_mating_icp_pulls_a_displaced_mate_back_onto_its_surface():
+    """A wavy fracture surface and its mate (the same samples, normals reversed, slightly noisy),
+    the mate displaced by ~4 degrees and a shift: the ICP, whose correspondences lie within its
+    shrinking radius, recovers it."""
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-0.5, 0.5, (3000, 2))
+    height = 0.1 * np.sin(3 * xy[:, 0]) * np.cos(2 * xy[:, 1])
+    grad = np.stack([0.3 * np.cos(3 * xy[:, 0]) * np.cos(2 * xy[:, 1]), -0.2 * np.sin(3 * xy[:, 0]) * np.sin(2 * xy[:, 1])], 1)
+    dst = np.column_stack([xy, height])
+    dst_n = np.column_stack([-grad, np.ones(len(xy))])
+    dst_n /= np.linalg.norm(dst_n, axis=1, keepdims=True)
+    src, src_n = dst + rng.normal(0, 0.002, dst.shape), -dst_n
+    offset = np.eye(4)
+    offset[:3, :3] = Rotation.from_rotvec([0.05, -0.04, 0.03]).as_matrix()
+    offset[:3, 3] = [0.03, -0.02, 0.01]
+    found = mating_icp(src, src_n, dst, dst_n, offset, radius=0.2, min_radius=0.03, iterations=40)
+    assert np.degrees(Rotation.from_matrix(found[:3, :3]).magnitude()) < 0.5
+    assert np.linalg.norm(found[:3, 3]) < 5e-3
+    assert np.degrees(Rotation.from_matrix(offset[:3, :3]).magnitude()) > 3.0
