@@ -7,6 +7,8 @@
 base: quickstart.yaml
 run:
   name: ablation_allocation
+train:
+  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 sweep:
   eval.allocator:
     - {name: area, min_per_part: 16}

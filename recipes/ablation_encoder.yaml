@@ -13,6 +13,8 @@ run:
   name: ablation_encoder
   jobs: 2
   threads: 1               # two points at once on 2 cores: one thread and one registrar process each
+train:
+  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 sweep:
   model.encoder:           # the same name merges into quickstart's node; another name replaces it
     - {name: shapevae}

@@ -12,6 +12,8 @@ run:
   name: ablation_heads
   jobs: 2
   threads: 1               # two points at once on 2 cores: one thread and one registrar process each
+train:
+  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 sweep:
   eval:
     - {registrar: null}

@@ -11,5 +11,7 @@
 base: quickstart.yaml
 run:
   name: ablation_train_queries
+train:
+  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 sweep:
   data.queries: [128, 256]

@@ -42,7 +42,7 @@ model:
   prediction: x0           # the network outputs the clean assembly; the velocity follows from it
 train:
   precision: fp32         # width 96: bf16 trains at 0.64x fp32 on this CPU (same PA), so the small models stay fp32
-  max_steps: 2400
+  max_steps: 1200         # session 15: 2400 -> 1200 measured PA 79.58 -> 81.53 (+1.94 [-2.8, +7.5] paired) in half the training time
   batch_size: 8
   lr: 1.0e-3
   min_lr: 1.0e-5

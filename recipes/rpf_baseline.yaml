@@ -12,5 +12,6 @@ model:
   heads: []
 train:
   timestep: u_shaped
+  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 eval:
   registrar: null

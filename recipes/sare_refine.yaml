@@ -4,6 +4,8 @@
 base: quickstart.yaml
 run:
   name: sare_refine
+train:
+  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 eval:
   refine_sampler: {name: refine, steps: 20, alpha: 0.5, rigid_projection: true}
   # voxels no finer than the dense-sample spacing (about 0.17 normalised units at M = 128)

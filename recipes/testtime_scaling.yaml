@@ -6,5 +6,7 @@
 base: quickstart.yaml
 run:
   name: testtime_scaling
+train:
+  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 sweep:
   eval.queries: [64, 128, 256]

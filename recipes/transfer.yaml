@@ -10,6 +10,8 @@
 base: quickstart.yaml
 run:
   name: transfer
+train:
+  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 data:
   root: data/transfer/${data.generate.fracturer.name}_${data.generate.shapes.families}
   generate:

@@ -44,7 +44,8 @@ def test_config_prints_the_resolved_recipe_with_overrides(capsys):
     assert main(["config", "recipes/ablation_layer.yaml", "train.lr=0.25", "model.heads=[contact]", "eval.registrar_labels=predicted_contact"]) == 0
     doc = yaml.safe_load(capsys.readouterr().out)
     assert doc["train"]["lr"] == 0.25 and doc["model"]["heads"] == ["contact"]
-    assert doc["train"]["max_steps"] == 2400 and doc["data"]["queries"] == 128  # both inherited from quickstart.yaml
+    assert doc["train"]["max_steps"] == 2400  # the recipe's own, over the quickstart's 1200
+    assert doc["train"]["batch_size"] == 8 and doc["data"]["queries"] == 128  # both inherited from quickstart.yaml
     assert doc["sweep"] == {"model.head_layer": [1, 2, 3, 4]}
 
 

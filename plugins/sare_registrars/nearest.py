@@ -29,13 +29,14 @@ class NearestGrid:
         owner = np.full(self.shape, -1, np.int32)
         owner[tuple(self._cells(self.points).T)] = np.arange(len(self.points), dtype=np.int32)
         feature = ndimage.distance_transform_edt(owner < 0, return_distances=False, return_indices=True)
-        self.nearest = owner[tuple(feature)]
+        self.nearest = owner[tuple(feature)].ravel()  # flat, C order: one gather per query
+        self.strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1])
 
     def _cells(self, x: np.ndarray) -> np.ndarray:
-        return np.clip(np.floor((x - self.low) / self.voxel).astype(int), 0, self.shape - 1)
+        cells = np.floor((x - self.low) / self.voxel).astype(int)
+        return np.clip(cells, 0, self.shape - 1, out=cells)
 
     def query(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(distance (n,), index (n,)) of the sample found for each row of ``x`` (n, 3)."""
-        cells = self._cells(x)
-        idx = self.nearest[cells[:, 0], cells[:, 1], cells[:, 2]]
+        idx = self.nearest[self._cells(x) @ self.strides]
         return np.linalg.norm(x - self.points[idx], axis=1), idx
