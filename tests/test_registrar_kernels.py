@@ -1,11 +1,15 @@
 """The registrar's geometric kernels against their definitions: the winding-number inside test,
-contact within a tolerance, and the mating ICP's bounded correspondences."""
+contact within a tolerance, the mating ICP's bounded correspondences, and the fracture band
+kept where the crease split loses it."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from sare_registrars.pairwise import PreparedFragment, contact, inside, mating_icp
 from scipy.spatial.transform import Rotation
+
+from sare.errors import ConfigError
 
 
 def _sphere(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -75,3 +79,45 @@ def test_mating_icp_pulls_a_displaced_mate_back_onto_its_surface():
     assert np.degrees(Rotation.from_matrix(found[:3, :3]).magnitude()) < 0.5
     assert np.linalg.norm(found[:3, 3]) < 5e-3
     assert np.degrees(Rotation.from_matrix(offset[:3, :3]).magnitude()) > 3.0
+
+
+def _cube(per_face: int = 900) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of the cube [-1, 1]^3 with outward normals, ``per_face`` per face on a grid."""
+    side = int(per_face**0.5)
+    u = (np.arange(side) + 0.5) / side * 2 - 1
+    a, b = (g.ravel() for g in np.meshgrid(u, u))
+    points, normals = [], []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            p = np.zeros((len(a), 3))
+            p[:, axis], p[:, (axis + 1) % 3], p[:, (axis + 2) % 3] = sign, a, b
+            n = np.zeros_like(p)
+            n[:, axis] = sign
+            points.append(p)
+            normals.append(n)
+    return np.concatenate(points), np.concatenate(normals)
+
+
+def test_band_fallback_keeps_the_band_where_the_crease_split_loses_it():
+    """A predicted band on a smooth sphere has no crease around it, so no smooth patch lies mostly
+    inside it: the crisp fracture is empty, and with ``band_fallback`` the band itself is kept.
+    On a cube whose marked face is a crease patch the crisp surface is the face, fallback or not."""
+    points, normals = _sphere(3000)
+    band = points[:, 2] > 0.5
+    prob = band.astype(float)
+    crisp = PreparedFragment.build(points, normals, prob, 0.5, 35.0, 0.03)
+    kept = PreparedFragment.build(points, normals, prob, 0.5, 35.0, 0.03, band_fallback=0.5)
+    assert not crisp.fracture.any()
+    np.testing.assert_array_equal(kept.fracture, band)
+    assert [sorted(p) for p in kept.patches] == [sorted(np.flatnonzero(band))]
+    points, normals = _cube()
+    face = points[:, 2] > 1 - 1e-9
+    prob = np.where(face | ((points[:, 0] > 1 - 1e-9) & (points[:, 2] > 0.8)), 1.0, 0.0)  # the face, a strip of the next
+    for fallback in (0.0, 0.5):
+        frag = PreparedFragment.build(points, normals, prob, 0.5, 35.0, 0.03, band_fallback=fallback)
+        np.testing.assert_array_equal(frag.fracture, face)
+
+
+def test_band_fallback_outside_the_unit_interval_is_refused(registry):
+    with pytest.raises(ConfigError, match=r"band_fallback must lie in \[0, 1\], got 1.5"):
+        registry.build("registrar", {"name": "fracture_match", "band_fallback": 1.5}, key="test")

@@ -4,7 +4,8 @@
    touching j against those of j likely touching i. Without them, each fragment's dense samples
    are split into smooth patches at creases; patches whose mean predicted fracture probability
    reaches ``fracture_threshold`` are its fracture patches (one per neighbour, roughly), so a pair
-   registers patch to patch rather than region to region.
+   registers patch to patch rather than region to region. Where the split merged the band into
+   the outer surface (no crease between them), the band itself is the fracture (``band_fallback``).
 2. Every pair whose predicted contact probability reaches ``contact_threshold`` is registered
    (:func:`sare_registrars.pairwise.register_pair`) and kept when the mating patches cover each
    other (``min_coverage``) without interpenetration (``max_penetration``).
@@ -56,7 +57,9 @@ class FractureMatch(Registrar):
     assembly mates less than ``enough`` of all fracture area, it is grown again from up to
     ``starts`` - 1 other fragments and the one that mates most is kept (1: the anchor only);
     ``searches``: independent searches of the whole assembly, each its own random stream, of
-    which the one whose final poses mate the largest share of all fracture area wins (1: one)."""
+    which the one whose final poses mate the largest share of all fracture area wins (1: one);
+    ``band_fallback``: a fragment whose crisp fracture patches hold less than this share of its
+    predicted band takes the band itself as its fracture surface (0: never)."""
 
     TEST_CONFIG = {"random_rotations": 64, "twists": 24}
 
@@ -87,10 +90,11 @@ class FractureMatch(Registrar):
         starts: int = 5,
         enough: float = 0.8,
         searches: int = 1,
+        band_fallback: float = 0.5,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share),
-                            ("min_mated_share", min_mated_share), ("enough", enough)):
+                            ("min_mated_share", min_mated_share), ("enough", enough), ("band_fallback", band_fallback)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
         for name, count in (("beam", beam), ("starts", starts), ("searches", searches)):
@@ -107,6 +111,7 @@ class FractureMatch(Registrar):
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
         self.clear_margin, self.beam, self.starts, self.enough, self.searches = clear_margin, beam, starts, enough, searches
+        self.band_fallback = band_fallback
         self.pair = PairSettings(twists, tilt_deg, random_rotations, subsample, refine_top, icp_iterations, tolerance,
                                  penetration_weight, patch_pairs, region_rotations)
 
@@ -124,7 +129,7 @@ class FractureMatch(Registrar):
         touching = None if partner_prob is None else [self._pair_masks(np.asarray(p)[:, :k]) for p in partner_prob]
         given = touching if self.pair_patches == "given" else None  # fracture masks as the partners mark them
         frags = [PreparedFragment.build(s.points, s.normals, np.asarray(p), self.fracture_threshold, self.crease_angle, self.min_patch_share,
-                                        None if given is None else given[f].any(1))
+                                        None if given is None else given[f].any(1), self.band_fallback)
                  for f, (s, p) in enumerate(zip(surfaces, frac_prob))]
         if touching is not None and given is None:  # crisp fracture surfaces, split among partners
             touching = [t & frag.fracture[:, None] for t, frag in zip(touching, frags)]

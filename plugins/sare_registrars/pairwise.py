@@ -71,9 +71,11 @@ class PreparedFragment:
     @classmethod
     def build(
         cls, points: np.ndarray, normals: np.ndarray, prob: np.ndarray, threshold: float, crease_deg: float, min_share: float,
-        mask: np.ndarray | None = None,
+        mask: np.ndarray | None = None, band_fallback: float = 0.0,
     ) -> PreparedFragment:
-        """``mask`` (n,) bool: the fracture samples as given (per-pair patches), no crease split."""
+        """``mask`` (n,) bool: the fracture samples as given (per-pair patches), no crease split.
+        ``band_fallback``: when the crisp patches hold fewer than this share of the band's samples
+        (the crease split merged the band into the outer surface), the band itself is the fracture."""
         normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
         tree = cKDTree(points)
         spacing = point_spacing(tree, points)
@@ -86,6 +88,9 @@ class PreparedFragment:
             fracture = np.zeros(len(points), bool)
             for p in patches:
                 fracture[p] = True
+            band = prob >= threshold
+            if fracture.sum() < band_fallback * band.sum():
+                fracture, patches = band, [np.flatnonzero(band)]
         region = np.flatnonzero(fracture)
         region_tree = cKDTree(points[region] if len(region) else np.full((1, 3), FAR))
         outer = np.flatnonzero(~fracture)
