@@ -48,13 +48,14 @@ def main() -> None:
             for f, surf in enumerate(surfaces):
                 prob, true = predicted(f, surf.points), truth(f, surf.points) > 0.5
                 crisp = PreparedFragment.build(surf.points, surf.normals, prob, registrar.fracture_threshold, registrar.crease_angle,
-                                               registrar.min_patch_share).fracture
+                                               registrar.min_patch_share, band_fallback=registrar.band_fallback).fracture
                 masks = [("head >= 0.5", prob >= 0.5), ("crisp (fracture_match)", crisp)]
                 if model.surface_head is not None:
                     dense = model.surface_head.probability(surf)
                     masks += [("surface head >= 0.5", dense >= 0.5),
                               ("crisp on the surface head", PreparedFragment.build(surf.points, surf.normals, dense, registrar.fracture_threshold,
-                                                                                    registrar.crease_angle, registrar.min_patch_share).fracture)]
+                                                                                    registrar.crease_angle, registrar.min_patch_share,
+                                                                                    band_fallback=registrar.band_fallback).fracture)]
                 for name, mask in masks:
                     for key in (family, "all"):
                         counts[key][name] += ((mask & true).sum(), mask.sum(), true.sum())

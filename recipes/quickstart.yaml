@@ -53,6 +53,7 @@ eval:
   # assembly: greedy, regrown from up to 4 other fragments when it mates < 80 % of the fracture surface
   # (starts: 5, enough: 0.8; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches;
   # `searches: N` runs N whole searches and keeps the one whose poses mate most (N x the time; README, session 14)
+  # a fragment whose crease patches keep < half its predicted fracture band registers on the band (band_fallback: 0.5; session 15)
   registrar: {name: fracture_match}
   # the flow checks the registrar's assembly: a fragment the denoiser pulls away loses confidence
   # (report.json), even where its subassembly mates well; poses unchanged
