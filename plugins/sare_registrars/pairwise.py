@@ -261,17 +261,17 @@ def inside(points: np.ndarray, frag: PreparedFragment, margin: float) -> np.ndar
     low, high = frag.bounds
     boxed = np.flatnonzero(((points > low) & (points < high)).all(1))
     d, _ = frag.tree.query(points[boxed], distance_upper_bound=margin)
-    near = boxed[~np.isfinite(d)]  # no sample within the margin
-    if len(near) == 0:
+    clear = boxed[~np.isfinite(d)]  # no sample within the margin
+    if len(clear) == 0:
         return out
     src = frag.points[frag.dipoles]
     moment = frag.normals[frag.dipoles] * frag.dipole_area[:, None]
-    query = points[near]
+    query = points[clear]
     # (src - query) . moment and |src - query|^2 for every pair, as matrix products
     numerator = np.einsum("mj,mj->m", src, moment)[None] - query @ moment.T
     dist2 = np.maximum((src**2).sum(1)[None] + (query**2).sum(1)[:, None] - 2 * query @ src.T, 1e-12)
     winding = (numerator / (dist2 * np.sqrt(dist2))).sum(1)
-    out[near] = winding / (4 * np.pi) > 0.5
+    out[clear] = winding / (4 * np.pi) > 0.5
     return out
 
 
