@@ -75,20 +75,28 @@ def joint_refine(frags: list[PreparedFragment], poses: dict[int, np.ndarray], ro
     return poses
 
 
+def touching(frags: list[PreparedFragment], poses: dict[int, np.ndarray], f: int, samples: np.ndarray, tol: float) -> np.ndarray:
+    """(len(samples),) bool: which of fragment f's ``samples`` (indices), at the final poses, touch
+    another placed fragment's fracture samples (within ``tol``, opposed normals)."""
+    pf, nf = moved(poses[f], frags[f])
+    pf, nf = pf[samples], nf[samples]
+    hit = np.zeros(len(samples), bool)
+    for o in poses:
+        if o != f:
+            inv = np.linalg.inv(poses[o])
+            hit |= contact(pf @ inv[:3, :3].T + inv[:3, 3], nf @ inv[:3, :3].T, frags[o], tol)[0]
+    return hit
+
+
 def placement_evidence(frags: list[PreparedFragment], poses: dict[int, np.ndarray], f: int, tol: float) -> tuple[float, float]:
     """(share of f's fracture samples touching another placed fragment, largest share of f's
     samples inside one other placed fragment) at the final poses."""
-    pf, nf = moved(poses[f], frags[f])
-    touched = np.zeros(len(pf), bool)
+    region = np.flatnonzero(frags[f].fracture)
+    share = float(touching(frags, poses, f, region, tol).mean()) if len(region) else 0.0
+    pf, _ = moved(poses[f], frags[f])
     worst = 0.0
     for o in poses:
-        if o == f:
-            continue
-        inv = np.linalg.inv(poses[o])
-        local, local_n = pf @ inv[:3, :3].T + inv[:3, 3], nf @ inv[:3, :3].T
-        hit, _ = contact(local, local_n, frags[o], tol)
-        touched |= hit
-        worst = max(worst, float(inside(local, frags[o], tol).mean()))
-    frac = frags[f].fracture
-    share = float(touched[frac].mean()) if frac.any() else 0.0
+        if o != f:
+            inv = np.linalg.inv(poses[o])
+            worst = max(worst, float(inside(pf @ inv[:3, :3].T + inv[:3, 3], frags[o], tol).mean()))
     return share, worst

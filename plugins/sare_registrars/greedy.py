@@ -17,7 +17,7 @@ from functools import partial
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sare_registrars.assembly import moved
+from sare_registrars.assembly import moved, touching
 from sare_registrars.pairwise import (
     FAR,
     MAX_PATCHES,
@@ -61,16 +61,9 @@ def mated_share(frags: list[PreparedFragment], areas: list[np.ndarray], poses: d
     placement strands its own and its neighbours' surfaces."""
     total = sum(float(a[f.fracture].sum()) for a, f in zip(areas, frags))
     mated_area = 0.0
-    for f, pose in poses.items():
+    for f in poses:
         region = np.flatnonzero(frags[f].fracture)
-        pf, nf = moved(pose, frags[f])
-        touched = np.zeros(len(region), bool)
-        for o, other in poses.items():
-            if o != f:
-                inv = np.linalg.inv(other)
-                hit, _ = contact(pf[region] @ inv[:3, :3].T + inv[:3, 3], nf[region] @ inv[:3, :3].T, frags[o], tol)
-                touched |= hit
-        mated_area += float(areas[f][region[touched]].sum())
+        mated_area += float(areas[f][region[touching(frags, poses, f, region, tol)]].sum())
     return mated_area / total if total > 0 else 0.0
 
 
