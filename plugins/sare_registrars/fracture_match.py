@@ -12,12 +12,16 @@
 3. A maximum-score spanning tree from the anchor (and fixed fragments) chains the pairwise poses;
    a joint refinement fits each placed fragment to all its placed neighbours; a placed fragment
    that ends up inside another, or touching none, is given back to the generative pass.
+4. Regrouping (:mod:`sare_registrars.regroup`, ``regroup`` passes): each connected group of
+   free fragments is registered as one body against the rest, and the move is kept when the
+   whole assembly then mates clearly more of its fracture area (a subassembly flipped or turned
+   together, which no single-fragment move repairs).
 
 With ``assembly: greedy`` steps 1-3 are replaced by :mod:`sare_registrars.greedy`: the assembly
 grows from the anchor, each candidate registered against the fracture samples the placed
 fragments leave exposed, so no partner labels are needed; when it mates too little of the
 fracture surface it is grown again from other fragments and the one that mates most is kept;
-the joint refinement follows.
+the joint refinement and regrouping follow.
 
 Confidence is shared by the fragments of one subassembly: the mean, over its free fragments, of
 the smaller of each one's final contact share and the mated share that placed it. A right
@@ -36,6 +40,7 @@ from sare.interfaces import PairEvidence, Registrar, Registration, SurfacePoints
 from sare_registrars.assembly import joint_refine, placement_evidence, spanning_tree
 from sare_registrars.greedy import greedy_assembly, mated_share, restarted_assembly, sample_area
 from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pair
+from sare_registrars.regroup import regroup
 
 #: how per-pair patches are formed from partner probabilities: ``crease`` gives each sample of the
 #: crisp fracture surfaces (smooth patches inside the predicted band) to its likeliest partner;
@@ -59,7 +64,9 @@ class FractureMatch(Registrar):
     ``searches``: independent searches of the whole assembly, each its own random stream, of
     which the one whose final poses mate the largest share of all fracture area wins (1: one);
     ``band_fallback``: a fragment whose crisp fracture patches hold less than this share of its
-    predicted band takes the band itself as its fracture surface (0: never)."""
+    predicted band takes the band itself as its fracture surface (0: never); ``regroup``: passes of
+    group moves after the joint refinement (0: none), a move kept when it raises the share of all
+    fracture area mated by more than ``regroup_gain``."""
 
     TEST_CONFIG = {"random_rotations": 64, "twists": 24}
 
@@ -91,15 +98,20 @@ class FractureMatch(Registrar):
         enough: float = 0.8,
         searches: int = 1,
         band_fallback: float = 0.5,
+        regroup: int = 1,
+        regroup_gain: float = 0.05,
     ):
         for name, value in (("fracture_threshold", fracture_threshold), ("contact_threshold", contact_threshold),
                             ("min_coverage", min_coverage), ("max_penetration", max_penetration), ("min_patch_share", min_patch_share),
-                            ("min_mated_share", min_mated_share), ("enough", enough), ("band_fallback", band_fallback)):
+                            ("min_mated_share", min_mated_share), ("enough", enough), ("band_fallback", band_fallback),
+                            ("regroup_gain", regroup_gain)):
             if not 0.0 <= value <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
         for name, count in (("beam", beam), ("starts", starts), ("searches", searches)):
             if count < 1:
                 raise ValueError(f"{name} must be at least 1, got {count}")
+        if regroup < 0:
+            raise ValueError(f"regroup must be at least 0, got {regroup}")
         if tolerance <= 0 or crease_angle <= 0:
             raise ValueError("tolerance and crease_angle must be positive")
         if pair_patches not in PAIR_PATCHES:
@@ -111,7 +123,7 @@ class FractureMatch(Registrar):
         self.crease_angle, self.min_patch_share = crease_angle, min_patch_share
         self.min_coverage, self.max_penetration, self.sweeps, self.tolerance = min_coverage, max_penetration, sweeps, tolerance
         self.clear_margin, self.beam, self.starts, self.enough, self.searches = clear_margin, beam, starts, enough, searches
-        self.band_fallback = band_fallback
+        self.band_fallback, self.regroup, self.regroup_gain = band_fallback, regroup, regroup_gain
         self.pair = PairSettings(twists, tilt_deg, random_rotations, subsample, refine_top, icp_iterations, tolerance,
                                  penetration_weight, patch_pairs, region_rotations)
 
@@ -166,6 +178,9 @@ class FractureMatch(Registrar):
             edges = self._pair_edges(frags, contact_sym, roots, touching, rng)
             poses, via = spanning_tree(len(frags), roots, edges)
         poses = joint_refine(frags, poses, roots, tol, self.sweeps)
+        if self.regroup:
+            poses = regroup(frags, [sample_area(f) for f in frags], poses, roots, self.pair, rng, tol, self.max_penetration,
+                            self.regroup_gain, self.regroup)
         mated = {}
         for f in [i for i in list(poses) if i not in roots]:
             share, penetration = placement_evidence(frags, poses, f, tol)
