@@ -54,6 +54,8 @@ eval:
   # (starts: 5, enough: 0.8; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches;
   # `searches: N` runs N whole searches and keeps the one whose poses mate most (N x the time; README, session 14)
   # a fragment whose crease patches keep < half its predicted fracture band registers on the band (band_fallback: 0.5; session 15)
+  # then each free fragment alone, and all of them together, is re-registered against the rest, kept when the
+  # assembly mates > 5 points more of its fracture area (regroup: 1 pass, regroup_gain: 0.05; regroup: 0 is off; session 16)
   registrar: {name: fracture_match}
   # the flow checks the registrar's assembly: a fragment the denoiser pulls away loses confidence
   # (report.json), even where its subassembly mates well; poses unchanged
