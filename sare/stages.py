@@ -11,6 +11,7 @@ import json
 import os
 import shutil
 import socket
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from sare.bounds import parse_pieces
 from sare.data.dataset import FragmentDataset, PrepConfig
 from sare.data.preprocess import AXES, CANONICAL
 from sare.errors import ConfigError, SareError
-from sare.io import atomic_write_text
+from sare.io import TMP_SUFFIX, atomic_write_text
 from sare.locking import hold
 from sare.model.build import build_model
 from sare.model.checkpoint import load_checkpoint
@@ -310,10 +311,15 @@ def eval_done(recipe: DictConfig, out_dir: Path, registry: Registry) -> bool:
 
 
 def _link(src: Path, dst: Path) -> None:
-    """Make the evaluated checkpoint reachable from the point dir (hard link, else a copy)."""
-    if dst.exists():
-        dst.unlink()
+    """Make the evaluated checkpoint reachable from the point dir (hard link, else a copy), made
+    under a temporary name and renamed over ``dst``: concurrent runs finishing one point never
+    see each other's half-done link."""
+    tmp = dst.with_name(f".{dst.name}.{uuid.uuid4().hex}{TMP_SUFFIX}")
     try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copy2(src, dst)
+        try:
+            os.link(src, tmp)
+        except OSError:
+            shutil.copy2(src, tmp)
+        os.replace(tmp, dst)
+    finally:
+        tmp.unlink(missing_ok=True)

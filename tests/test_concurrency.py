@@ -81,3 +81,21 @@ def test_two_concurrent_runs_of_one_recipe_finish_like_one_run(tmp_path):
     with (train_dir / "metrics.csv").open() as fh:
         steps = [row["step"] for row in csv.DictReader(fh)]
     assert steps == [str(s) for s in range(1, 7)]
+
+
+def test_linking_one_checkpoint_into_a_point_from_concurrent_runs_never_fails(tmp_path):
+    """Two runs finishing the same point link the checkpoint into it at once: a link made between
+    the other's unlink and link must not fail (it did: the copy fallback met the same file)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sare.stages import _link
+
+    src = tmp_path / "model.safetensors"
+    src.write_bytes(bytes(range(256)) * 64)
+    dst = tmp_path / "point" / "model.safetensors"
+    dst.parent.mkdir()
+    with ThreadPoolExecutor(4) as pool:
+        for job in [pool.submit(_link, src, dst) for _ in range(400)]:
+            job.result()
+    assert dst.read_bytes() == src.read_bytes()
+    assert not temporaries(tmp_path)
