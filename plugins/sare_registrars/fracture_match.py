@@ -12,10 +12,10 @@
 3. A maximum-score spanning tree from the anchor (and fixed fragments) chains the pairwise poses;
    a joint refinement fits each placed fragment to all its placed neighbours; a placed fragment
    that ends up inside another, or touching none, is given back to the generative pass.
-4. Regrouping (:mod:`sare_registrars.regroup`, ``regroup`` passes): each connected group of
-   free fragments is registered as one body against the rest, and the move is kept when the
-   whole assembly then mates clearly more of its fracture area (a subassembly flipped or turned
-   together, which no single-fragment move repairs).
+4. Regrouping (:mod:`sare_registrars.regroup`, ``regroup`` passes): each free fragment alone,
+   and all free fragments together, is registered as one body against the rest, and the move is
+   kept when the whole assembly then mates clearly more of its fracture area (a subassembly
+   flipped or turned together, which no single placement repairs).
 
 With ``assembly: greedy`` steps 1-3 are replaced by :mod:`sare_registrars.greedy`: the assembly
 grows from the anchor, each candidate registered against the fracture samples the placed

@@ -25,7 +25,8 @@ from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pa
 #: share of a fragment's fracture samples that must touch another for the two to be joined
 JOINED = 0.05
 #: a move's registration tries at most this many uniform rotations and refines this many patch
-#: pairs (the search's 1000 and 4 gave no more on the 36 held-out fractures, session 16)
+#: pairs (session 16, on the 36 held-out fractures with every group moved: 87.55 % against the
+#: search's 1000 and 4 at 86.16 %, in about the same time)
 MOVE_ROTATIONS = 300
 MOVE_PATCH_PAIRS = 2
 
@@ -43,8 +44,6 @@ def regroup(
     for _ in range(passes):
         moved_any = False
         for group in _groups(frags, poses, roots, tol):
-            if not group <= poses.keys():
-                continue
             rest = {f: p for f, p in poses.items() if f not in group}
             trial = _moved(frags, areas, poses, rest, group, cfg, rng, tol, max_penetration)
             if trial is None:
@@ -94,6 +93,8 @@ def _groups(frags: list[PreparedFragment], poses: dict[int, np.ndarray], roots: 
     on both sides are not tried: on the 36 held-out fractures every kept move had one side alone,
     and they would double the moves at K = 5."""
     placed = sorted(poses)
+    if len(placed) <= 2:
+        return []
     free = [f for f in placed if f not in roots]
     joined: dict[int, set[int]] = {f: set() for f in placed}
     for f in placed:
@@ -103,7 +104,7 @@ def _groups(frags: list[PreparedFragment], poses: dict[int, np.ndarray], roots: 
                 joined[f].add(o)
                 joined[o].add(f)
     candidates = [{f} for f in free] + ([set(free)] if len(roots) == 1 and len(free) > 1 else [])
-    return [g for g in candidates if len(placed) > 2 and _connected(set(placed) - g, joined) and _connected(g, joined)]
+    return [g for g in candidates if _connected(set(placed) - g, joined) and _connected(g, joined)]
 
 
 def _connected(nodes: set[int], joined: dict[int, set[int]]) -> bool:
