@@ -4,11 +4,9 @@
 # A trained variant (uniform allocation during training too) is a second axis that retrains:
 #   sare run recipes/ablation_allocation.yaml -m 'data.allocator={name: area, min_per_part: 16},{name: uniform}'
 # Paper size (M = 5120, paper PA 94.81 % area vs 79.69 % uniform): `base: sare_gen.yaml`.
-base: quickstart.yaml
+base: quickstart_2400.yaml
 run:
   name: ablation_allocation
-train:
-  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 sweep:
   eval.allocator:
     - {name: area, min_per_part: 16}

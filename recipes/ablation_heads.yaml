@@ -7,13 +7,11 @@
 # The paper's Fig. 5a trains without heads / with one / with both (PA 88.43 / 90.24 / 93.16 /
 # 94.81 %); its training-side variant is `-m 'model.heads=[],[fracture],[contact],[fracture,contact]'`
 # with `eval.registrar=null` (the registrar needs the heads). Paper size: `base: sare_gen.yaml`.
-base: quickstart.yaml
+base: quickstart_2400.yaml
 run:
   name: ablation_heads
   jobs: 2
-  threads: 1               # two points at once on 2 cores: one thread and one registrar process each
-train:
-  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
+  threads: 1
 sweep:
   eval:
     - {registrar: null}

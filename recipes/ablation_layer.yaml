@@ -4,13 +4,11 @@
 #   sare run recipes/ablation_layer.yaml            # then: sare report runs/ablation_layer
 # Paper size (6-layer DiT, M = 5120; the paper finds layer 4 best): set `base: sare_gen.yaml`,
 # and sweep `model.head_layer: [1, 2, 3, 4, 5, 6]`.
-base: quickstart.yaml
+base: quickstart_2400.yaml
 run:
   name: ablation_layer
   jobs: 2
-  threads: 1               # two points at once on 2 cores: one thread and one registrar process each
-train:
-  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
+  threads: 1
 sweep:
   model.head_layer: [1, 2, 3, 4]
 eval:

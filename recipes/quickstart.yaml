@@ -6,7 +6,7 @@
 # (rotation and translation; regrown from other fragments when too little of it mates), and
 # fragments it cannot place keep the flow's pose.
 #
-# At this budget the flow itself does not learn rotations (README, Results); the heads do the
+# At this budget the flow itself does not learn rotations (docs/results/quickstart/); the heads do the
 # learned part of the rotation path: where the fracture surfaces are and which fragments touch.
 # The previous upright-only task is recipes/quickstart_upright.yaml.
 base: sare_gen.yaml
@@ -42,7 +42,7 @@ model:
   prediction: x0           # the network outputs the clean assembly; the velocity follows from it
 train:
   precision: fp32         # width 96: bf16 trains at 0.64x fp32 on this CPU (same PA), so the small models stay fp32
-  max_steps: 1200         # session 15: 2400 -> 1200 measured PA 79.58 -> 81.53 (+1.94 [-2.8, +7.5] paired) in half the training time
+  max_steps: 1200         # PA 81.53 against 79.58 at 2400 steps on the 36 held-out fractures (+1.94 [-2.8, +7.5] paired), in half the time
   batch_size: 8
   lr: 1.0e-3
   min_lr: 1.0e-5
@@ -52,10 +52,10 @@ eval:
   sampler: {name: euler, steps: 20, rigid_projection: true}
   # assembly: greedy, regrown from up to 4 other fragments when it mates < 80 % of the fracture surface
   # (starts: 5, enough: 0.8; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches;
-  # `searches: N` runs N whole searches and keeps the one whose poses mate most (N x the time; README, session 14)
-  # a fragment whose crease patches keep < half its predicted fracture band registers on the band (band_fallback: 0.5; session 15)
+  # `searches: N` runs N whole searches and keeps the one whose poses mate most (N x the time; docs/registrar.md)
+  # a fragment whose crease patches keep < half its predicted fracture band registers on the band (band_fallback: 0.5)
   # then each free fragment alone, and all of them together, is re-registered against the rest, kept when the
-  # assembly mates > 5 points more of its fracture area (regroup: 1 pass, regroup_gain: 0.05; regroup: 0 is off; session 16)
+  # assembly mates > 5 points more of its fracture area (regroup: 1 pass, regroup_gain: 0.05; regroup: 0 is off)
   registrar: {name: fracture_match}
   # the flow checks the registrar's assembly: a fragment the denoiser pulls away loses confidence
   # (report.json), even where its subassembly mates well; poses unchanged

@@ -4,7 +4,8 @@
 # The task is CPU-sized: fragments arrive in their true orientation (data.part_rotation: false),
 # only displaced, so the model learns where each fragment goes, not how it is turned. With
 # random fragment rotations this model stays at the leave-in-place baseline within a CPU budget
-# (README, Results); the paper's full task is recipes/sare_gen.yaml (GPU scale).
+# (docs/results/quickstart/); the paper's full task is recipes/sare_gen.yaml (GPU scale).
+# The settings it shares with recipes/quickstart.yaml are explained there.
 base: sare_gen.yaml
 run:
   name: quickstart_upright
@@ -20,7 +21,7 @@ data:
   max_eval_objects: 40
   canonical: none
   part_rotation: false     # fragments keep their orientation; only their positions are unknown
-  random_rotation: true    # training augmentation: turn the whole object about its vertical axis
+  random_rotation: true
   random_rotation_axis: z
 model:
   encoder: {name: shapevae, width: 64, heads: 4, num_layers: 1, embed_dim: 32, num_freqs: 6, frozen: false, checkpoint: null}
@@ -28,9 +29,9 @@ model:
   head_layer: 2
   max_parts: 8
   fourier_freqs: 6
-  prediction: x0           # the network outputs the clean assembly; the velocity follows from it
+  prediction: x0
 train:
-  precision: fp32         # width 96: bf16 trains at 0.64x fp32 on this CPU (same PA), so the small models stay fp32
+  precision: fp32
   max_steps: 2400
   batch_size: 8
   lr: 1.0e-3

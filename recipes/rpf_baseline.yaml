@@ -5,13 +5,12 @@
 #   sare run recipes/rpf_baseline.yaml
 #   sare run recipes/rpf_baseline.yaml 'model.encoder={name: ptv3}' run.name=rpf_baseline_ptv3
 # Paper size: `base: sare_gen.yaml`.
-base: quickstart.yaml
+base: quickstart_2400.yaml
 run:
   name: rpf_baseline
 model:
   heads: []
 train:
   timestep: u_shaped
-  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 eval:
   registrar: null

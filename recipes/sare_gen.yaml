@@ -51,6 +51,6 @@ eval:
   # descriptor_mlp}` so it finds the fracture surfaces on its dense samples, and
   # `eval.structure_time=1.0` to read the heads on the noise rather than on the sampled assembly.
   # `{name: partner}` in model.heads gives per-pair patches to `{name: fracture_match, assembly:
-  # tree}` (README, Design notes). `eval.flow_check=true` lets the flow check the registrar's
+  # tree}` (docs/registrar.md). `eval.flow_check=true` lets the flow check the registrar's
   # assembly: each placed fragment's confidence is scaled by how little the denoiser moves it.
   registrar: null

@@ -1,11 +1,9 @@
 # SARe-Gen vs SARe-Refine (paper Table 4): one checkpoint, evaluated without and with the
 # refine pass. `sare report` adds refine_comparison.md: means over the objects whose first-pass
 # PA < 95 % and over all objects. At paper size: `base: sare_gen.yaml`.
-base: quickstart.yaml
+base: quickstart_2400.yaml
 run:
   name: sare_refine
-train:
-  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 eval:
   refine_sampler: {name: refine, steps: 20, alpha: 0.5, rigid_projection: true}
   # voxels no finer than the dense-sample spacing (about 0.17 normalised units at M = 128)

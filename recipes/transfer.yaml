@@ -7,11 +7,9 @@
 #   sare run recipes/transfer.yaml          # the set elsewhere: edit eval.root below
 # 4 trainings, 8 evaluations: each checkpoint on the real-object set and (eval.root: null) on its
 # own generated held-out objects (the issue's "no more than 2 PA points lost there").
-base: quickstart.yaml
+base: quickstart_2400.yaml
 run:
   name: transfer
-train:
-  max_steps: 2400         # the budget its results were measured at (the quickstart trains 1200 since session 15)
 data:
   root: data/transfer/${data.generate.fracturer.name}_${data.generate.shapes.families}
   generate:
