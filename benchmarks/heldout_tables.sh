@@ -11,13 +11,13 @@
 #   sare run recipes/sare_refine.yaml $X run.name=big_refine 'sweep={}' eval.refine=true
 #   sare run recipes/ablation_encoder.yaml $X run.name=big_ptv3 'sweep.model\.encoder=[{name: ptv3}]'
 #   sare run recipes/rpf_baseline.yaml $X run.name=big_rpf
-#   sare run recipes/quickstart.yaml $X run.name=big_oracle eval.registrar_labels=oracle train.max_steps=2400
+#   sare run recipes/quickstart_2400.yaml $X run.name=big_oracle eval.registrar_labels=oracle
 #   sare run recipes/ablation_train_queries.yaml $X run.name=big_train_queries
 #   bash benchmarks/heldout_tables.sh runs > docs/results/heldout_108/table.md
 #
 # The 36-fracture rows are the sweeps' own points (sare run recipes/<sweep>.yaml, same run.out; the
-# ground-truth row: sare run recipes/quickstart.yaml run.name=oracle eval.registrar_labels=oracle train.max_steps=2400);
-# every run shares the 2400-step trainings (the quickstart's budget until session 15) through run.out.
+# ground-truth row: sare run recipes/quickstart_2400.yaml run.name=oracle eval.registrar_labels=oracle);
+# every run shares the 2400-step trainings (recipes/quickstart_2400.yaml, the budget these tables were measured at) through run.out.
 set -euo pipefail
 R=${1:-runs}
 T="python $(dirname "$0")/rotation_table.py"

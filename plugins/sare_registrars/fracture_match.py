@@ -27,7 +27,7 @@ Confidence is shared by the fragments of one subassembly: the mean, over its fre
 the smaller of each one's final contact share and the mated share that placed it. A right
 assembly mates nearly all its fracture surface, while a wrong placement strands its
 neighbours' surfaces too, so how well the whole subassembly mates tracks each pose's correctness
-better than one fragment's own evidence (measured: `docs/results/rotation/README.md`, session 11).
+better than one fragment's own evidence (measured 2026-12-19: `docs/results/rotation/README.md`).
 """
 
 from __future__ import annotations

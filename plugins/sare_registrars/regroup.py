@@ -25,7 +25,7 @@ from sare_registrars.pairwise import PairSettings, PreparedFragment, register_pa
 #: share of a fragment's fracture samples that must touch another for the two to be joined
 JOINED = 0.05
 #: a move's registration tries at most this many uniform rotations and refines this many patch
-#: pairs (session 16, on the 36 held-out fractures with every group moved: 87.55 % against the
+#: pairs (measured 2026-12-21, on the 36 held-out fractures with every group moved: 87.55 % against the
 #: search's 1000 and 4 at 86.16 %, in about the same time)
 MOVE_ROTATIONS = 300
 MOVE_PATCH_PAIRS = 2
