@@ -57,10 +57,10 @@ def test_slurm_parameters_reach_the_sbatch_script(tmp_path, monkeypatch):
         assert line in script, line
 
 
-def test_readme_slurm_example_is_a_valid_six_point_sweep(tmp_path):
+def test_docs_slurm_example_is_a_valid_six_point_sweep(tmp_path):
     from sare.config import expand
 
-    text = (ROOT / "README.md").read_text()
+    text = (ROOT / "docs" / "recipes.md").read_text()
     block = text.split("**Slurm sweeps**", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]
     path = tmp_path / "ablation_layer_slurm.yaml"
     path.write_text(block)
