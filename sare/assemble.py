@@ -15,17 +15,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
+from sare.config import replaces
 from sare.data.fragments import FragmentSet
 from sare.data.mesh_io import SUFFIXES, load_fragment
 from sare.data.poses import check_names, read_poses, write_poses
 from sare.data.preprocess import Sample, collate, own_frame_poses, pose_object, sample_object
 from sare.errors import SareError
-from sare.inference import Outcome, Pipeline, Refiner, infer
-from sare.interfaces import SurfaceHead
+from sare.inference import Outcome, Pipeline, infer
 from sare.io import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
 from sare.registry import Registry
+from sare.settings import InferenceSettings
+from sare.slots import node_name, plain
 from sare.viz import query_views, write_views
 from sare.viz.scene import write_merged_ply
 
@@ -58,11 +61,11 @@ def piece_paths(inputs: list[str]) -> list[Path]:
 
 def assemble(
     inputs: list[str],
-    checkpoint: Path,
+    checkpoint: Path | None,
     out: Path,
     registry: Registry,
-    refine: bool = False,
-    samples: int = 1,
+    refine: bool | None = None,
+    samples: int | None = None,
     fixed: list[str] | None = None,
     seed: int = 0,
     steps: int | None = None,
@@ -70,13 +73,19 @@ def assemble(
     registrar: str | None = None,
     no_registrar: bool = False,
     flow_check: bool | None = None,
+    run: Path | None = None,
 ) -> AssembleResult:
     """Assemble ``inputs`` and write ``poses.json``, ``report.json``, ``assembled.ply`` and the
     views of :func:`sare.viz.write_views` into ``out``; ``gt``: a ``gt_poses.json`` drawn in the preview.
 
-    The registrar is the one the checkpoint was evaluated with (``eval.registrar``), unless
-    ``registrar`` names another or ``no_registrar`` turns it off; likewise the flow's check of the
-    registrar's assembly (``eval.flow_check``) unless ``flow_check`` says otherwise."""
+    The inference settings are a run's (``run``: a point folder, its ``resolved.yaml``'s ``eval``
+    section; its ``model.safetensors`` unless ``checkpoint`` names another), else the recipe
+    defaults; the arguments given (not None) are laid over them (:func:`lay_over`). ``report.json``
+    states the settings used and where they came from."""
+    settings, source = run_settings(run)
+    settings, flags = lay_over(settings, refine=refine, samples=samples, steps=steps, registrar=registrar, no_registrar=no_registrar,
+                               flow_check=flow_check)
+    checkpoint = checkpoint if checkpoint is not None else run_checkpoint(run)
     paths = piece_paths(inputs)
     fragments = [load_fragment(p, name=p.name) for p in paths]
     names = [f.name for f in fragments]
@@ -90,19 +99,17 @@ def assemble(
     d = meta["data"]
     if len(fragments) > int(meta["model"]["max_parts"]):
         raise SareError(f"{len(fragments)} fragments, but the checkpoint supports at most {meta['model']['max_parts']} (model.max_parts)")
-    allocator = registry.build("allocator", d["allocator"], key="data.allocator")
+    # the test-time budget and allocator, as the evaluation had them (None: the training's)
+    allocator = registry.build("allocator", settings.allocator if settings.allocator is not None else d["allocator"], key="data.allocator")
+    queries = int(settings.queries or d["queries"])
     fs = FragmentSet(out.name, fragments, poses=None)
-    obj = sample_object(fs, allocator, int(d["queries"]), np.random.default_rng(seed), int(d["dense_per_query"]), int(d["min_dense"]), d["frac_tau"])
+    obj = sample_object(fs, allocator, queries, np.random.default_rng(seed), int(d["dense_per_query"]), int(d["min_dense"]), d["frac_tau"])
     pinned = tuple(names.index(n) for n in fixed or [])
     if pinned:  # the assembled frame is the pinned pieces' frame: anchor = the largest pinned piece
         obj = replace(obj, anchor=max(pinned, key=lambda i: len(obj.query_idx[i])))
     sample = pose_object(obj, np.random.default_rng(seed), rotate_parts=False, fixed=pinned, canonical=d.get("canonical", "none"))
     batch = collate([sample])
-    registrar_node = None if no_registrar else ({"name": registrar} if registrar else meta.get("registrar"))
-    surface = model.surface_head if meta.get("surface_head", True) else None
-    checked = bool(meta.get("flow_check", False)) if flow_check is None else flow_check
-    pipeline = assembly_pipeline(meta, registry, refine=refine, samples=samples, steps=steps, registrar=registrar_node, surface_head=surface,
-                                 flow_check=checked)
+    pipeline = Pipeline.from_settings(settings, registry, model)
     outcome = infer(model, batch, [sample], pipeline, seed=seed, indices=[0], fragment_sets=[fs])[0][0]
     poses_own = own_frame_poses(sample, outcome.rotations, outcome.translations)
     poses = {sample.names[i]: poses_own[i] for i in range(len(sample.names))}
@@ -118,10 +125,12 @@ def assemble(
         "checkpoint": str(checkpoint),
         "task": "upright fragments (translations only)" if trained_upright else "rotated fragments",
         "selection_score": outcome.selection_score,
-        "samples": samples,
-        "refine": refine,
-        "registrar": registrar_node["name"] if registrar_node else None,
-        "flow_check": checked and registrar_node is not None,
+        "samples": settings.samples,
+        "refine": settings.refine,
+        "registrar": node_name(settings.registrar),
+        "flow_check": settings.flow_check and settings.registrar is not None,
+        "settings": settings.to_dict(),
+        "settings_from": {"source": source, "flags": flags},
         "confidence": fragment_confidence(sample, outcome),
         "contact_probability": outcome.contact_prob.round(4).tolist() if outcome.contact_prob is not None else None,
         "fragment_order": sample.names,
@@ -136,21 +145,57 @@ def assemble(
     return AssembleResult(poses, anchor, report)
 
 
+#: where a checkpoint alone takes its inference settings from
+DEFAULTS_SOURCE = "recipe defaults (sare.settings.InferenceSettings)"
 
-def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool, samples: int, steps: int | None, registrar: dict[str, Any] | None,
-                      surface_head: SurfaceHead | None = None, flow_check: bool = False) -> Pipeline:
-    """The inference settings a checkpoint was evaluated with, overridden by the command line."""
-    sampler_node = dict(meta["sampler"], **({"steps": steps} if steps else {}))
-    sampler = registry.build("sampler", sampler_node, key="eval.sampler")
-    refiner = None
-    if refine:
-        refine_node = dict(meta.get("refine_sampler") or {"name": "refine"})
-        refine_node.setdefault("steps", sampler_node.get("steps", 50))
-        refiner = Refiner(registry.build("verifier", meta.get("verifier") or {"name": "voxel"}, key="eval.verifier"),
-                          registry.build("sampler", refine_node, key="eval.refine_sampler"))
-    reg = registry.build("registrar", registrar, key="--registrar") if registrar else None
-    return Pipeline(sampler, samples, refiner, reg, structure_time=float(meta.get("structure_time", 0.0)), surface_head=surface_head,
-                    flow_check=flow_check)
+
+def run_settings(run: Path | None) -> tuple[InferenceSettings, str]:
+    """The ``eval`` settings of a run's point folder (its ``resolved.yaml``), or the recipe
+    defaults without one; and where they came from."""
+    if run is None:
+        return InferenceSettings(), DEFAULTS_SOURCE
+    path = Path(run) / "resolved.yaml"
+    if not path.is_file():
+        raise SareError(f"--run {run}: no resolved.yaml in it; give a point folder of `sare run` (runs/<sweep>/<point>)")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise SareError(f"{path}: invalid YAML ({getattr(exc, 'problem', exc)}); rerun the point with `sare run`") from None
+    section = doc.get("recipe", {}).get("eval") if isinstance(doc, dict) and isinstance(doc.get("recipe"), dict) else None
+    if not isinstance(section, dict):
+        raise SareError(f"{path}: no recipe.eval section; was it written by `sare run`?")
+    return InferenceSettings.from_section(section, str(path)), str(path)
+
+
+def run_checkpoint(run: Path | None) -> Path:
+    """A run's point folder's checkpoint (``model.safetensors``, linked there by the eval stage)."""
+    if run is None:
+        raise SareError("sare assemble needs --run POINT_DIR or --checkpoint model.safetensors")
+    return Path(run) / "model.safetensors"
+
+
+def lay_over(settings: InferenceSettings, *, refine: bool | None = None, samples: int | None = None, steps: int | None = None,
+             registrar: str | None = None, no_registrar: bool = False, flow_check: bool | None = None) -> tuple[InferenceSettings, list[str]]:
+    """``settings`` with the command line's flags over them (None: not given), and the flags that
+    were: ``--steps`` sets the sampler's steps, ``--registrar`` names a registrar by the recipe's
+    rule (another name replaces the node, the same name keeps its parameters)."""
+    changes: dict[str, Any] = {}
+    flags: list[str] = []
+    given = {"--refine": refine, "--samples": samples, "--steps": steps, "--registrar": registrar, "--no-registrar": no_registrar or None,
+             "--flow-check": flow_check}
+    for flag, value in given.items():
+        if value is None:
+            continue
+        flags.append(flag if value is not False else f"--no-{flag[2:]}")
+        if flag == "--steps":
+            changes["sampler"] = {**plain(settings.sampler), "steps": steps}
+        elif flag == "--no-registrar":
+            changes["registrar"] = None
+        elif flag == "--registrar":
+            changes["registrar"] = {"name": registrar} if replaces(settings.registrar, {"name": registrar}) else settings.registrar
+        else:
+            changes[flag[2:].replace("-", "_")] = value
+    return replace(settings, **changes), flags
 
 
 def fragment_confidence(sample: Sample, outcome: Outcome) -> dict[str, float]:

@@ -25,6 +25,7 @@ from omegaconf.errors import OmegaConfBaseException
 from sare.bounds import bounded, check_bounds, folder_name, pieces_range
 from sare.errors import ConfigError, close_match
 from sare.slots import BY_KEY, SLOTS, node_name
+from sare.settings import InferenceSettings, missing_structure
 from sare.train.settings import TrainSettings
 
 RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
@@ -152,39 +153,12 @@ class ModelSection:
 
 
 @dataclass
-class EvalSection:
-    split: str = "val"
-    root: str | None = None  # evaluate on this Breaking Bad root (e.g. a real-object set); None = data.root
-    sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
-    samples: int = bounded(1, ge=1)
-    refine: bool = False
-    refine_sampler: Any = field(default_factory=lambda: {"name": "refine", "alpha": 0.5})
-    verifier: Any = field(default_factory=lambda: {"name": "voxel"})
-    protocol: str = "garf"
-    buckets: list[list[int]] = field(default_factory=lambda: [[2, 20], [21, 50]])
-    queries: int | None = bounded(None, ge=1)  # test-time budget; None = data.queries
-    allocator: Any = None  # test-time allocator; None = data.allocator
-    registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
-    structure_time: float = bounded(0.0, ge=0.0, le=1.0)  # flow time the structure heads are read at: 0 the sampled assembly (paper), 1 the noise (shape only)
-    # the flow model checks the registrar's assembly: each placed fragment's confidence is scaled by
-    # how little the denoiser moves it (false: the registrar's confidence alone)
-    flow_check: bool = False
-    registrar_labels: str = "predicted"  # predicted | predicted_fracture | predicted_contact (the heads) | oracle | oracle_fracture (ground truth, upper bounds) | none (all points, all pairs)
-    batch_size: int = bounded(8, ge=1)
-    gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder
-    precision: str = "fp32"  # fp32 | bf16 | fp16: autocast of the inference forward passes (sare.precision)
-    points: int = bounded(5000, ge=1)  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
-    workers: int = bounded(1, ge=1)  # processes the registrar runs a batch's objects in; the results do not depend on it
-    surface_head: bool = True  # the registrar reads the model's surface head (when it has one) for fracture probabilities; false: the query head's field
-
-
-@dataclass
 class Recipe:
     run: RunSection = field(default_factory=RunSection)
     data: DataSection = field(default_factory=DataSection)
     model: ModelSection = field(default_factory=ModelSection)
     train: TrainSettings = field(default_factory=TrainSettings)
-    eval: EvalSection = field(default_factory=EvalSection)
+    eval: InferenceSettings = field(default_factory=InferenceSettings)
     sweep: dict[str, Any] = field(default_factory=dict)
 
 
@@ -306,22 +280,6 @@ def check_values(node: DictConfig, origin: str) -> None:
         raise ConfigError(_describe(exc, origin)) from None
     check_bounds(values, Recipe, origin)
     _check_structure(values, origin)
-
-
-#: the heads each ``eval.registrar_labels`` reads: every set listed must meet the model's heads
-STRUCTURE_NEEDS: dict[str, tuple[frozenset[str], ...]] = {
-    "predicted": (frozenset({"contact"}), frozenset({"fracture", "partner"})),
-    "predicted_fracture": (frozenset({"fracture", "partner"}),),
-    "predicted_contact": (frozenset({"contact"}),),
-}
-
-
-def missing_structure(labels: str, heads: set[str]) -> str | None:
-    """Why a registrar told ``labels`` cannot read a model with ``heads`` (None: it can)."""
-    for need in STRUCTURE_NEEDS.get(labels, ()):
-        if not need & heads:
-            return f"eval.registrar_labels '{labels}' reads the {' or '.join(sorted(need))} head, but the model has heads {sorted(heads) or '[]'}"
-    return None
 
 
 def head_nodes(heads: list[Any] | None) -> list[dict[str, Any]]:

@@ -18,7 +18,6 @@ import numpy as np
 import torch
 
 from sare.batch import QueryBatch
-from sare.config import missing_structure
 from sare.data.dataset import object_rng
 from sare.data.fragments import FragmentSet
 from sare.data.preprocess import Sample
@@ -37,6 +36,7 @@ from sare.interfaces import (
 )
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.precision import autocast
+from sare.registry import Registry
 from sare.registration import (
     ORACLE_BAND,
     REGISTRATION_STREAM,
@@ -53,11 +53,8 @@ from sare.registration import (
     pooled_query,
     with_fracture,
 )
+from sare.settings import LABELS, InferenceSettings, missing_structure
 
-#: what the registrar is told about fracture surfaces and contacts: the heads' predictions (both,
-#: only where the fracture surfaces are, only which fragments touch), ground truth (which samples
-#: touch which neighbour, or only which are fracture surface), or nothing
-LABELS = ("predicted", "predicted_fracture", "predicted_contact", "oracle", "oracle_fracture", "none")
 #: the labels under which a surface head, when there is one, says where the fracture surfaces are
 SURFACE_LABELS = ("predicted", "predicted_fracture")
 #: queries whose partner rows a sample pools when a surface head marks the fracture samples: a
@@ -114,7 +111,8 @@ class Pipeline:
     extra: int = 1500
     precision: str = "fp32"
     structure_time: float = 0.0  # flow time at which the structure heads are read (SAReGen.predict)
-    executor: Executor | None = None  # worker processes the registrar runs objects in (eval.workers); None = here
+    workers: int = 1  # processes the evaluator runs the registrar in (eval.workers), through ``executor``
+    executor: Executor | None = None  # the worker processes the registrar runs objects in; None = here
     surface_head: SurfaceHead | None = None  # fracture probabilities on the dense samples (the model's, eval.surface_head)
     flow_check: bool = False  # the flow checks the registrar's assembly and scales each fragment's confidence (eval.flow_check)
 
@@ -131,6 +129,21 @@ class Pipeline:
             except (pickle.PicklingError, AttributeError, TypeError) as err:
                 name = type(self.registrar).__name__
                 raise SareError(f"eval.workers: the registrar {name} cannot be sent to worker processes ({err}); set eval.workers=1") from None
+
+    @classmethod
+    def from_settings(cls, settings: InferenceSettings, registry: Registry, model: SAReGen) -> Pipeline:
+        """The pipeline ``settings`` describe, its components built from ``registry``; the registrar
+        reads ``model``'s surface head when it has one and ``settings.surface_head`` is on. No
+        ``executor`` yet: :func:`sare.eval.evaluator.evaluate` opens ``workers`` processes."""
+        sampler = registry.build("sampler", settings.sampler, key="eval.sampler")
+        refiner = None
+        if settings.refine:
+            refiner = Refiner(registry.build("verifier", settings.verifier, key="eval.verifier"),
+                              registry.build("sampler", settings.refine_sampler, key="eval.refine_sampler"))
+        registrar = registry.build("registrar", settings.registrar, key="eval.registrar") if settings.registrar is not None else None
+        return cls(sampler, settings.samples, refiner, registrar, settings.registrar_labels, precision=settings.precision,
+                   structure_time=settings.structure_time, surface_head=model.surface_head if settings.surface_head else None,
+                   flow_check=settings.flow_check, workers=settings.workers)
 
 
 @dataclass

@@ -23,6 +23,7 @@ from sare.bounds import parse_pieces
 from sare.data.dataset import FragmentDataset, PrepConfig
 from sare.data.preprocess import AXES, CANONICAL
 from sare.errors import ConfigError, SareError
+from sare.inference import Pipeline
 from sare.io import TMP_SUFFIX, atomic_write_text
 from sare.locking import hold
 from sare.model.build import build_model
@@ -30,6 +31,7 @@ from sare.model.checkpoint import load_checkpoint
 from sare.paths import check_out_dir
 from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
+from sare.settings import InferenceSettings
 from sare.slots import recipe_nodes
 from sare.train.checkpoint import recover_training
 from sare.train.settings import TrainSettings, weight_settings
@@ -171,7 +173,8 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
 
 # -- train -----------------------------------------------------------------------------------
 def model_meta(recipe: DictConfig) -> dict[str, Any]:
-    """What a checkpoint needs to rebuild its model and preprocess inputs like its training data."""
+    """What a checkpoint needs to rebuild its model and preprocess inputs like its training data
+    (how it is run lives in a run's ``resolved.yaml``: :func:`inference_settings`)."""
     d = recipe.data
     return {
         "model": container(recipe.model),
@@ -180,14 +183,6 @@ def model_meta(recipe: DictConfig) -> dict[str, Any]:
                  "allocator": container(d.allocator), "max_parts": int(d.max_parts), "frac_tau": d.frac_tau,
                  "contact_min_queries": int(d.contact_min_queries), "canonical": str(d.canonical),
                  "part_rotation": bool(d.part_rotation)},
-        "sampler": container(recipe.eval.sampler),
-        # how the checkpoint is evaluated, so `sare assemble` infers the same way by default
-        "registrar": container(recipe.eval.registrar),
-        "flow_check": bool(recipe.eval.flow_check),
-        "structure_time": float(recipe.eval.structure_time),
-        "surface_head": bool(recipe.eval.surface_head),
-        "verifier": container(recipe.eval.verifier),
-        "refine_sampler": container(recipe.eval.refine_sampler),
         "sare_version": __version__,
     }
 
@@ -236,9 +231,8 @@ def make_validator(recipe: DictConfig, registry: Registry, directory: Path) -> V
     as the eval stage would (sampler, protocol, test-time queries and allocator, precision)."""
     t, e = recipe.train, recipe.eval
     dataset = make_dataset(recipe, registry, str(t.val_split), train=False, queries=e.queries, allocator=e.allocator, limit=int(t.val_objects))
-    sampler = registry.build("sampler", e.sampler, key="eval.sampler")
-    return Validator(dataset, sampler, directory, protocol=str(e.protocol), batch_size=int(e.batch_size), seed=int(recipe.run.seed), precision=str(e.precision),
-                     structure_time=float(e.structure_time))
+    flow = Pipeline(registry.build("sampler", e.sampler, key="eval.sampler"), precision=str(e.precision), structure_time=float(e.structure_time))
+    return Validator(dataset, flow, directory, protocol=str(e.protocol), batch_size=int(e.batch_size), seed=int(recipe.run.seed))
 
 
 def _train_distributed(recipe: DictConfig, train_dir: Path, plugins: Plugins, processes: int, progress: bool) -> Path:
@@ -268,9 +262,14 @@ def _train_worker(rank: int, world: int, port: int, recipe_yaml: str, train_dir:
 
 
 # -- eval ------------------------------------------------------------------------------------
+def inference_settings(recipe: DictConfig) -> InferenceSettings:
+    """The recipe's ``eval`` section, typed."""
+    return InferenceSettings(**container(recipe.eval))
+
+
 def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plugins, progress: bool = True) -> dict[str, Any]:
     """Evaluate ``checkpoint`` on ``eval.split``; idempotent (``eval_done.json`` marks completion)."""
-    from sare.eval.evaluator import Refiner, evaluate
+    from sare.eval.evaluator import evaluate
 
     registry = plugins.registry
     if eval_done(recipe, out_dir, registry):
@@ -280,19 +279,13 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     set_threads(recipe.run.threads)
     device = pick_device(str(recipe.run.device))
     model, _ = load_checkpoint(checkpoint, registry, device)
-    e = recipe.eval
-    dataset = make_dataset(recipe, registry, str(e.split), train=False, queries=e.queries, allocator=e.allocator, root=e.root)
-    sampler = registry.build("sampler", e.sampler, key="eval.sampler")
-    refiner = None
-    if e.refine:
-        refiner = Refiner(registry.build("verifier", e.verifier, key="eval.verifier"), registry.build("sampler", e.refine_sampler, key="eval.refine_sampler"))
-    registrar = registry.build("registrar", e.registrar, key="eval.registrar") if e.registrar is not None else None
+    settings = inference_settings(recipe)
+    dataset = make_dataset(recipe, registry, settings.split, train=False, queries=settings.queries, allocator=settings.allocator, root=settings.root)
+    pipeline = Pipeline.from_settings(settings, registry, model)
     subset = container(recipe.data.reader).get("subset")
-    summary = evaluate(model, dataset, sampler, out_dir, protocol=str(e.protocol), buckets=[tuple(b) for b in container(e.buckets)],
-                       samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
-                       device=device, subset=subset, progress=progress, gallery=int(e.gallery), registrar=registrar,
-                       registrar_labels=str(e.registrar_labels), precision=str(e.precision), structure_time=float(e.structure_time),
-                       workers=int(e.workers), surface_head=bool(e.surface_head), flow_check=bool(e.flow_check))
+    summary = evaluate(model, dataset, pipeline, out_dir, protocol=settings.protocol, buckets=[tuple(b) for b in settings.buckets],
+                       gallery=settings.gallery, batch_size=settings.batch_size, seed=int(recipe.run.seed), device=device, subset=subset,
+                       progress=progress)
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe, registry)}) + "\n")
     return summary

@@ -40,7 +40,7 @@ def test_assemble_with_true_assembly_scores_perfectly(registry, scrambled, tmp_p
         "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4},
         "heads": ["fracture", "contact"], "head_layer": 1, "max_parts": 8, "fourier_freqs": 4,
     }
-    meta = {"model": model_cfg, "timestep": "uniform", "sampler": {"name": "euler", "steps": 2},
+    meta = {"model": model_cfg, "timestep": "uniform",
             "data": {"queries": 96, "dense_per_query": 3, "min_dense": 64, "allocator": {"name": "area", "min_per_part": 8},
                      "max_parts": 8, "frac_tau": None, "contact_min_queries": 3, "canonical": "none"}}
     save_weights(tmp_path / "model.safetensors", build_model(model_cfg, registry), meta)
@@ -93,11 +93,13 @@ def test_assemble_rejects_bad_inputs(tmp_path, capsys):
     assert "fragment file not found" in err and err.count("\n") == 1
 
 
-def test_assemble_flow_check_follows_the_checkpoint_unless_told(registry, scrambled, tmp_path):
-    """A checkpoint evaluated with ``eval.flow_check`` has ``sare assemble`` check the registrar's
+def test_assemble_flow_check_follows_the_run_unless_told(registry, scrambled, tmp_path):
+    """A point evaluated with ``eval.flow_check`` has ``sare assemble --run`` check the registrar's
     assembly with the flow (``flow_error`` per fragment in report.json); ``--no-flow-check`` turns
     it off."""
     inst, _ = scrambled
+    import yaml
+
     from sare.model.build import build_model
     from sare.model.checkpoint import save_weights
 
@@ -106,16 +108,22 @@ def test_assemble_flow_check_follows_the_checkpoint_unless_told(registry, scramb
         "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4},
         "heads": ["fracture", "contact"], "head_layer": 1, "max_parts": 8, "fourier_freqs": 4,
     }
-    meta = {"model": model_cfg, "timestep": "uniform", "sampler": {"name": "euler", "steps": 2}, "flow_check": True,
-            "registrar": {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "starts": 1, "contact_threshold": 0.0},
+    meta = {"model": model_cfg, "timestep": "uniform",
             "data": {"queries": 96, "dense_per_query": 3, "min_dense": 64, "allocator": {"name": "area", "min_per_part": 8},
                      "max_parts": 8, "frac_tau": None, "contact_min_queries": 3, "canonical": "none"}}
-    save_weights(tmp_path / "model.safetensors", build_model(model_cfg, registry), meta)
+    point = tmp_path / "point"
+    point.mkdir()
+    save_weights(point / "model.safetensors", build_model(model_cfg, registry), meta)
+    registrar = {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "starts": 1, "contact_threshold": 0.0}
+    ev = {"sampler": {"name": "euler", "steps": 2}, "flow_check": True, "registrar": registrar}
+    (point / "resolved.yaml").write_text(yaml.safe_dump({"recipe": {"eval": ev}}))
     reports = {}
     for flag in ([], ["--no-flow-check"]):
         out = tmp_path / f"result{len(flag)}"
-        assert main(["assemble", str(inst), "--checkpoint", str(tmp_path / "model.safetensors"), "--out", str(out), *flag]) == 0
+        assert main(["assemble", str(inst), "--run", str(point), "--out", str(out), *flag]) == 0
         reports[len(flag)] = json.loads((out / "report.json").read_text())
     checked, plain = reports[0], reports[1]
     assert checked["flow_check"] is True and len(checked["flow_error"]) == 3 and checked["flow_error"][checked["fragment_order"].index(checked["anchor"])] == 0.0
     assert plain["flow_check"] is False and "flow_error" not in plain
+    assert checked["settings_from"] == {"source": str(point / "resolved.yaml"), "flags": []}
+    assert plain["settings_from"]["flags"] == ["--no-flow-check"] and plain["settings"]["registrar"] == registrar

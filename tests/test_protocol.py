@@ -321,12 +321,13 @@ def test_head_metrics_appear_in_metrics_md_and_summary(registry, objects, tmp_pa
     from test_viz import TINY_MODEL
 
     from sare.eval.evaluator import evaluate
+    from sare.inference import Pipeline
     from sare.model.build import build_model
 
     alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="data.allocator")
     dataset = FragmentDataset(ListReader(objects), alloc, PrepConfig(queries=96, dense_per_query=3, eval_points=500), train=False)
     sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="eval.sampler")
-    summary = evaluate(build_model(TINY_MODEL, registry), dataset, sampler, tmp_path, progress=False, buckets=[(2, 3), (4, 5)])
+    summary = evaluate(build_model(TINY_MODEL, registry), dataset, Pipeline(sampler), tmp_path, progress=False, buckets=[(2, 3), (4, 5)])
     md = (tmp_path / "metrics.md").read_text()
     assert "Protocol: garf (GARF, anchor-fixed" in md and "PA 95 % CI" in md
     for title in ("fracture AUROC", "fracture F1@0.5", "contact AP", "contact F1@0.5"):

@@ -20,7 +20,7 @@ TINY_MODEL = {
     "backbone": {"name": "dit", "width": 32, "num_layers": 2, "heads": 2, "ff_mult": 2, "time_dim": 32, "fourier_freqs": 4},
     "heads": ["fracture", "contact"], "head_layer": 1, "max_parts": 8, "fourier_freqs": 4,
 }
-TINY_META = {"model": TINY_MODEL, "timestep": "uniform", "sampler": {"name": "euler", "steps": 2},
+TINY_META = {"model": TINY_MODEL, "timestep": "uniform",
              "data": {"queries": 96, "dense_per_query": 3, "min_dense": 64, "allocator": {"name": "area", "min_per_part": 8},
                       "max_parts": 8, "frac_tau": None, "contact_min_queries": 3, "canonical": "none"}}
 
@@ -143,12 +143,13 @@ def test_evaluator_gallery_shows_the_worst_objects(registry, objects, tmp_path):
 
     from sare.data.dataset import FragmentDataset, PrepConfig
     from sare.eval.evaluator import evaluate
+    from sare.inference import Pipeline
     from sare.model.build import build_model
 
     alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="data.allocator")
     dataset = FragmentDataset(ListReader(objects), alloc, PrepConfig(queries=96, dense_per_query=3), train=False)
     sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="eval.sampler")
-    evaluate(build_model(TINY_MODEL, registry), dataset, sampler, tmp_path, progress=False, gallery=2)
+    evaluate(build_model(TINY_MODEL, registry), dataset, Pipeline(sampler), tmp_path, progress=False, gallery=2)
     rows = [json.loads(line) for line in (tmp_path / "results.jsonl").read_text().splitlines()]
     order = sorted(rows, key=lambda r: (r["PA"], -r["CD"]))[:2]
     page = (tmp_path / "gallery.md").read_text()

@@ -1,4 +1,4 @@
-"""``sare assemble PIECES... --checkpoint C --out DIR``: reassemble a user's fragments."""
+"""``sare assemble PIECES... --run POINT_DIR | --checkpoint C --out DIR``: reassemble a user's fragments."""
 
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ def run(args: argparse.Namespace) -> int:
 
     fixed = [n for n in (args.fixed or "").split(",") if n]
     check_out_dir(args.out, "--out")  # before the model runs, not after
-    result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), args.plugins.registry, refine=args.refine,
-                      samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
+    result = assemble(args.pieces, Path(args.checkpoint) if args.checkpoint else None, Path(args.out), args.plugins.registry,
+                      refine=args.refine, samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
                       gt=Path(args.gt) if args.gt else None, registrar=args.registrar, no_registrar=args.no_registrar,
-                      flow_check=args.flow_check)
+                      flow_check=args.flow_check, run=Path(args.run) if args.run else None)
     print(f"anchor: {result.anchor}; wrote {args.out}/poses.json, report.json, assembled.ply, assembled.glb, preview.png")
     return 0
 
@@ -26,17 +26,21 @@ def run(args: argparse.Namespace) -> int:
 def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("assemble", help="reassemble fragment files with a trained checkpoint")
     p.add_argument("pieces", nargs="+", help="fragment files (OBJ/PLY/STL, meshes or point clouds) or folders of them")
-    p.add_argument("--checkpoint", required=True, help="model.safetensors written by `sare run`")
+    p.add_argument("--run", default=None, help="a point folder of `sare run` (runs/<sweep>/<point>): its checkpoint and its eval settings "
+                   "(resolved.yaml), which the flags below override")
+    p.add_argument("--checkpoint", default=None, help="model.safetensors written by `sare run` (with --run: instead of the point's); "
+                   "alone, it runs with the recipe defaults")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--refine", action="store_true", help="SARe-Refine second pass guided by verified subassemblies")
-    p.add_argument("--samples", type=positive_int, default=1, help="draw N assemblies, keep the most rigid (model-side score)")
+    p.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
+                   help="SARe-Refine second pass guided by verified subassemblies (default: as the settings say)")
+    p.add_argument("--samples", type=positive_int, default=None, help="draw N assemblies, keep the most rigid (model-side score; default: as the settings say)")
     p.add_argument("--fixed", default="", help="comma-separated fragment names already in place (pinned, like the anchor)")
-    p.add_argument("--steps", type=positive_int, default=None, help="override the checkpoint's sampling steps")
+    p.add_argument("--steps", type=positive_int, default=None, help="override the settings' sampling steps")
     p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--gt", default=None, help="gt_poses.json of the pieces: also draw the ground truth in preview.png (and gt.glb)")
     which = p.add_mutually_exclusive_group()
-    which.add_argument("--registrar", default=None, help="registrar to use (default: the one the checkpoint was evaluated with; see `sare plugins`)")
+    which.add_argument("--registrar", default=None, help="registrar to use (default: the settings' eval.registrar; see `sare plugins`)")
     which.add_argument("--no-registrar", action="store_true", help="poses from the flow alone")
     p.add_argument("--flow-check", action=argparse.BooleanOptionalAction, default=None,
-                   help="the flow checks the registrar's assembly, scaling each fragment's confidence (default: as the checkpoint was evaluated)")
+                   help="the flow checks the registrar's assembly, scaling each fragment's confidence (default: the settings' eval.flow_check)")
     p.set_defaults(func=run)

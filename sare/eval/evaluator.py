@@ -9,6 +9,7 @@ import time
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import AbstractContextManager, nullcontext
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +29,8 @@ from sare.eval.metrics import (
     structure_metrics,
     structure_record,
 )
-from sare.inference import Pipeline, Refiner, infer
-from sare.interfaces import Registrar, Sampler
+from sare.inference import Pipeline, infer
+from sare.interfaces import Registrar
 from sare.io import atomic_write_text
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.workers import process_pool
@@ -97,41 +98,32 @@ def object_structure(pred: Prediction, batch: QueryBatch, samples: list[Sample])
 def evaluate(
     model: SAReGen,
     dataset: FragmentDataset,
-    sampler: Sampler,
+    pipeline: Pipeline,
     out_dir: Path,
     *,
     protocol: str = "garf",
     buckets: list[tuple[int, int]] | None = None,
-    samples: int = 1,
-    refiner: Refiner | None = None,
+    gallery: int = 0,
     batch_size: int = 8,
     seed: int = 0,
     device: torch.device | str = "cpu",
     subset: str | None = None,
     progress: bool = True,
-    gallery: int = 0,
-    registrar: Registrar | None = None,
-    registrar_labels: str = "predicted",
-    precision: str = "fp32",
-    structure_time: float = 0.0,
-    workers: int = 1,
-    surface_head: bool = True,
-    flow_check: bool = False,
 ) -> dict[str, Any]:
-    """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
-    and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`).
-    With ``workers`` > 1 the registrar runs a batch's objects in that many processes (same results).
-    ``surface_head``: the registrar reads the model's surface head, when it has one; ``flow_check``:
-    the flow checks the registrar's assembly (each fragment's confidence)."""
+    """Evaluate every object with ``pipeline`` (:meth:`Pipeline.from_settings`); writes ``results.jsonl``,
+    ``metrics.md``, ``metrics.csv``, ``summary.json``, and with ``gallery`` N > 0 the views of the N
+    worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`). With ``pipeline.workers`` > 1 the
+    registrar runs a batch's objects in that many processes (same results)."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
     rows: list[dict[str, Any]] = []
     structure: list[dict[str, Any]] = []
     elapsed = 0.0
-    with _registrar_pool(registrar, workers) as executor:
-        pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time,
-                            executor=executor, surface_head=model.surface_head if surface_head else None, flow_check=flow_check)
+    registrar = pipeline.registrar
+    with _registrar_pool(registrar, pipeline.workers) as executor:
+        if executor is not None:
+            pipeline = replace(pipeline, executor=executor)
         for indices in _track(list(_chunks(len(dataset), batch_size)), progress):
             batch_samples = [dataset.get(i) for i in indices]
             batch = collate(batch_samples).to(device)
@@ -155,11 +147,11 @@ def evaluate(
         "baseline_PA": float(np.mean([r["baseline_PA"] for r in rows])),
         "time_per_object": elapsed / max(1, len(rows)),
         "parameters": sum(p.numel() for p in model.parameters()),
-        "samples": samples,
-        "refine": refiner is not None,
+        "samples": pipeline.samples,
+        "refine": pipeline.refiner is not None,
         "registrar": type(registrar).__name__ if registrar is not None else None,
         "registration": registration_summary(rows) if registrar is not None else None,
-        "registrar_labels": registrar_labels if registrar is not None else None,
+        "registrar_labels": pipeline.labels if registrar is not None else None,
         "surface_head": pipeline.surface_head is not None,
     }
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -19,11 +19,11 @@ from sare.model.build import build_model
 from sare.registry import Registry
 
 META_KEY = "sare.model"
-#: metadata every model checkpoint carries (what ``sare assemble`` and the eval stage read)
+#: metadata every model checkpoint carries (what ``sare assemble`` and the eval stage read): the model
+#: and its data preprocessing only; how it is run is a run's ``eval`` settings (``resolved.yaml``)
 REQUIRED_META = {
     "model": ("encoder", "backbone", "heads", "head_layer", "max_parts", "fourier_freqs"),
     "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"),
-    "sampler": (),
 }
 
 

@@ -18,7 +18,7 @@ from sare.data.dataset import VALIDATION_NOISE_STREAM, FragmentDataset, object_r
 from sare.data.preprocess import collate
 from sare.errors import ConfigError
 from sare.eval.metrics import METRICS, STRUCTURE_TITLES
-from sare.interfaces import Sampler
+from sare.inference import Pipeline
 from sare.model.sare_gen import SAReGen
 from sare.precision import autocast
 
@@ -54,22 +54,19 @@ class Validator:
     the evaluator's files of the latest validation are kept in ``directory``."""
 
     dataset: FragmentDataset
-    sampler: Sampler
+    pipeline: Pipeline  # the flow alone: its sampler, precision and structure time
     directory: Path
     protocol: str = "garf"
     batch_size: int = 8
     seed: int = 0
-    precision: str = "fp32"
-    structure_time: float = 0.0
 
     def __call__(self, model: SAReGen, device: torch.device) -> dict[str, float]:
         from sare.eval.evaluator import evaluate
 
         with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
-            summary = evaluate(model, self.dataset, self.sampler, self.directory, protocol=self.protocol, batch_size=self.batch_size,
-                               seed=self.seed, device=device, progress=False, precision=self.precision,
-                               structure_time=self.structure_time)
-            with autocast(self.precision, device):
+            summary = evaluate(model, self.dataset, self.pipeline, self.directory, protocol=self.protocol, batch_size=self.batch_size,
+                               seed=self.seed, device=device, progress=False)
+            with autocast(self.pipeline.precision, device):
                 losses = self.losses(model, device)
         found = {**summary["overall"], **summary.get("structure", {}).get("all", {})}
         scores = {k: float(v) for k, v in found.items() if k != "n" and isinstance(v, (int, float))}

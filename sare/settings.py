@@ -1,0 +1,85 @@
+"""Inference settings: the ``eval`` section of a recipe, typed (torch-free, so recipes load cheaply).
+
+One object carries them from a recipe, or from a run's ``resolved.yaml``, to
+:meth:`sare.inference.Pipeline.from_settings`; the evaluator, the sweeps and ``sare assemble``
+all build their pipeline from it, so none keeps its own copy or defaults.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from sare.bounds import bounded, check_bounds
+from sare.errors import ConfigError, close_match
+
+#: what the registrar is told about fracture surfaces and contacts: the heads' predictions (both,
+#: only where the fracture surfaces are, only which fragments touch), ground truth (which samples
+#: touch which neighbour, or only which are fracture surface), or nothing
+LABELS = ("predicted", "predicted_fracture", "predicted_contact", "oracle", "oracle_fracture", "none")
+
+#: the heads each ``eval.registrar_labels`` reads: every set listed must meet the model's heads
+STRUCTURE_NEEDS: dict[str, tuple[frozenset[str], ...]] = {
+    "predicted": (frozenset({"contact"}), frozenset({"fracture", "partner"})),
+    "predicted_fracture": (frozenset({"fracture", "partner"}),),
+    "predicted_contact": (frozenset({"contact"}),),
+}
+
+
+def missing_structure(labels: str, heads: set[str]) -> str | None:
+    """Why a registrar told ``labels`` cannot read a model with ``heads`` (None: it can)."""
+    for need in STRUCTURE_NEEDS.get(labels, ()):
+        if not need & heads:
+            return f"eval.registrar_labels '{labels}' reads the {' or '.join(sorted(need))} head, but the model has heads {sorted(heads) or '[]'}"
+    return None
+
+
+@dataclass
+class InferenceSettings:
+    """How a model is run and scored: the recipe's ``eval`` section."""
+
+    split: str = "val"
+    root: str | None = None  # evaluate on this Breaking Bad root (e.g. a real-object set); None = data.root
+    sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
+    samples: int = bounded(1, ge=1)
+    refine: bool = False
+    refine_sampler: Any = field(default_factory=lambda: {"name": "refine", "alpha": 0.5})
+    verifier: Any = field(default_factory=lambda: {"name": "voxel"})
+    protocol: str = "garf"
+    buckets: list[list[int]] = field(default_factory=lambda: [[2, 20], [21, 50]])
+    queries: int | None = bounded(None, ge=1)  # test-time budget; None = data.queries
+    allocator: Any = None  # test-time allocator; None = data.allocator
+    registrar: Any = None  # e.g. {name: fracture_match}: poses from registering predicted fracture surfaces; None = flow only
+    structure_time: float = bounded(0.0, ge=0.0, le=1.0)  # flow time the structure heads are read at: 0 the sampled assembly (paper), 1 the noise (shape only)
+    # the flow model checks the registrar's assembly: each placed fragment's confidence is scaled by
+    # how little the denoiser moves it (false: the registrar's confidence alone)
+    flow_check: bool = False
+    registrar_labels: str = "predicted"  # one of LABELS (checked by the Pipeline): the heads' predictions, ground truth (upper bounds), or none (all points, all pairs)
+    batch_size: int = bounded(8, ge=1)
+    gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder
+    precision: str = "fp32"  # fp32 | bf16 | fp16: autocast of the inference forward passes (checked by sare.precision)
+    points: int = bounded(5000, ge=1)  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
+    workers: int = bounded(1, ge=1)  # processes the registrar runs a batch's objects in; the results do not depend on it
+    surface_head: bool = True  # the registrar reads the model's surface head (when it has one) for fracture probabilities; false: the query head's field
+
+    def __post_init__(self) -> None:  # the recipe schema's ranges also hold for settings built in Python
+        check_bounds(vars(self), InferenceSettings, "InferenceSettings", "eval.")
+
+    @classmethod
+    def from_section(cls, values: Mapping[str, Any], origin: str) -> InferenceSettings:
+        """Settings from a plain ``eval`` mapping (a recipe's, or a ``resolved.yaml``'s); an unknown
+        key is a one-line error naming ``origin``, a missing one takes its default."""
+        known = [f.name for f in dataclasses.fields(cls)]
+        for key in values:
+            if key not in known:
+                raise ConfigError(f"{origin}: unknown key 'eval.{key}'.{close_match(str(key), known)} Valid keys under 'eval': {', '.join(known)}.")
+        try:
+            return cls(**dict(values))
+        except ConfigError as exc:
+            raise ConfigError(f"{origin}: {exc}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (for ``report.json``)."""
+        return dataclasses.asdict(self)
