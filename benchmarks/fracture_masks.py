@@ -24,7 +24,7 @@ from sare_registrars.pairwise import PreparedFragment
 from sare.data.dataset import object_rng
 from sare.data.preprocess import collate
 from sare.inference import ORACLE_BAND, Pipeline, infer, nearest_query
-from sare.registration import REGISTRATION_STREAM, fracture_of, input_frame_surfaces, oracle_probability
+from sare.registrar_inputs import REGISTRATION_STREAM, fracture_of, input_frame_surfaces, oracle_probability
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from heads_by_time import held_out_parser, load_held_out  # noqa: E402

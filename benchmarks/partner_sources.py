@@ -23,7 +23,7 @@ from sare.batch import QueryBatch
 from sare.data.dataset import object_rng
 from sare.data.preprocess import collate
 from sare.inference import ORACLE_BAND, model_surfaces
-from sare.registration import (
+from sare.registrar_inputs import (
     REGISTRATION_STREAM,
     densify,
     fracture_of,

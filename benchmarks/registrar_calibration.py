@@ -19,7 +19,7 @@ import yaml
 from sare.data.dataset import FragmentDataset, PrepConfig, object_rng
 from sare.eval.evaluator import score_sample
 from sare.plugins import load_plugins
-from sare.registration import (
+from sare.registrar_inputs import (
     REGISTRATION_STREAM,
     constant_probability,
     densify,

@@ -24,11 +24,11 @@ from sare.data.poses import check_names, read_poses, write_poses
 from sare.data.preprocess import Sample, collate, own_frame_poses, pose_object, sample_object
 from sare.errors import SareError
 from sare.inference import Outcome, Pipeline, infer
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
 from sare.registry import Registry
 from sare.settings import InferenceSettings
-from sare.slots import node_name, plain
+from sare.recipe_slots import node_name, plain
 from sare.viz import query_views, write_views
 from sare.viz.scene import write_merged_ply
 

@@ -22,16 +22,16 @@ import yaml
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from sare.bounds import bounded, check_bounds, folder_name, pieces_range
+from sare.value_ranges import bounded, check_bounds, folder_name, pieces_range
 from sare.errors import ConfigError, close_match
-from sare.slots import BY_KEY, SLOTS, node_name
+from sare.recipe_slots import BY_KEY, SLOTS, node_name
 from sare.settings import InferenceSettings, missing_structure
 from sare.train.settings import TrainSettings
 
 RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
 
 #: keys whose contents the recipe schema leaves open: component nodes (validated when resolved,
-#: see :mod:`sare.slots`) and the sweep axes
+#: see :mod:`sare.recipe_slots`) and the sweep axes
 OPEN_KEYS: tuple[str, ...] = (*(slot.key for slot in SLOTS), "sweep")
 
 

@@ -37,7 +37,7 @@ from sare.interfaces import (
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.precision import autocast
 from sare.registry import Registry
-from sare.registration import (
+from sare.registrar_inputs import (
     ORACLE_BAND,
     REGISTRATION_STREAM,
     PartnerField,

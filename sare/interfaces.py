@@ -19,6 +19,7 @@ from torch import Tensor, nn
 
 from sare.batch import QueryBatch
 from sare.errors import SareError
+from sare.kinds import KINDS
 
 if TYPE_CHECKING:
     import trimesh
@@ -346,20 +347,8 @@ class Logger(abc.ABC):
         """Flush and release; the default has nothing to release."""
 
 
-INTERFACES: dict[str, type] = {
-    "encoder": Encoder,
-    "backbone": Backbone,
-    "head": Head,
-    "surface_head": SurfaceHead,
-    "sampler": Sampler,
-    "verifier": Verifier,
-    "allocator": Allocator,
-    "fracturer": Fracturer,
-    "reader": Reader,
-    "launcher": Launcher,
-    "registrar": Registrar,
-    "logger": Logger,
-}
+#: kind -> its interface, as the kinds table names them (:data:`sare.kinds.KINDS`)
+INTERFACES: dict[str, type] = {kind.name: globals()[kind.interface] for kind in KINDS}
 
 
 #: the annotations an interface declares, as the types a built component's attributes must have

@@ -57,4 +57,4 @@ KINDS: tuple[Kind, ...] = (
     Kind("logger", "Logger", (Slot("train.loggers", many=True),)),
 )
 
-NAMES: tuple[str, ...] = tuple(kind.name for kind in KINDS)
+KIND_NAMES: tuple[str, ...] = tuple(kind.name for kind in KINDS)

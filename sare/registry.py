@@ -22,23 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sare.errors import ConfigError, DuplicateComponentError, UnknownComponentError, close_match
-
-#: Kinds known to the core; plugins may register components of further kinds.
-KINDS: tuple[str, ...] = (
-    "encoder",
-    "backbone",
-    "head",
-    "surface_head",
-    "sampler",
-    "verifier",
-    "allocator",
-    "fracturer",
-    "reader",
-    "launcher",
-    "registrar",
-    "logger",
-)
-
+from sare.kinds import KIND_NAMES  # the core's kinds; plugins may register further kinds
 
 @dataclass(frozen=True)
 class Entry:
@@ -92,8 +76,8 @@ class Registry:
         self.entries[key] = entry
 
     def kinds(self) -> list[str]:
-        extra = sorted({k for k, _ in self.entries} - set(KINDS))
-        return list(KINDS) + extra
+        extra = sorted({k for k, _ in self.entries} - set(KIND_NAMES))
+        return list(KIND_NAMES) + extra
 
     def names(self, kind: str) -> list[str]:
         return sorted(name for k, name in self.entries if k == kind)

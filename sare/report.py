@@ -223,7 +223,7 @@ def _csv_cells(row: list[Any]) -> list[Any]:
 
 
 def write_tables(sweep_dir: Path) -> tuple[Path, Path]:
-    from sare.io import atomic_write_text
+    from sare.atomic import atomic_write_text
 
     md_cols, csv_cols, rows = table(sweep_dir)
     points = load_points(sweep_dir)[1]
@@ -357,7 +357,7 @@ def build_report(sweep_dir: str | Path) -> tuple[Path, Path, list[Path]]:
 def write_refine_comparison(sweep_dir: Path) -> Path | None:
     """With points that differ only in ``eval.refine``, ``refine_comparison.md`` (paper Table 4)."""
     from sare.eval.compare import markdown, refine_comparison
-    from sare.io import atomic_write_text
+    from sare.atomic import atomic_write_text
 
     keys, points = load_points(sweep_dir)
     if keys != ["eval.refine"]:

@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from sare.bounds import bounded, check_bounds
+from sare.value_ranges import bounded, check_bounds
 from sare.errors import ConfigError, close_match
 
 #: what the registrar is told about fracture surfaces and contacts: the heads' predictions (both,

@@ -19,12 +19,12 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from sare import __version__
-from sare.bounds import parse_pieces
+from sare.value_ranges import parse_pieces
 from sare.data.dataset import FragmentDataset, PrepConfig
 from sare.data.preprocess import AXES, CANONICAL
 from sare.errors import ConfigError, SareError
 from sare.inference import Pipeline
-from sare.io import TMP_SUFFIX, atomic_write_text
+from sare.atomic import TMP_SUFFIX, atomic_write_text
 from sare.locking import hold
 from sare.model.build import build_model
 from sare.model.checkpoint import load_checkpoint
@@ -32,7 +32,7 @@ from sare.paths import check_out_dir
 from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
 from sare.settings import InferenceSettings
-from sare.slots import recipe_nodes
+from sare.recipe_slots import recipe_nodes
 from sare.train.checkpoint import recover_training
 from sare.train.settings import TrainSettings, weight_settings
 from sare.train.trainer import Trainer, seed_everything

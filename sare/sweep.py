@@ -29,7 +29,7 @@ from sare.config import SweepPoint, expand, load_recipe, sweep_axes, to_yaml
 from sare.errors import ConfigError, SareError
 from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
-from sare.slots import Slot, recipe_nodes
+from sare.recipe_slots import Slot, recipe_nodes
 
 STAGES = ("data", "train", "eval")
 
@@ -176,7 +176,7 @@ def print_plan(p: Plan) -> None:
 
 
 def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
-    from sare.io import atomic_write_text
+    from sare.atomic import atomic_write_text
 
     doc = {"axes": axes, "points": [{"label": lab, "overrides": pt.overrides, "train_key": key} for lab, pt, key in zip(p.labels, p.points, p.keys, strict=True)]}
     p.sweep_dir.mkdir(parents=True, exist_ok=True)

@@ -26,7 +26,7 @@ from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.poses import read_poses, write_poses
 from sare.data.scramble import scramble_fracture
 from sare.errors import ConfigError, SareError
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 from sare.model.checkpoint import read_weights, save_weights
 from sare.plugins import load_plugins
 from sare.train.checkpoint import save_training

@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from sare.data.preprocess import collate, pose_object, sample_object
-from sare.registration import densify, fracture_of, input_frame_surfaces, oracle_partner
+from sare.registrar_inputs import densify, fracture_of, input_frame_surfaces, oracle_partner
 from tests.conftest import RecordingRegistrar, fractured, tiny_model
 
 

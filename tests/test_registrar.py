@@ -11,7 +11,7 @@ from sare.data.preprocess import pose_object, sample_object
 from sare.errors import ConfigError
 from sare.inference import Pipeline, infer
 from sare.interfaces import SurfacePoints
-from sare.registration import densify, input_frame_surfaces, oracle_probability
+from sare.registrar_inputs import densify, input_frame_surfaces, oracle_probability
 from tests.conftest import fractured, tiny_model
 
 

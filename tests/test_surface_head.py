@@ -11,7 +11,7 @@ from sare_heads.descriptors import describe, descriptor_dim
 from scipy.spatial.transform import Rotation
 
 from sare.interfaces import SurfacePoints
-from sare.registration import ORACLE_BAND, input_frame_surfaces, oracle_probability
+from sare.registrar_inputs import ORACLE_BAND, input_frame_surfaces, oracle_probability
 
 
 def _labelled(registry, family: str, pieces: int, seed: int, count: int = 2000):
@@ -135,7 +135,7 @@ def test_training_fits_the_surface_head_once_and_leaves_the_flow_unchanged(tmp_p
 
 def test_pooled_query_sums_the_rows_of_the_nearest_queries(batch_and_samples):
     """Each point gets the sum of the rows of its fragment's k nearest queries (hand-computed)."""
-    from sare.registration import pooled_query, split_queries
+    from sare.registrar_inputs import pooled_query, split_queries
 
     sample = batch_and_samples[0][0]
     rows = np.random.default_rng(0).random((int(sample.counts.sum()), len(sample.counts)))
@@ -151,7 +151,7 @@ def test_point_clouds_without_normals_get_estimated_outward_normals():
     """A point-cloud fragment whose file has no normals (RPF HDF5 allows it) still gets the
     registrar's samples, with outward normals as preprocessing estimates them."""
     from sare.data.fragments import Fragment
-    from sare.registration import own_frame_samples
+    from sare.registrar_inputs import own_frame_samples
 
     rng = np.random.default_rng(0)
     sphere = rng.normal(size=(3000, 3))

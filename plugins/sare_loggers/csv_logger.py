@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from sare.interfaces import Logger
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 
 FILES = {"train": "metrics.csv", "val": "val_metrics.csv"}
 CURVE = "learning_curve.png"

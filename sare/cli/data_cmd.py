@@ -12,7 +12,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sare.bounds import folder_name_problem, parse_pieces
+from sare.value_ranges import folder_name_problem, parse_pieces
 from sare.cli.argtypes import fraction, non_negative_float, positive_int, seed
 from sare.data.shapes import ALL_FAMILIES, FAMILIES
 from sare.errors import SareError

@@ -28,7 +28,7 @@ class PrepConfig:
 
 
 #: ``object_rng`` stream ids, one per independent use of randomness (5 is
-#: ``sare.inference.NOISE_STREAM``, 7 also ``sare.registration.REGISTRATION_STREAM``)
+#: ``sare.inference.NOISE_STREAM``, 7 also ``sare.registrar_inputs.REGISTRATION_STREAM``)
 GEOMETRY_STREAM = 0  # an object's surface samples and queries
 TRAIN_POSE_STREAM = 1  # training: the fragments' random poses, per epoch
 EVAL_POSE_STREAM = 2  # evaluation: the fragments' fixed poses

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from sare.bounds import folder_name_problem
+from sare.value_ranges import folder_name_problem
 from sare.data.mesh_io import save_mesh
 from sare.data.shapes import FAMILIES, ShapeSpace, category
 from sare.errors import SareError

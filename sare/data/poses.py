@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from sare.errors import SareError
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 
 RIGID_TOL = 1e-4
 
@@ -97,7 +97,7 @@ def check_names(poses: Mapping[str, np.ndarray], expected: Iterable[str], source
 
 
 def write_poses(path: str | os.PathLike, poses: Mapping[str, np.ndarray], **extra: object) -> None:
-    """Write ``{name: 4x4}`` atomically (:mod:`sare.io`); ``extra`` adds top-level keys."""
+    """Write ``{name: 4x4}`` atomically (:mod:`sare.atomic`); ``extra`` adds top-level keys."""
     path = Path(path)
     body = {
         **extra,

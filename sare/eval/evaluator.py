@@ -31,7 +31,7 @@ from sare.eval.metrics import (
 )
 from sare.inference import Pipeline, infer
 from sare.interfaces import Registrar
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.workers import process_pool
 

@@ -30,7 +30,8 @@ def build_model(model: DictConfig | dict[str, Any], registry: Registry, timestep
         with torch.random.fork_rng():  # its initial weights leave the flow's untouched
             surface = registry.build("surface_head", node, key="model.surface_head")
     try:
-        return SAReGen(encoder, backbone, heads, int(cfg.head_layer), int(cfg.max_parts), int(cfg.fourier_freqs), timestep,
-                       str(cfg.get("prediction", "velocity")), cfg.get("head_time"), surface)
+        return SAReGen(encoder=encoder, backbone=backbone, heads=heads, head_layer=int(cfg.head_layer), max_parts=int(cfg.max_parts),
+                       fourier_freqs=int(cfg.fourier_freqs), timestep=timestep, prediction=str(cfg.get("prediction", "velocity")),
+                       head_time=cfg.get("head_time"), surface_head=surface)
     except ValueError as exc:
         raise ConfigError(f"model: {exc}") from None

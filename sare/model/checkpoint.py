@@ -1,6 +1,6 @@
 """Model checkpoints: ``model.safetensors`` with the model recipe in its metadata (key
 ``sare.model``), so ``sare assemble --checkpoint model.safetensors`` and the eval stage can rebuild
-the architecture (:func:`load_checkpoint`). Written atomically (:mod:`sare.io`)."""
+the architecture (:func:`load_checkpoint`). Written atomically (:mod:`sare.atomic`)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from sare.errors import SareError
-from sare.io import write_atomically
+from sare.atomic import write_atomically
 from sare.model.build import build_model
 from sare.registry import Registry
 

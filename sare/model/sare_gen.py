@@ -29,6 +29,7 @@ class SAReGen(nn.Module):
 
     def __init__(
         self,
+        *,
         encoder: Encoder,
         backbone: Backbone,
         heads: dict[str, Head],

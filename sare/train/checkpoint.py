@@ -18,7 +18,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from sare.io import TMP_SUFFIX, atomic_write_text
+from sare.atomic import TMP_SUFFIX, atomic_write_text
 from sare.model.checkpoint import read_weights, save_weights
 from sare.paths import honour_umask
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from sare.bounds import bounded, check_bounds
+from sare.value_ranges import bounded, check_bounds
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 Each training fracture's fragments are sampled as the registrar samples them (``head.points``
 area-uniform samples per fragment, in the input frame) and labelled with the ground-truth rule the
-registrar's oracle uses (a sample within :data:`sare.registration.ORACLE_BAND` of another
+registrar's oracle uses (a sample within :data:`sare.registrar_inputs.ORACLE_BAND` of another
 fragment in the assembled frame is fracture surface). Seeded per object, so the fit does not depend on how
 the run is split across processes or resumed.
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from sare.data.dataset import FragmentDataset, object_rng
 from sare.interfaces import SurfaceHead, SurfacePoints
-from sare.registration import ORACLE_BAND, input_frame_surfaces, oracle_probability
+from sare.registrar_inputs import ORACLE_BAND, input_frame_surfaces, oracle_probability
 
 #: ``object_rng`` stream of the surface head's training samples
 SURFACE_STREAM = 8

@@ -30,7 +30,7 @@ from sare.data.dataset import EPOCH_ORDER_STREAM, TRAIN_NOISE_STREAM, FragmentDa
 from sare.data.preprocess import collate
 from sare.errors import ConfigError, close_match
 from sare.interfaces import Logger
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 from sare.model.checkpoint import save_weights
 from sare.model.sare_gen import SAReGen
 from sare.precision import autocast, check_precision, grad_scaler

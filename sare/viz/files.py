@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sare.io import atomic_write_bytes
+from sare.atomic import atomic_write_bytes
 
 
 def save_figure(fig: Any, path: Path, dpi: int = 110) -> Path:

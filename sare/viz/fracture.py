@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sare.io import atomic_write_bytes
+from sare.atomic import atomic_write_bytes
 from sare.viz.colors import probability_rgba
 
 

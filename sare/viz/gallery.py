@@ -11,7 +11,7 @@ import numpy as np
 
 from sare.data.preprocess import own_frame_poses
 from sare.eval.metrics import DISPLAY
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 from sare.viz.views import write_views
 
 

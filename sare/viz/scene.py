@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from sare.data.fragments import Fragment
-from sare.io import atomic_write_bytes
+from sare.atomic import atomic_write_bytes
 from sare.viz.colors import fragment_rgba
 
 
