@@ -57,7 +57,7 @@ from sare_dit.segments import resolve_backend  # noqa: E402
 
 from sare.batch import QueryBatch  # noqa: E402
 from sare.config import load_recipe  # noqa: E402
-from sare.data.preprocess import Sample, collate  # noqa: E402
+from sare.data.sample import Sample, collate  # noqa: E402
 from sare.model.build import build_model  # noqa: E402
 from sare.plugins import load_plugins  # noqa: E402
 

@@ -12,9 +12,10 @@ import time
 import numpy as np
 import torch
 
-from sare.data.fragments import Fragment, FragmentSet
-from sare.data.preprocess import collate, farthest_point_sampling, pose_object, sample_object
+from sare.data.preprocess import farthest_point_sampling, pose_object, sample_object
+from sare.data.sample import collate
 from sare.data.shapes import FAMILIES, make_shape
+from sare.fragments import Fragment, FragmentSet
 from sare.plugins import load_plugins
 
 

@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 from bench_inference import random_batch, sync  # noqa: E402
 
 from sare.config import load_recipe  # noqa: E402
-from sare.data.preprocess import collate  # noqa: E402
+from sare.data.sample import collate  # noqa: E402
 from sare.model.build import build_model  # noqa: E402
 from sare.plugins import load_plugins  # noqa: E402
 from sare.precision import autocast, check_precision, grad_scaler  # noqa: E402

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sare.data.preprocess import collate, own_frame_poses
+from sare.data.sample import collate, own_frame_poses
 from sare.eval.evaluator import score_sample
 from sare.eval.metrics import auroc, score_object
 from sare.inference import Pipeline, _split, infer, object_noise

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sare.data.preprocess import collate
+from sare.data.sample import collate
 from sare.inference import Pipeline, infer
 from sare.workers import process_pool, threads_per_worker
 

@@ -22,7 +22,7 @@ import torch
 from sare_registrars.pairwise import PreparedFragment
 
 from sare.data.dataset import object_rng
-from sare.data.preprocess import collate
+from sare.data.sample import collate
 from sare.inference import ORACLE_BAND, Pipeline, infer, nearest_query
 from sare.registrar_inputs import REGISTRATION_STREAM, fracture_of, input_frame_surfaces, oracle_probability
 

@@ -29,10 +29,11 @@ sys.path.insert(0, str(ROOT))
 from bench_inference import count_flops, random_batch, register_cpu_attention_flops  # noqa: E402
 
 from sare import stages  # noqa: E402
-from sare.config import expand, load_recipe  # noqa: E402
+from sare.config import load_recipe  # noqa: E402
 from sare.model.build import build_model  # noqa: E402
 from sare.plugins import load_plugins  # noqa: E402
 from sare.registry import Registry  # noqa: E402
+from sare.sweep_points import expand  # noqa: E402
 
 SWEEPS = ("ablation_layer", "ablation_heads", "ablation_allocation", "ablation_encoder", "testtime_scaling", "sare_refine", "rpf_baseline")
 #: points of a paper-size sweep where its axis differs from the CPU recipe's

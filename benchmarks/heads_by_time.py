@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 from sare import stages
 from sare.config import load_recipe
 from sare.data.dataset import FragmentDataset
-from sare.data.preprocess import Sample, collate
+from sare.data.sample import Sample, collate
 from sare.eval.metrics import auroc
 from sare.model.checkpoint import load_checkpoint
 from sare.model.sare_gen import SAReGen

@@ -21,7 +21,7 @@ from sare_registrars.pairwise import PreparedFragment
 
 from sare.batch import QueryBatch
 from sare.data.dataset import object_rng
-from sare.data.preprocess import collate
+from sare.data.sample import collate
 from sare.inference import ORACLE_BAND, model_surfaces
 from sare.registrar_inputs import (
     REGISTRATION_STREAM,

@@ -17,18 +17,19 @@ from typing import Any
 import numpy as np
 import yaml
 
+from sare.atomic import atomic_write_text
 from sare.config import replaces
-from sare.data.fragments import FragmentSet
 from sare.data.mesh_io import SUFFIXES, load_fragment
 from sare.data.poses import check_names, read_poses, write_poses
-from sare.data.preprocess import Sample, collate, own_frame_poses, pose_object, sample_object
+from sare.data.preprocess import pose_object, sample_object
+from sare.data.sample import Sample, collate, own_frame_poses
 from sare.errors import SareError
+from sare.fragments import FragmentSet
 from sare.inference import Outcome, Pipeline, infer
-from sare.atomic import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
+from sare.recipe_slots import node_name, plain
 from sare.registry import Registry
 from sare.settings import InferenceSettings
-from sare.recipe_slots import node_name, plain
 from sare.viz import query_views, write_views
 from sare.viz.scene import write_merged_ply
 

@@ -1,4 +1,5 @@
-"""Recipes: YAML files composed with OmegaConf.
+"""Loading recipes: YAML files composed with OmegaConf, checked against the schema
+(:mod:`sare.recipe_schema`); the sweep's points are expanded by :mod:`sare.sweep_points`.
 
 - ``base: other.yaml`` inherits (path relative to the recipe, then the bundled ``recipes/``);
   the recipe's own keys win, lists replace. A component node naming another component replaces
@@ -6,15 +7,14 @@
   rule for CLI overrides and sweep points).
 - CLI overrides are OmegaConf dotlists (``train.lr=1e-3``).
 - ``sweep:`` maps dotted keys to lists of values; ``-m key=a,b`` on the CLI adds to it with the same
-  meaning. Points are the cartesian product, in key order.
-- Fixed sections are typed by :class:`Recipe`; component nodes (``{name: ..., **params}``) stay open
-  here and are validated by :meth:`sare.registry.Registry.build` against each component's signature.
+  meaning (:func:`sweep_axes`).
+- Fixed sections are typed by :class:`~sare.recipe_schema.Recipe`; component nodes (``{name: ...,
+  **params}``) stay open here and are validated by :meth:`sare.registry.Registry.build` against each
+  component's signature.
 """
 
 from __future__ import annotations
 
-import itertools
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +22,11 @@ import yaml
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
-from sare.value_ranges import bounded, check_bounds, folder_name, pieces_range
 from sare.errors import ConfigError, close_match
-from sare.recipe_slots import BY_KEY, SLOTS, node_name
-from sare.settings import InferenceSettings, missing_structure
-from sare.train.settings import TrainSettings
+from sare.recipe_schema import Recipe
+from sare.recipe_slots import BY_KEY, SLOTS, head_nodes, node_name
+from sare.settings import missing_structure
+from sare.value_ranges import check_bounds
 
 RECIPES_DIR = Path(__file__).resolve().parent.parent / "recipes"
 
@@ -78,88 +78,6 @@ def _merge_child(base: DictConfig, child: DictConfig) -> DictConfig:
     merged = OmegaConf.merge(base, child)
     assert isinstance(merged, DictConfig)
     return merged
-
-
-@dataclass
-class RunSection:
-    name: str = folder_name("run")  # the sweep folder under run.out
-    out: str = "runs"
-    seed: int = bounded(0, ge=0)
-    device: str = "auto"  # auto | cpu | cuda
-    threads: int | None = bounded(None, ge=1)  # torch intra-op threads (per process); None = torch's default
-    train_processes: int = bounded(1, ge=1)  # >1: the train stage runs DistributedDataParallel workers (gloo on CPU)
-    stages: list[str] = field(default_factory=lambda: ["data", "train", "eval"])
-    jobs: int = bounded(1, ge=1)
-    launcher: Any = field(default_factory=lambda: {"name": "local"})
-
-
-@dataclass
-class ShapesSection:
-    """The procedural objects (sare.data.shapes.ShapeSpace)."""
-
-    families: Any = "classic"  # classic (8) | all (18) | a list of family names
-    stretch: float = 0.0  # random non-uniform scaling: per-axis log-scale in [-stretch, stretch]
-    random_up: bool = False  # each object turned by a random rotation (its up axis points anywhere)
-
-
-@dataclass
-class GenerateSection:
-    objects: int = bounded(40, ge=1)
-    pieces: str = pieces_range("2-5")
-    fractures: int = bounded(2, ge=1)
-    seed: int = bounded(0, ge=0)
-    subset: str = folder_name("everyday")
-    fracturer: Any = field(default_factory=lambda: {"name": "voronoi"})
-    meshes: list[str] | None = None  # mesh files / folders to fracture instead of `objects` procedural shapes
-    shapes: ShapesSection = field(default_factory=lambda: ShapesSection())
-
-
-@dataclass
-class DataSection:
-    root: str = "data/quickstart"
-    generate: GenerateSection | None = field(default_factory=GenerateSection)
-    reader: Any = field(default_factory=lambda: {"name": "breaking_bad", "subset": "everyday"})
-    queries: int = bounded(5120, ge=1)
-    dense_per_query: int = bounded(4, ge=1)
-    min_dense: int = bounded(64, ge=1)
-    allocator: Any = field(default_factory=lambda: {"name": "area"})
-    max_parts: int = bounded(20, ge=2)
-    frac_tau: float | None = bounded(None, gt=0)  # None: RPF's sqrt(2 A / N + 1e-4)
-    contact_min_queries: int = bounded(3, ge=0)
-    random_rotation: bool = True  # training: random rotation of the whole object
-    random_rotation_axis: str | None = None  # x | y | z: rotate about this axis only (objects stay upright)
-    part_rotation: bool = True  # fragments arrive randomly rotated (False: only displaced, upright known)
-    canonical: str = "none"  # none | pca | pca_parts: fragments in their principal-axes frames (see pose_object)
-    known_prob: float = bounded(0.0, ge=0, le=1)  # training: chance of marking a random connected subset known (s_i = 1), as SARe-Refine's second pass does
-    max_train_objects: int | None = bounded(None, ge=1)
-    max_eval_objects: int | None = bounded(None, ge=1)
-
-
-@dataclass
-class ModelSection:
-    encoder: Any = field(default_factory=lambda: {"name": "shapevae"})
-    backbone: Any = field(default_factory=lambda: {"name": "dit"})
-    heads: list[Any] = field(default_factory=lambda: ["fracture", "contact"])
-    head_layer: int = 4
-    fourier_freqs: int = 10
-    prediction: str = "velocity"  # velocity (paper) | x0: the network outputs the clean assembly
-    # flow time of a separate, shape-only pass the heads are trained on (1.0: the noise alone, what
-    # eval.structure_time 1.0 reads); null: the heads read the flow pass, as in the paper
-    head_time: float | None = bounded(None, ge=0.0, le=1.0)
-    max_parts: int = bounded(64, ge=2)
-    # e.g. {name: descriptor_mlp}: fracture probability on the registrar's dense samples from local
-    # geometry, fitted on the training split before the flow trains; null = the query head's field
-    surface_head: Any = None
-
-
-@dataclass
-class Recipe:
-    run: RunSection = field(default_factory=RunSection)
-    data: DataSection = field(default_factory=DataSection)
-    model: ModelSection = field(default_factory=ModelSection)
-    train: TrainSettings = field(default_factory=TrainSettings)
-    eval: InferenceSettings = field(default_factory=InferenceSettings)
-    sweep: dict[str, Any] = field(default_factory=dict)
 
 
 def _read_yaml(path: Path) -> dict[str, Any]:
@@ -282,11 +200,6 @@ def check_values(node: DictConfig, origin: str) -> None:
     _check_structure(values, origin)
 
 
-def head_nodes(heads: list[Any] | None) -> list[dict[str, Any]]:
-    """``[fracture, {name: contact, weight: 0.1}]`` -> component nodes."""
-    return [{"name": item} if isinstance(item, str) else dict(item) for item in heads or []]
-
-
 def _check_structure(values: dict[str, Any], origin: str) -> None:
     ev, model = values.get("eval") or {}, values.get("model") or {}
     if not ev.get("registrar"):
@@ -307,48 +220,20 @@ def sweep_axes(recipe: DictConfig, multi: list[str] | None = None) -> dict[str, 
     return axes
 
 
-@dataclass
-class SweepPoint:
-    overrides: dict[str, Any]
-    recipe: DictConfig
-
-    @property
-    def label(self) -> str:
-        return point_label(self.overrides)
+def fresh_copy(recipe: DictConfig, origin: str) -> DictConfig:
+    """An independent, validated copy of ``recipe`` that values can be assigned to (a sweep point)."""
+    node = _validate(OmegaConf.create(OmegaConf.to_container(recipe, resolve=False)), origin)
+    _open_components(node)
+    return node
 
 
-def format_value(value: Any) -> str:
-    if isinstance(value, list):
-        return "+".join(format_value(v) for v in value) or "none"
-    if isinstance(value, dict):  # a component by its name; a plain section by what it sets
-        return str(value["name"]) if "name" in value else "+".join(f"{k}={format_value(v)}" for k, v in value.items()) or "-"
-    return str(value)
-
-
-def point_label(overrides: dict[str, Any]) -> str:
-    if not overrides:
-        return "default"
-    return ",".join(f"{k.split('.')[-1]}={format_value(v)}" for k, v in overrides.items()).replace("/", "_")
-
-
-def expand(recipe: DictConfig, multi: list[str] | None = None) -> list[SweepPoint]:
-    """The sweep points of a recipe; a recipe without a sweep is one point."""
-    axes = sweep_axes(recipe, multi)
-    points = []
-    for combo in itertools.product(*axes.values()):
-        overrides = dict(zip(axes.keys(), combo))
-        node = OmegaConf.create(OmegaConf.to_container(recipe, resolve=False))
-        node = _validate(node, "sweep")
-        _open_components(node)
-        for key, value in overrides.items():
-            try:
-                assign(node, key, value)
-            except OmegaConfBaseException as exc:
-                raise ConfigError(_describe(exc, "sweep")) from None
-        node.sweep = {}
-        check_values(node, f"sweep point {point_label(overrides)}")
-        points.append(SweepPoint(overrides, node))
-    return points
+def assign_all(node: DictConfig, values: dict[str, Any], origin: str) -> None:
+    """:func:`assign` each dotted key of ``values``; a bad key is a one-line error naming ``origin``."""
+    for key, value in values.items():
+        try:
+            assign(node, key, value)
+        except OmegaConfBaseException as exc:
+            raise ConfigError(_describe(exc, origin)) from None
 
 
 def to_yaml(node: DictConfig) -> str:

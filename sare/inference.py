@@ -19,9 +19,9 @@ import torch
 
 from sare.batch import QueryBatch
 from sare.data.dataset import object_rng
-from sare.data.fragments import FragmentSet
-from sare.data.preprocess import Sample
+from sare.data.sample import Sample
 from sare.errors import SareError
+from sare.fragments import FragmentSet
 from sare.geometry.kabsch import apply_segments
 from sare.interfaces import (
     Guide,
@@ -36,7 +36,6 @@ from sare.interfaces import (
 )
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.precision import autocast
-from sare.registry import Registry
 from sare.registrar_inputs import (
     ORACLE_BAND,
     REGISTRATION_STREAM,
@@ -53,6 +52,7 @@ from sare.registrar_inputs import (
     pooled_query,
     with_fracture,
 )
+from sare.registry import Registry
 from sare.settings import LABELS, InferenceSettings, missing_structure
 
 #: the labels under which a surface head, when there is one, says where the fracture surfaces are

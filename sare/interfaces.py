@@ -24,7 +24,7 @@ from sare.kinds import KINDS
 if TYPE_CHECKING:
     import trimesh
 
-    from sare.data.fragments import FragmentSet
+    from sare.fragments import FragmentSet
 
 #: ``field(x_t, t) -> v``: x_t (N, 3), t (B,) per object; returns velocities (N, 3).
 VelocityField = Callable[[Tensor, Tensor], Tensor]

@@ -16,7 +16,6 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from sare.kinds import KINDS, Slot
 
-
 #: every recipe key that holds a component, from the kinds table (:data:`sare.kinds.KINDS`)
 SLOTS: tuple[Slot, ...] = tuple(replace(slot, kind=kind.name) for kind in KINDS for slot in kind.slots)
 
@@ -53,3 +52,8 @@ def recipe_nodes(recipe: DictConfig) -> dict[str, tuple[Slot, dict[str, Any]]]:
         elif value is not None:
             out[slot.key] = (slot, plain(value))
     return out
+
+
+def head_nodes(heads: list[Any] | None) -> list[dict[str, Any]]:
+    """``[fracture, {name: contact, weight: 0.1}]`` -> component nodes."""
+    return [{"name": item} if isinstance(item, str) else dict(item) for item in heads or []]

@@ -14,8 +14,9 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from sare.data.fragments import Fragment, FragmentSet
-from sare.data.preprocess import Sample, estimate_normals
+from sare.data.preprocess import estimate_normals
+from sare.data.sample import Sample
+from sare.fragments import Fragment, FragmentSet
 from sare.interfaces import SurfacePoints
 
 #: ``field(fragment, points (n, 3) in its input frame) -> (n,)`` fracture probabilities

@@ -24,6 +24,7 @@ from typing import Any
 from sare.errors import ConfigError, DuplicateComponentError, UnknownComponentError, close_match
 from sare.kinds import KIND_NAMES  # the core's kinds; plugins may register further kinds
 
+
 @dataclass(frozen=True)
 class Entry:
     """One registered component."""

@@ -24,10 +24,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sare.config import format_value
 from sare.errors import SareError
 from sare.eval.intervals import bootstrap_ci
-from sare.eval.metrics import DISPLAY, METRICS
+from sare.eval.metrics import METRICS
+from sare.eval.tables import DISPLAY
+from sare.sweep_points import format_value
 
 #: ASCII unit suffixes of the CSV columns (same scaling as the Markdown table)
 CSV_UNITS = {"PA": "pct", "CD": "x1e-3", "RMSE_R": "deg", "RMSE_T": "x1e-2", "RE": "deg", "TE": "x1e-2"}
@@ -356,8 +357,8 @@ def build_report(sweep_dir: str | Path) -> tuple[Path, Path, list[Path]]:
 
 def write_refine_comparison(sweep_dir: Path) -> Path | None:
     """With points that differ only in ``eval.refine``, ``refine_comparison.md`` (paper Table 4)."""
-    from sare.eval.compare import markdown, refine_comparison
     from sare.atomic import atomic_write_text
+    from sare.eval.compare import markdown, refine_comparison
 
     keys, points = load_points(sweep_dir)
     if keys != ["eval.refine"]:

@@ -19,24 +19,23 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from sare import __version__
-from sare.value_ranges import parse_pieces
+from sare.atomic import TMP_SUFFIX, atomic_write_text
 from sare.data.dataset import FragmentDataset, PrepConfig
 from sare.data.preprocess import AXES, CANONICAL
 from sare.errors import ConfigError, SareError
 from sare.inference import Pipeline
-from sare.atomic import TMP_SUFFIX, atomic_write_text
 from sare.locking import hold
 from sare.model.build import build_model
 from sare.model.checkpoint import load_checkpoint
 from sare.paths import check_out_dir
 from sare.plugins import Plugins, load_plugins
-from sare.registry import Registry
-from sare.settings import InferenceSettings
 from sare.recipe_slots import recipe_nodes
+from sare.registry import Registry
+from sare.settings import InferenceSettings, TrainSettings, weight_settings
 from sare.train.checkpoint import recover_training
-from sare.train.settings import TrainSettings, weight_settings
 from sare.train.trainer import Trainer, seed_everything
 from sare.train.validation import Validator
+from sare.value_ranges import parse_pieces
 
 TRAIN_KEYS = ("data", "model", "train")
 

@@ -25,11 +25,12 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from sare import stages
-from sare.config import SweepPoint, expand, load_recipe, sweep_axes, to_yaml
+from sare.config import load_recipe, sweep_axes, to_yaml
 from sare.errors import ConfigError, SareError
 from sare.plugins import Plugins, load_plugins
-from sare.registry import Registry
 from sare.recipe_slots import Slot, recipe_nodes
+from sare.registry import Registry
+from sare.sweep_points import SweepPoint, expand
 
 STAGES = ("data", "train", "eval")
 

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from sare.data.fragments import Fragment, FragmentSet
-from sare.data.preprocess import collate, pose_object, sample_object
+from sare.data.preprocess import pose_object, sample_object
+from sare.data.sample import collate
+from sare.fragments import Fragment, FragmentSet
 from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
 

@@ -10,7 +10,8 @@ import torch
 from sare_dit.segments import Segments, segment_attention
 from sare_ptv3.attention import SerializedAttention, patch_map
 
-from sare.data.preprocess import collate, pose_object, sample_object
+from sare.data.preprocess import pose_object, sample_object
+from sare.data.sample import collate
 from sare.errors import ConfigError
 
 # objects of 3, 1 and 4 fragments with unequal sizes; two fragments share a length (a group of 2)

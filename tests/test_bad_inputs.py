@@ -18,8 +18,8 @@ import torch
 from safetensors.torch import save_file
 
 from sare.cli.main import main
-from sare.data.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
+from sare.fragments import Fragment
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = "run.out={ws}/runs data.root={ws}/data"

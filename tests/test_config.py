@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 from test_train import data_root  # noqa: F401 (a fixture)
 
-from sare.config import expand, load_recipe, point_label
+from sare.config import load_recipe
 from sare.errors import ConfigError
+from sare.sweep_points import expand, point_label
 
 
 def write(path: Path, text: str) -> Path:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from sare.data.dataset import FragmentDataset, PrepConfig
-from sare.data.fragments import FragmentSet
 from sare.errors import SareError
+from sare.fragments import FragmentSet
 from sare.interfaces import Reader
 
 

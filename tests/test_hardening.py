@@ -18,19 +18,20 @@ import torch
 from safetensors.torch import save_file
 
 from sare import stages
+from sare.atomic import atomic_write_text
 from sare.cli.main import main
-from sare.config import expand, load_recipe
-from sare.data.fragments import Fragment
+from sare.config import load_recipe
 from sare.data.generate import generate_dataset
 from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.poses import read_poses, write_poses
 from sare.data.scramble import scramble_fracture
 from sare.errors import ConfigError, SareError
-from sare.atomic import atomic_write_text
+from sare.fragments import Fragment
 from sare.model.checkpoint import read_weights, save_weights
 from sare.plugins import load_plugins
+from sare.settings import TrainSettings
+from sare.sweep_points import expand
 from sare.train.checkpoint import save_training
-from sare.train.settings import TrainSettings
 from sare.train.trainer import Trainer
 
 ROOT = Path(__file__).resolve().parents[1]

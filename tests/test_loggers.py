@@ -142,8 +142,8 @@ def test_training_feeds_several_loggers(tmp_path):
 
 
 def test_unknown_logger_fails_before_any_work_with_a_close_match(tmp_path):
-    from sare.config import expand
     from sare.sweep import validate
+    from sare.sweep_points import expand
 
     rec = recipe(tmp_path / "data", "train.loggers=[csv, tensorbord]")
     with pytest.raises(UnknownComponentError, match="unknown logger 'tensorbord' at 'train.loggers.1.name'. Did you mean 'tensorboard'"):

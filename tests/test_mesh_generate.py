@@ -168,7 +168,8 @@ def test_names_are_unique_within_a_category(tmp_path):
 
 
 def test_transfer_recipe_trains_four_variants_and_evaluates_each_on_the_real_set_and_its_own():
-    from sare.config import RECIPES_DIR, expand, load_recipe
+    from sare.config import RECIPES_DIR, load_recipe
+    from sare.sweep_points import expand
 
     points = expand(load_recipe(RECIPES_DIR / "transfer.yaml"))
     roots = {(str(p.recipe.data.root), p.recipe.eval.root) for p in points}

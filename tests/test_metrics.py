@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from sare.data.poses import check_names, read_poses, write_poses
 from sare.errors import SareError
-from sare.eval.metrics import aggregate, markdown_table, score_object, write_csv
+from sare.eval.metrics import aggregate, score_object
+from sare.eval.tables import markdown_table, write_csv
 from sare.geometry.chamfer import chamfer, chamfer_torch
 from sare.geometry.rotations import axis_angle_matrix, euler_xyz_deg, geodesic_deg, random_rotation
 

@@ -154,7 +154,8 @@ def test_tiny_model_overfits_one_three_fragment_object(registry):
     """A real learning test: ~1 CPU-minute of training places all three fragments (PA = 100 %)."""
     from conftest import fractured
 
-    from sare.data.preprocess import collate, own_frame_points, own_frame_poses, pose_object, sample_object
+    from sare.data.preprocess import pose_object, sample_object
+    from sare.data.sample import collate, own_frame_points, own_frame_poses
     from sare.eval.metrics import score_object
 
     torch.manual_seed(0)

@@ -8,7 +8,8 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from sare.data.preprocess import collate, pose_object, sample_object
+from sare.data.preprocess import pose_object, sample_object
+from sare.data.sample import collate
 from sare.registrar_inputs import densify, fracture_of, input_frame_surfaces, oracle_partner
 from tests.conftest import RecordingRegistrar, fractured, tiny_model
 

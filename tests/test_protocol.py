@@ -14,18 +14,18 @@ from scipy.spatial.transform import Rotation
 
 from sare.cli.main import main
 from sare.data.dataset import FragmentDataset, PrepConfig
-from sare.data.fragments import Fragment, FragmentSet
 from sare.data.poses import write_poses
 from sare.data.preprocess import (
     estimate_normals,
     evaluation_points,
     fragment_area,
-    own_frame_points,
     pose_object,
     sample_object,
 )
+from sare.data.sample import own_frame_points
 from sare.eval.evaluator import score_sample
 from sare.eval.metrics import garf_input_rotations, score_object
+from sare.fragments import Fragment, FragmentSet
 from sare.geometry.rotations import axis_angle_matrix, random_rotation
 
 

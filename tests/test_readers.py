@@ -4,11 +4,11 @@ import pytest
 import trimesh
 
 from sare.data.formats import shared_faces, write_garf_hdf5, write_rpf_hdf5
-from sare.data.fragments import Fragment
 from sare.data.generate import generate_dataset
 from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.shapes import FAMILIES, make_shape
 from sare.errors import SareError
+from sare.fragments import Fragment
 from sare.interfaces import Reader
 from sare.plugins import load_plugins
 

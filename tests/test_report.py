@@ -105,7 +105,8 @@ def test_a_summary_without_per_object_rows_shows_the_mean_alone(tmp_path):
 
 
 def test_metrics_md_does_not_repeat_a_group_holding_the_same_objects():
-    from sare.eval.metrics import aggregate, markdown_table, repeated_groups
+    from sare.eval.metrics import aggregate
+    from sare.eval.tables import markdown_table, repeated_groups
 
     row = lambda i, k, pa: {"name": f"o{i}", "K": k, "subset": "everyday", "protocol": "garf", "PA": pa,  # noqa: E731
                             "CD": 0.001, "RMSE_R": 1.0, "RMSE_T": 0.01}

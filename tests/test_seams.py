@@ -14,12 +14,13 @@ from safetensors.numpy import load_file
 
 from sare import stages, sweep
 from sare.cli.main import main
-from sare.config import expand, load_recipe
+from sare.config import load_recipe
 from sare.data.poses import write_poses
 from sare.errors import SareError
 from sare.hookspecs import hookimpl
 from sare.interfaces import Head
 from sare.plugins import load_plugins
+from sare.sweep_points import expand
 
 #: a tiny model and a two-step training: the readers, not the model, are under test
 TINY = """\

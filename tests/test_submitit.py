@@ -58,7 +58,7 @@ def test_slurm_parameters_reach_the_sbatch_script(tmp_path, monkeypatch):
 
 
 def test_readme_slurm_example_is_a_valid_six_point_sweep(tmp_path):
-    from sare.config import expand
+    from sare.sweep_points import expand
 
     text = (ROOT / "README.md").read_text()
     block = text.split("**Slurm sweeps**", 1)[1].split("```yaml\n", 1)[1].split("```", 1)[0]

@@ -89,7 +89,7 @@ def test_the_registrar_reads_the_surface_head_on_its_uniform_samples(registry, o
     fs, sample, surfaces, labels = _labelled(registry, "vase", 3, 0)
     head = registry.build("surface_head", {"name": "descriptor_mlp", "steps": 50, "points": 400}, key="test")
     head.fit(surfaces, labels, seed=0)
-    from sare.data.preprocess import collate
+    from sare.data.sample import collate
 
     model = tiny_model(registry, ["contact", "partner"])
     sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
@@ -150,7 +150,7 @@ def test_pooled_query_sums_the_rows_of_the_nearest_queries(batch_and_samples):
 def test_point_clouds_without_normals_get_estimated_outward_normals():
     """A point-cloud fragment whose file has no normals (RPF HDF5 allows it) still gets the
     registrar's samples, with outward normals as preprocessing estimates them."""
-    from sare.data.fragments import Fragment
+    from sare.fragments import Fragment
     from sare.registrar_inputs import own_frame_samples
 
     rng = np.random.default_rng(0)

@@ -17,7 +17,7 @@ from sare import stages
 from sare.config import load_recipe
 from sare.errors import ConfigError
 from sare.plugins import load_plugins
-from sare.train.settings import TrainSettings
+from sare.settings import TrainSettings
 from sare.train.trainer import Trainer, learning_rate, progress_line
 
 ROOT = Path(__file__).resolve().parents[1]

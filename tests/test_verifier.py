@@ -194,9 +194,10 @@ def test_registered_and_built_from_a_recipe_node():
 
 
 def test_warped_voronoi_object_at_gt_and_with_a_fragment_moved_inside_another():
-    from sare.data.fragments import Fragment, FragmentSet
-    from sare.data.preprocess import collate, pose_object, sample_object
+    from sare.data.preprocess import pose_object, sample_object
+    from sare.data.sample import collate
     from sare.data.shapes import make_shape
+    from sare.fragments import Fragment, FragmentSet
 
     reg = load_plugins().registry
     rng = np.random.default_rng(1)

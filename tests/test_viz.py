@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sare.cli.main import main
-from sare.data.fragments import Fragment
+from sare.fragments import Fragment
 from sare.viz.colors import PALETTE, probability_rgba
 from sare.viz.contacts import contact_figure, write_contacts
 from sare.viz.fracture import write_fracture_ply

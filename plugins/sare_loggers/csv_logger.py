@@ -12,8 +12,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
-from sare.interfaces import Logger
 from sare.atomic import atomic_write_text
+from sare.interfaces import Logger
 
 FILES = {"train": "metrics.csv", "val": "val_metrics.csv"}
 CURVE = "learning_curve.png"

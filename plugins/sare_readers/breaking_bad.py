@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from sare.data.formats import DatasetLayoutError, fracture_folders, piece_files, read_split
-from sare.data.fragments import FragmentSet
 from sare.data.mesh_io import load_fragment
+from sare.fragments import FragmentSet
 from sare.interfaces import Reader
 
 from ._common import check_range, filter_parts, identity_poses

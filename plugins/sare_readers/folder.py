@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 
 from sare.data.formats import DatasetLayoutError, natural_key
-from sare.data.fragments import FragmentSet
 from sare.data.mesh_io import SUFFIXES, load_fragment
 from sare.data.poses import check_names, read_poses
+from sare.fragments import FragmentSet
 from sare.interfaces import Reader
 
 GT_FILE = "gt_poses.json"

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from sare.data.formats import DatasetLayoutError
-from sare.data.fragments import Fragment, FragmentSet
+from sare.fragments import Fragment, FragmentSet
 from sare.interfaces import Reader
 
 from ._common import check_range, filter_parts, identity_poses

@@ -25,8 +25,9 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _config(args: argparse.Namespace) -> int:
-    from sare.config import expand, load_recipe, to_yaml
+    from sare.config import load_recipe, to_yaml
     from sare.sweep import validate
+    from sare.sweep_points import expand
 
     recipe = load_recipe(args.recipe, args.overrides)
     validate(expand(recipe), args.plugins.registry, data=False)  # component names and keys, as `sare run --dry-run` checks them

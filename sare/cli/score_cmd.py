@@ -34,7 +34,8 @@ from sare.eval.foreign import (
     read_prediction,
     read_rpf_results,
 )
-from sare.eval.metrics import DISPLAY, METRICS, PROTOCOLS, aggregate, json_safe, score_object
+from sare.eval.metrics import METRICS, PROTOCOLS, aggregate, json_safe, score_object
+from sare.eval.tables import DISPLAY
 
 GT_FILE = "gt_poses.json"
 PRED_FILE = "poses.json"

@@ -8,9 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sare.data.fragments import FragmentSet
-from sare.data.preprocess import ObjectSamples, Sample, pose_object, sample_object
+from sare.data.preprocess import ObjectSamples, pose_object, sample_object
+from sare.data.sample import Sample
 from sare.errors import SareError
+from sare.fragments import FragmentSet
 from sare.interfaces import Allocator, Reader
 
 

@@ -28,11 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from sare.value_ranges import folder_name_problem
 from sare.data.mesh_io import save_mesh
 from sare.data.shapes import FAMILIES, ShapeSpace, category
 from sare.errors import SareError
 from sare.registry import Registry
+from sare.value_ranges import folder_name_problem
 
 #: redraws of K for one fracture when the fracturer cannot meet its constraints
 K_REDRAWS = 5

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from sare.data.fragments import Fragment
 from sare.errors import SareError
+from sare.fragments import Fragment
 
 SUFFIXES: tuple[str, ...] = (".obj", ".ply", ".stl")
 #: extents (and areas, relative to extent**2) at or below this fraction of the coordinates count as zero

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sare.errors import SareError
 from sare.atomic import atomic_write_text
+from sare.errors import SareError
 
 RIGID_TOL = 1e-4
 

@@ -20,10 +20,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sare.data.formats import DatasetLayoutError, piece_files
-from sare.data.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.poses import write_poses
 from sare.errors import SareError
+from sare.fragments import Fragment
 from sare.paths import check_out_dir
 
 GT_FILE = "gt_poses.json"

@@ -16,22 +16,22 @@ from typing import Any
 import numpy as np
 import torch
 
+from sare.atomic import atomic_write_text
 from sare.batch import QueryBatch
 from sare.data.dataset import FragmentDataset
-from sare.data.preprocess import Sample, collate, own_frame_poses
+from sare.data.sample import Sample, collate, own_frame_poses
 from sare.eval.metrics import (
     VARIANT,
     aggregate,
     auroc,
     json_safe,
-    markdown_table,
     score_object,
     structure_metrics,
     structure_record,
 )
+from sare.eval.tables import markdown_table, write_csv
 from sare.inference import Pipeline, infer
 from sare.interfaces import Registrar
-from sare.atomic import atomic_write_text
 from sare.model.sare_gen import Prediction, SAReGen
 from sare.workers import process_pool
 
@@ -112,7 +112,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Evaluate every object with ``pipeline`` (:meth:`Pipeline.from_settings`); writes ``results.jsonl``,
     ``metrics.md``, ``metrics.csv``, ``summary.json``, and with ``gallery`` N > 0 the views of the N
-    worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`). With ``pipeline.workers`` > 1 the
+    worst objects and ``gallery.md`` (:mod:`sare.eval.gallery`). With ``pipeline.workers`` > 1 the
     registrar runs a batch's objects in that many processes (same results)."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
@@ -157,12 +157,10 @@ def evaluate(
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "results.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     atomic_write_text(out_dir / "metrics.md", markdown_table(agg, heads))
-    from sare.eval.metrics import write_csv
-
     write_csv(agg, out_dir / "metrics.csv")
     atomic_write_text(out_dir / "summary.json", json.dumps(json_safe(summary), indent=1))
     if gallery > 0:
-        from sare.viz.gallery import write_gallery
+        from sare.eval.gallery import write_gallery
 
         write_gallery(out_dir, rows, dataset, gallery)
     return summary

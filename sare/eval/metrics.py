@@ -1,4 +1,5 @@
-"""Assembly metrics for one object, their aggregation by fragment-count bucket, and result tables.
+"""Assembly metrics for one object and their aggregation by fragment-count bucket (tables of them:
+:mod:`sare.eval.tables`).
 
 Two protocols (DESIGN §6); every result dict carries ``"protocol"`` so numbers are never mixed up.
 Both are the *anchor-fixed* variant: the anchor's pose is given, and a prediction in another global
@@ -39,9 +40,7 @@ report CD ×10⁻³ and RMSE(T)/TE ×10⁻², as the papers do.
 
 from __future__ import annotations
 
-import csv
 import math
-import os
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -56,15 +55,6 @@ PROTOCOLS = ("garf", "rpf")
 METRICS: dict[str, tuple[str, ...]] = {
     "garf": ("PA", "CD", "RMSE_R", "RMSE_T"),
     "rpf": ("PA", "CD", "RE", "TE"),
-}
-#: (column title, multiplier) of each metric in printed tables
-DISPLAY: dict[str, tuple[str, float]] = {
-    "PA": ("PA (%)", 100.0),
-    "CD": ("CD (×10⁻³)", 1e3),
-    "RMSE_R": ("RMSE(R) (°)", 1.0),
-    "RMSE_T": ("RMSE(T) (×10⁻²)", 1e2),
-    "RE": ("RE (°)", 1.0),
-    "TE": ("TE (×10⁻²)", 1e2),
 }
 #: how each protocol's numbers are measured, printed above every table
 VARIANT: dict[str, str] = {
@@ -221,68 +211,7 @@ def aggregate(
     return {"protocol": protocol, "metrics": list(metrics), "groups": groups}
 
 
-def _fmt(value: float, scale: float) -> str:
-    return "nan" if math.isnan(value) else f"{value * scale:.2f}"
-
-
-def _interval(g: Mapping[str, Any]) -> str:
-    lo, hi = g.get("PA_lo", math.nan), g.get("PA_hi", math.nan)
-    return "nan" if math.isnan(lo) else f"{lo * 100:.1f}–{hi * 100:.1f}"
-
-
-def repeated_groups(groups: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
-    """Groups that hold exactly the objects of a wider group, mapped to it: a bucket with as many
-    objects as its ``all`` (``"K 2-20"`` when every K <= 20), a subset's ``all`` that is the whole
-    split. Buckets and subsets are subsets of their ``all``, so equal counts mean equal members."""
-    out: dict[str, str] = {}
-    for label, g in groups.items():
-        wider = ("all" if label != "all" else None) if label.endswith("all") else label[: label.rfind("K ")] + "all"
-        if wider in groups and groups[wider]["n"] == g["n"]:
-            out[label] = wider
-    return out
-
-
-def markdown_table(agg: Mapping[str, Any], structure: Mapping[str, Mapping[str, Any]] | None = None) -> str:
-    """The aggregate as a Markdown table in the papers' display units, titled with its protocol
-    and how it is measured (:data:`VARIANT`); the PA column is followed by its 95 % interval.
-    ``structure`` (:func:`structure_metrics`) adds the structure heads' table. A group holding the
-    same objects as a wider one (:func:`repeated_groups`) is named once under the table, not repeated."""
-    metrics = agg["metrics"]
-    head = ["group", "n", DISPLAY["PA"][0], "PA 95 % CI", *(DISPLAY[m][0] for m in metrics if m != "PA")]
-    lines = [
-        f"Protocol: {agg['protocol']} ({VARIANT[agg['protocol']]})",
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|",
-    ]
-    repeated = repeated_groups(agg["groups"])
-    for label, g in agg["groups"].items():
-        if label in repeated:
-            continue
-        cells = [label, str(g["n"]), _fmt(g["PA"], 100.0), _interval(g), *(_fmt(g[m], DISPLAY[m][1]) for m in metrics if m != "PA")]
-        lines.append("| " + " | ".join(cells) + " |")
-    if repeated:
-        lines += ["", "Same objects as a row above, not repeated: " + ", ".join(f"{k} = {v}" for k, v in repeated.items()) + "."]
-    if structure:
-        lines += ["", "Structure heads (pooled over the group's queries / fragment pairs; threshold 0.5 for F1)", "",
-                  "| group | n | " + " | ".join(STRUCTURE_TITLES.values()) + " |",
-                  "|---|---:|" + "---:|" * len(STRUCTURE_TITLES)]
-        for label, g in structure.items():
-            if label in repeated:
-                continue
-            lines.append(f"| {label} | {g['n']} | " + " | ".join(_fmt(g[m], 1.0) for m in STRUCTURE_TITLES) + " |")
-    return "\n".join(lines) + "\n"
-
-
 # -- structure heads ----------------------------------------------------------------------------
-
-STRUCTURE_TITLES = {
-    "fracture_AUROC": "fracture AUROC",
-    "fracture_F1": "fracture F1@0.5",
-    "contact_AP": "contact AP",
-    "contact_F1": "contact F1@0.5",
-}
-
 
 def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
     """Area under the ROC curve (Mann–Whitney U with average ranks for ties); nan without both classes."""
@@ -386,13 +315,3 @@ def json_safe(row: Mapping[str, Any]) -> dict[str, Any]:
     if reasons:
         out["non_finite"] = reasons
     return out
-
-
-def write_csv(agg: Mapping[str, Any], path: str | os.PathLike) -> None:
-    """Write the aggregate as CSV in raw units (columns: protocol, group, n, metrics..., PA_lo, PA_hi)."""
-    metrics = [*agg["metrics"], "PA_lo", "PA_hi"]
-    with open(path, "w", newline="", encoding="utf-8") as f:
-        w = csv.writer(f)
-        w.writerow(["protocol", "group", "n", *metrics])
-        for label, g in agg["groups"].items():
-            w.writerow([agg["protocol"], label, g["n"], *(repr(g.get(m, math.nan)) for m in metrics)])

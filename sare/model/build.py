@@ -7,9 +7,9 @@ from typing import Any
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from sare.config import head_nodes
 from sare.errors import ConfigError
 from sare.model.sare_gen import SAReGen
+from sare.recipe_slots import head_nodes
 from sare.registry import Registry
 
 

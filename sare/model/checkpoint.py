@@ -13,8 +13,8 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from sare.errors import SareError
 from sare.atomic import write_atomically
+from sare.errors import SareError
 from sare.model.build import build_model
 from sare.registry import Registry
 

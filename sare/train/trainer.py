@@ -26,16 +26,16 @@ import numpy as np
 import torch
 from torch import nn
 
+from sare.atomic import atomic_write_text
 from sare.data.dataset import EPOCH_ORDER_STREAM, TRAIN_NOISE_STREAM, FragmentDataset, object_rng
-from sare.data.preprocess import collate
+from sare.data.sample import collate
 from sare.errors import ConfigError, close_match
 from sare.interfaces import Logger
-from sare.atomic import atomic_write_text
 from sare.model.checkpoint import save_weights
 from sare.model.sare_gen import SAReGen
 from sare.precision import autocast, check_precision, grad_scaler
+from sare.settings import TrainSettings
 from sare.train.checkpoint import load_training, save_training
-from sare.train.settings import TrainSettings
 from sare.train.surface import fit_surface_head
 from sare.train.validation import Validator, best_mode, improves, metric_names
 

@@ -15,9 +15,10 @@ from pathlib import Path
 import torch
 
 from sare.data.dataset import VALIDATION_NOISE_STREAM, FragmentDataset, object_rng
-from sare.data.preprocess import collate
+from sare.data.sample import collate
 from sare.errors import ConfigError
-from sare.eval.metrics import METRICS, STRUCTURE_TITLES
+from sare.eval.metrics import METRICS
+from sare.eval.tables import STRUCTURE_TITLES
 from sare.inference import Pipeline
 from sare.model.sare_gen import SAReGen
 from sare.precision import autocast

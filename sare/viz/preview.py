@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sare.data.fragments import Fragment
+from sare.fragments import Fragment
 from sare.viz.colors import PALETTE
 from sare.viz.files import save_figure
 

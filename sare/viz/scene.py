@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sare.data.fragments import Fragment
 from sare.atomic import atomic_write_bytes
+from sare.fragments import Fragment
 from sare.viz.colors import fragment_rgba
 
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sare.data.fragments import Fragment
+from sare.fragments import Fragment
 from sare.viz.contacts import write_contacts
 from sare.viz.fracture import write_fracture_ply
 from sare.viz.preview import write_preview
@@ -69,7 +69,7 @@ def align_through(poses: Poses, target: Poses, anchor: str) -> dict[str, np.ndar
 
 def query_views(sample: Any, fracture_prob: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Own-frame (file units) query points and their fracture probabilities, per fragment name,
-    from a posed :class:`~sare.data.preprocess.Sample` and the (N,) probabilities of its queries."""
+    from a posed :class:`~sare.data.sample.Sample` and the (N,) probabilities of its queries."""
     ends = np.cumsum(sample.counts)
     prob = np.asarray(fracture_prob, dtype=np.float64).reshape(-1)
     queries, fracture = {}, {}

@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from sare.data.preprocess import own_frame_poses
-from sare.eval.metrics import DISPLAY
 from sare.atomic import atomic_write_text
+from sare.data.sample import own_frame_poses
+from sare.eval.tables import DISPLAY
 from sare.viz.views import write_views
 
 
