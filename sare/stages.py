@@ -26,7 +26,7 @@ from sare.errors import ConfigError, SareError
 from sare.inference import Pipeline
 from sare.locking import hold
 from sare.model.build import build_model
-from sare.model.checkpoint import load_checkpoint
+from sare.model.checkpoint import checkpoint_meta, load_checkpoint
 from sare.paths import check_out_dir
 from sare.plugins import Plugins, load_plugins
 from sare.recipe_slots import recipe_nodes
@@ -171,21 +171,6 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
 
 
 # -- train -----------------------------------------------------------------------------------
-def model_meta(recipe: DictConfig) -> dict[str, Any]:
-    """What a checkpoint needs to rebuild its model and preprocess inputs like its training data
-    (how it is run lives in a run's ``resolved.yaml``: :func:`inference_settings`)."""
-    d = recipe.data
-    return {
-        "model": container(recipe.model),
-        "timestep": str(recipe.train.timestep),
-        "data": {"queries": int(d.queries), "dense_per_query": int(d.dense_per_query), "min_dense": int(d.min_dense),
-                 "allocator": container(d.allocator), "max_parts": int(d.max_parts), "frac_tau": d.frac_tau,
-                 "contact_min_queries": int(d.contact_min_queries), "canonical": str(d.canonical),
-                 "part_rotation": bool(d.part_rotation)},
-        "sare_version": __version__,
-    }
-
-
 def train_stage(recipe: DictConfig, train_dir: Path, plugins: Plugins, progress: bool = True) -> Path:
     """Train (or resume) the checkpoint of this recipe in ``train_dir``; returns the weights path.
 
@@ -221,7 +206,7 @@ def _train(recipe: DictConfig, train_dir: Path, plugins: Plugins, progress: bool
         device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))  # one GPU per DDP worker
     loggers = [registry.build("logger", node, key=f"train.loggers.{i}") for i, node in enumerate(container(recipe.train.loggers))]
     validator = make_validator(recipe, registry, train_dir / "val") if settings.val_every and os.environ.get("RANK", "0") == "0" else None
-    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), device, int(recipe.run.seed), progress, loggers, validator)
+    trainer = Trainer(model, dataset, settings, train_dir, checkpoint_meta(recipe), device, int(recipe.run.seed), progress, loggers, validator)
     return trainer.run(resume=True)
 
 

@@ -9,10 +9,12 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from sare import __version__
 from sare.atomic import write_atomically
 from sare.errors import SareError
 from sare.model.build import build_model
@@ -25,6 +27,22 @@ REQUIRED_META = {
     "model": ("encoder", "backbone", "heads", "head_layer", "max_parts", "fourier_freqs"),
     "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"),
 }
+
+
+def checkpoint_meta(recipe: DictConfig) -> dict[str, Any]:
+    """What a checkpoint needs to rebuild its model and preprocess inputs like its training data
+    (how it is run lives in a run's ``resolved.yaml``: :class:`sare.settings.InferenceSettings`)."""
+    d = recipe.data
+    return {
+        "model": OmegaConf.to_container(recipe.model, resolve=True),
+        "timestep": str(recipe.train.timestep),
+        "data": {"queries": int(d.queries), "dense_per_query": int(d.dense_per_query), "min_dense": int(d.min_dense),
+                 "allocator": OmegaConf.to_container(d.allocator, resolve=True) if isinstance(d.allocator, DictConfig) else d.allocator,
+                 "max_parts": int(d.max_parts), "frac_tau": d.frac_tau,
+                 "contact_min_queries": int(d.contact_min_queries), "canonical": str(d.canonical),
+                 "part_rotation": bool(d.part_rotation)},
+        "sare_version": __version__,
+    }
 
 
 def save_weights(path: Path, model: nn.Module, meta: dict[str, Any]) -> None:
