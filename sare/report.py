@@ -24,10 +24,11 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sare.config import format_value
 from sare.errors import SareError
 from sare.eval.intervals import bootstrap_ci
-from sare.eval.metrics import DISPLAY, METRICS
+from sare.eval.metrics import METRICS
+from sare.eval.tables import DISPLAY
+from sare.sweep_points import format_value
 
 #: ASCII unit suffixes of the CSV columns (same scaling as the Markdown table)
 CSV_UNITS = {"PA": "pct", "CD": "x1e-3", "RMSE_R": "deg", "RMSE_T": "x1e-2", "RE": "deg", "TE": "x1e-2"}
@@ -223,7 +224,7 @@ def _csv_cells(row: list[Any]) -> list[Any]:
 
 
 def write_tables(sweep_dir: Path) -> tuple[Path, Path]:
-    from sare.io import atomic_write_text
+    from sare.atomic import atomic_write_text
 
     md_cols, csv_cols, rows = table(sweep_dir)
     points = load_points(sweep_dir)[1]
@@ -356,8 +357,8 @@ def build_report(sweep_dir: str | Path) -> tuple[Path, Path, list[Path]]:
 
 def write_refine_comparison(sweep_dir: Path) -> Path | None:
     """With points that differ only in ``eval.refine``, ``refine_comparison.md`` (paper Table 4)."""
+    from sare.atomic import atomic_write_text
     from sare.eval.compare import markdown, refine_comparison
-    from sare.io import atomic_write_text
 
     keys, points = load_points(sweep_dir)
     if keys != ["eval.refine"]:

@@ -25,11 +25,12 @@ from typing import Any
 from omegaconf import DictConfig, OmegaConf
 
 from sare import stages
-from sare.config import SweepPoint, expand, load_recipe, sweep_axes, to_yaml
+from sare.config import load_recipe, sweep_axes, to_yaml
 from sare.errors import ConfigError, SareError
 from sare.plugins import Plugins, load_plugins
+from sare.recipe_slots import Slot, recipe_nodes
 from sare.registry import Registry
-from sare.slots import Slot, recipe_nodes
+from sare.sweep_points import SweepPoint, expand
 
 STAGES = ("data", "train", "eval")
 
@@ -176,7 +177,7 @@ def print_plan(p: Plan) -> None:
 
 
 def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
-    from sare.io import atomic_write_text
+    from sare.atomic import atomic_write_text
 
     doc = {"axes": axes, "points": [{"label": lab, "overrides": pt.overrides, "train_key": key} for lab, pt, key in zip(p.labels, p.points, p.keys, strict=True)]}
     p.sweep_dir.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
 """Model checkpoints: ``model.safetensors`` with the model recipe in its metadata (key
 ``sare.model``), so ``sare assemble --checkpoint model.safetensors`` and the eval stage can rebuild
-the architecture (:func:`load_checkpoint`). Written atomically (:mod:`sare.io`)."""
+the architecture (:func:`load_checkpoint`). Written atomically (:mod:`sare.atomic`)."""
 
 from __future__ import annotations
 
@@ -9,22 +9,40 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from omegaconf import DictConfig, OmegaConf
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
 
+from sare import __version__
+from sare.atomic import write_atomically
 from sare.errors import SareError
-from sare.io import write_atomically
 from sare.model.build import build_model
 from sare.registry import Registry
 
 META_KEY = "sare.model"
-#: metadata every model checkpoint carries (what ``sare assemble`` and the eval stage read)
+#: metadata every model checkpoint carries (what ``sare assemble`` and the eval stage read): the model
+#: and its data preprocessing only; how it is run is a run's ``eval`` settings (``resolved.yaml``)
 REQUIRED_META = {
     "model": ("encoder", "backbone", "heads", "head_layer", "max_parts", "fourier_freqs"),
     "data": ("queries", "dense_per_query", "min_dense", "allocator", "frac_tau"),
-    "sampler": (),
 }
+
+
+def checkpoint_meta(recipe: DictConfig) -> dict[str, Any]:
+    """What a checkpoint needs to rebuild its model and preprocess inputs like its training data
+    (how it is run lives in a run's ``resolved.yaml``: :class:`sare.settings.InferenceSettings`)."""
+    d = recipe.data
+    return {
+        "model": OmegaConf.to_container(recipe.model, resolve=True),
+        "timestep": str(recipe.train.timestep),
+        "data": {"queries": int(d.queries), "dense_per_query": int(d.dense_per_query), "min_dense": int(d.min_dense),
+                 "allocator": OmegaConf.to_container(d.allocator, resolve=True) if isinstance(d.allocator, DictConfig) else d.allocator,
+                 "max_parts": int(d.max_parts), "frac_tau": d.frac_tau,
+                 "contact_min_queries": int(d.contact_min_queries), "canonical": str(d.canonical),
+                 "part_rotation": bool(d.part_rotation)},
+        "sare_version": __version__,
+    }
 
 
 def save_weights(path: Path, model: nn.Module, meta: dict[str, Any]) -> None:
