@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from sare.data.poses import check_names, read_poses, write_poses
 from sare.errors import SareError
-from sare.eval.metrics import aggregate, markdown_table, score_object, write_csv
+from sare.eval.metrics import METRICS, aggregate, markdown_table, object_seed, score_object, write_csv
 from sare.geometry.chamfer import chamfer, chamfer_torch
 from sare.geometry.rotations import axis_angle_matrix, euler_xyz_deg, geodesic_deg, random_rotation
 
@@ -101,17 +101,21 @@ def test_known_rotation_and_translation_errors():
     pred[1, :3, 3] += dt
     identity_frames = np.tile(np.eye(3), (2, 1, 1))  # GARF input frames not rotated: GT rotation = I
     garf = score_object(pts, pred, gt, protocol="garf", input_rotations=identity_frames)
+    # lengths are in the object's normalised frame: the GT assembly's longest bounding-box side
+    assembled = np.vstack([p @ T[:3, :3].T + T[:3, 3] for p, T in zip(pts, gt, strict=True)])
+    side = float(np.max(assembled.max(0) - assembled.min(0)))
+    assert garf["scale"] == pytest.approx(side)
     # Euler XYZ of Rz(30) is (0, 0, 30): part RMS = sqrt(30^2 / 3); the anchor adds a 0 to the mean
     assert garf["RMSE_R"] == pytest.approx(np.sqrt(900 / 3) / 2)
     # RMSE(T) is the displacement of the part's centroid c (here at the origin of its own frame
     # plus its mean point): Rz(30) turns the mean point about the own-frame origin
     c_own = pts[1].mean(0)
     moved = pred[1, :3, :3] @ c_own + pred[1, :3, 3] - (gt[1, :3, :3] @ c_own + gt[1, :3, 3])
-    assert garf["RMSE_T"] == pytest.approx(np.sqrt(np.mean(moved**2)) / 2)
+    assert garf["RMSE_T"] == pytest.approx(np.sqrt(np.mean(moved**2)) / side / 2)
     rpf = score_object(pts, pred, gt, protocol="rpf")
     assert rpf["RE"] == pytest.approx(30.0 / 2)  # non-anchor sum over all K parts
     residual = pred[1] @ np.linalg.inv(gt[1])  # RPF's residual, about the assembled-frame origin
-    assert rpf["TE"] == pytest.approx(np.linalg.norm(residual[:3, 3]) / 2)
+    assert rpf["TE"] == pytest.approx(np.linalg.norm(residual[:3, 3]) / side / 2)
     # a generic axis: geodesic angle is exact, whatever the Euler angles are
     pred[1] = gt[1] @ pose(axis_angle_matrix([1, -2, 0.5], 50.0))
     assert score_object(pts, pred, gt, protocol="rpf")["RE"] == pytest.approx(25.0)
@@ -134,7 +138,7 @@ def test_part_accuracy_flips_at_threshold(protocol):
     for d, correct in ((0.0705, True), (0.0710, False)):  # 2 d^2 = 0.00994 vs 0.01008
         pred = gt.copy()
         pred[1, 0, 3] += d
-        s = score_object([anchor, part], pred, gt, protocol=protocol)
+        s = score_object([anchor, part], pred, gt, protocol=protocol, normalise=False)  # the files' units
         assert s["part_cd"][1] == pytest.approx(2 * d * d)
         assert s["part_correct"] == [True, correct]
         assert s["PA"] == (1.0 if correct else 0.5)
@@ -142,6 +146,41 @@ def test_part_accuracy_flips_at_threshold(protocol):
             assert s["CD"] == pytest.approx(d * d)
         else:  # RPF's object Chamfer of the pooled assemblies
             assert s["CD"] == pytest.approx(2 * 64 * d * d / (125 + 64))
+
+
+@pytest.mark.parametrize("protocol", ["garf", "rpf"])
+def test_scores_do_not_depend_on_the_unit(protocol):
+    """The same assembly (a part slid by 0.05 and turned 20°) in metres, millimetres or ×0.01: every
+    metric is equal, since lengths are divided by the GT assembly's longest side (hand-computed)."""
+    pts, gt = two_parts()
+    pred = gt.copy()
+    pred[1] = pose(axis_angle_matrix([0, 1, 1], 20.0), (0.55, 0.0, 0.0))
+    assembled = np.vstack([p @ T[:3, :3].T + T[:3, 3] for p, T in zip(pts, gt, strict=True)])
+    side = float(np.max(assembled.max(0) - assembled.min(0)))
+    results = []
+    for unit in (0.01, 1.0, 100.0):
+        scaled = [p * unit for p in pts]
+        g, q = gt.copy(), pred.copy()
+        g[:, :3, 3] *= unit
+        q[:, :3, 3] *= unit
+        results.append(score_object(scaled, q, g, protocol=protocol))
+        assert results[-1]["scale"] == pytest.approx(side * unit)
+    for key in METRICS[protocol] + ("part_cd",):
+        assert results[0][key] == pytest.approx(results[1][key], rel=1e-9)
+        assert results[2][key] == pytest.approx(results[1][key], rel=1e-9)
+    plain = score_object(pts, pred, gt, protocol=protocol, normalise=False)
+    assert results[1]["part_cd"][1] == pytest.approx(plain["part_cd"][1] / side**2)  # CD is squared
+
+
+def test_input_rotations_are_drawn_per_object():
+    """Two different objects draw different GARF input frames, while the same object with its
+    points moved by float noise draws the same ones (the seed is the object's, not a fixed stream)."""
+    pts, gt = two_parts()
+    other_pts, other_gt = two_parts(np.random.default_rng(11))
+    assembled = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(pts, gt, strict=True)]
+    other = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(other_pts, other_gt, strict=True)]
+    assert object_seed(assembled) != object_seed(other)
+    assert object_seed(assembled) == object_seed([a + 1e-9 for a in assembled])
 
 
 def test_rpf_matching_accepts_swapped_interchangeable_parts():

@@ -66,8 +66,8 @@ def test_dense_density_changes_the_verdict_the_fixed_evaluation_set_does_not(reg
         s = pose_object(obj, np.random.default_rng(1), rotate_parts=False)
         gt = np.stack([rigid(), rigid()])
         pred = np.stack([rigid(), slide])
-        old[m] = score_object(own_frame_points(s), pred, gt, anchor=s.anchor)["part_cd"][1]
-        new[m] = score_object(s.eval_points, pred, gt, anchor=s.anchor)["part_cd"][1]
+        old[m] = score_object(own_frame_points(s), pred, gt, anchor=s.anchor, normalise=False)["part_cd"][1]
+        new[m] = score_object(s.eval_points, pred, gt, anchor=s.anchor, normalise=False)["part_cd"][1]
     assert old[16] >= 0.01 > old[512], f"the old rule's verdict must depend on M: {old}"
     assert new[16] == new[512], "the evaluation points do not depend on M"
     plate_b = evaluation_points(fs.fragments, np.array([fragment_area(f) for f in fs.fragments]), 5000)[1]
@@ -102,7 +102,7 @@ def test_garf_rmse_matches_garf_formula_on_a_hand_built_case():
     pred = gt.copy()
     pred[1] = rigid(axis_angle_matrix([1, 2, -1], 20.0), (0.03, -0.01, 0.02)) @ gt[1]  # moved in the assembled frame
     frames = random_rotation(np.random.default_rng(7), n=2)
-    got = score_object(pts, pred, gt, input_rotations=frames)
+    got = score_object(pts, pred, gt, input_rotations=frames, normalise=False)  # the formula in the files' units
 
     def euler(R):
         return Rotation.from_matrix(R).as_euler("XYZ", degrees=True)
@@ -119,8 +119,9 @@ def test_garf_rmse_matches_garf_formula_on_a_hand_built_case():
     assert got["RMSE_R"] == pytest.approx(np.mean(rmse_r), rel=1e-9)
     assert got["RMSE_T"] == pytest.approx(np.mean(rmse_t), rel=1e-9)
     assert got["RMSE_R"] > 0 and rmse_r[0] == 0.0  # the anchor counts, with no error
-    # the default frames come from a fixed stream
-    assert np.array_equal(garf_input_rotations(2), garf_input_rotations(2))
+    # a seed gives its own frames, and the same seed the same ones
+    assert np.array_equal(garf_input_rotations(2, 5), garf_input_rotations(2, 5))
+    assert not np.allclose(garf_input_rotations(2, 5), garf_input_rotations(2, 6))
 
 
 def test_rmse_and_every_metric_are_unchanged_under_other_input_poses():

@@ -23,15 +23,16 @@ def rigid(R, t) -> np.ndarray:
     return T
 
 
-def scramble(folder: Path, seed: int) -> dict[str, np.ndarray]:
-    """Write piece_<i>.obj in random own frames and gt_poses.json mapping them back."""
+def scramble(folder: Path, seed: int, unit: float = 1.0) -> dict[str, np.ndarray]:
+    """Write piece_<i>.obj in random own frames and gt_poses.json mapping them back; ``unit``
+    scales the whole instance (pieces and translations)."""
     rng = np.random.default_rng(seed)
     folder.mkdir(parents=True)
     gt = {}
     for i, (extents, centre) in enumerate(BOXES):
-        box = trimesh.creation.box(extents=extents)
-        box.apply_translation(centre)  # assembled frame
-        pose = rigid(random_rotation(rng), rng.uniform(-1, 1, 3))
+        box = trimesh.creation.box(extents=np.multiply(extents, unit))
+        box.apply_translation(np.multiply(centre, unit))  # assembled frame
+        pose = rigid(random_rotation(rng), rng.uniform(-1, 1, 3) * unit)
         box.apply_transform(np.linalg.inv(pose))  # own frame: pose maps it back
         box.export(folder / f"piece_{i}.obj")
         gt[f"piece_{i}.obj"] = pose
@@ -83,7 +84,31 @@ def test_anchor_alignment_removes_global_motion_and_keeps_real_errors(tmp_path, 
     r = rows[0]
     assert r["protocol"] == "rpf" and r["part_correct"] == [True, True, False]
     assert r["PA"] == pytest.approx(2 / 3) and r["RE"] == pytest.approx(0, abs=1e-5)
-    assert r["TE"] == pytest.approx(0.2 / 3)
+    # lengths are in the normalised frame: the stacked boxes span 0.7 along x
+    assert r["scale"] == pytest.approx(0.7, rel=0.01) and r["TE"] == pytest.approx(0.2 / 3 / r["scale"])
+
+
+def test_same_pa_in_any_unit(tmp_path, capsys):
+    """The same poses on pieces given ×0.01, ×1 and ×100: equal PA and errors. Before the
+    normalisation, ×100 scored 1/K for a perfect assembly's small slips and ×0.01 all-correct
+    for doing nothing."""
+    rows = {}
+    for unit in (0.01, 1.0, 100.0):
+        gt = scramble(tmp_path / f"u{unit}", 4, unit=unit)
+        # piece_2 slid by 0.03 (in the assembled frame, in the pieces' unit): CD 2*(0.03/0.7)^2 = 0.0037 < 0.01,
+        # piece_0 slid by 0.3 (wrong in any unit)
+        pred = dict(gt)
+        pred["piece_2.obj"] = rigid(np.eye(3), [0.0, 0.03 * unit, 0.0]) @ gt["piece_2.obj"]
+        pred["piece_0.obj"] = rigid(np.eye(3), [0.0, 0.0, 0.3 * unit]) @ gt["piece_0.obj"]
+        write_poses(tmp_path / f"pred{unit}.json", pred)
+        rc, got, _ = score(capsys, "--fragments", tmp_path / f"u{unit}", "--pred", tmp_path / f"pred{unit}.json", "--json")
+        assert rc == 0
+        rows[unit] = got[0]
+    assert rows[1.0]["part_correct"] == [False, True, True]
+    for unit in (0.01, 100.0):
+        assert rows[unit]["part_correct"] == rows[1.0]["part_correct"]
+        for key in ("PA", "CD", "RMSE_R", "RMSE_T"):
+            assert rows[unit][key] == pytest.approx(rows[1.0][key], rel=1e-4, abs=1e-12)  # the samples of a scaled mesh differ in the last bits
 
 
 def test_folder_of_instances_and_table(tmp_path, capsys, monkeypatch):

@@ -15,7 +15,7 @@ count M, its allocator and its encoder; the evaluator and ``sare score`` both ca
 - ``CD``: GARF's ``shape_cd``: per evaluation point ``d = nn²(pred → GT assembly) + nn²(GT →
   pred assembly)``, averaged per part, then over parts.
 - ``RMSE_R`` / ``RMSE_T``: on GARF's poses, which map each fragment's *input frame* (its GT
-  points centred at their centroid and turned by a random rotation ``R_i``, from a fixed stream)
+  points centred at their centroid and turned by a random rotation ``R_i``, drawn per object)
   to the assembled frame: GT pose ``(R_iᵀ, c_i)``, predicted pose ``(ΔR_i R_iᵀ, Δ_i c_i)`` with
   ``Δ_i = T_pred,i T_gt,i⁻¹``. RMSE(R): per part, RMS over the three XYZ Euler angles (degrees) of
   the wrap-around difference ``min(|e1-e2|, 360-|e1-e2|)``; RMSE(T): per part
@@ -29,12 +29,17 @@ count M, its allocator and its encoder; the evaluator and ``sare score`` both ca
 - ``CD``: RPF's object Chamfer of the pooled assemblies.
 - ``RE`` (degrees, geodesic) and ``TE`` (``||t||``) of RPF's residual ``Δ = T_pred T_gt⁻¹`` (about
   the assembled-frame origin), predicted poses re-indexed by the matching, summed over non-anchor
-  parts and divided by *all* parts. RPF additionally refines each part with ICP before measuring
-  RE/TE (to absorb part symmetry); that step is skipped here, so RE/TE are upper bounds of RPF's
-  values for symmetric parts.
+  parts and divided by *all* parts. This is a variant, not RPF's computation: RPF scores its flow's
+  raw (non-rigid) samples and refines each part with ICP before RE/TE; here the input points are
+  moved by the fitted rigid poses and no ICP runs, so the numbers are not comparable to RPF's
+  tables in general (:data:`VARIANT` names the variant in every table and JSON).
 
-Units are those of the input points and translations (Breaking Bad: object ≈ unit box). Tables
-report CD ×10⁻³ and RMSE(T)/TE ×10⁻², as the papers do.
+Lengths are measured in the object's normalised frame: every point and translation is divided by
+``scale``, the longest side of the GT assembly's axis-aligned bounding box (of the evaluation
+points), so the PA threshold means the same for pieces given in metres or millimetres. Breaking Bad
+and sare's generator already normalise each object into the unit box (longest side 1), where the
+scale is the sampled points' extent, just under 1. Tables report CD ×10⁻³ and RMSE(T)/TE ×10⁻²,
+as the papers do.
 """
 
 from __future__ import annotations
@@ -42,6 +47,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -69,9 +75,11 @@ DISPLAY: dict[str, tuple[str, float]] = {
 #: how each protocol's numbers are measured, printed above every table
 VARIANT: dict[str, str] = {
     "garf": "GARF, anchor-fixed; PA and CD on fixed area-weighted surface samples; RMSE(R) (XYZ Euler) "
-    "and RMSE(T) (centroid) of the poses from GARF's centred, randomly rotated input frames",
-    "rpf": "RPF, anchor-fixed variant (GT anchor pose given, no anchor ICP); PA with Hungarian matching; "
-    "RE/TE of T_pred T_gt^-1 without RPF's per-part ICP",
+    "and RMSE(T) (centroid) of the poses from GARF's centred, randomly rotated input frames; lengths in "
+    "the object's normalised frame (longest side of the GT assembly's bounding box = 1)",
+    "rpf": "RPF-style, anchor-fixed (GT anchor pose given); the input points moved by the rigid poses, "
+    "not RPF's raw flow samples; PA with Hungarian matching; RE/TE of T_pred T_gt^-1 about the "
+    "assembled-frame origin without RPF's per-part ICP; lengths in the object's normalised frame",
 }
 
 
@@ -92,8 +100,26 @@ def _check_inputs(points: Sequence[np.ndarray], pred: np.ndarray, gt: np.ndarray
 
 
 def garf_input_rotations(k: int, seed: int = 0) -> np.ndarray:
-    """(K, 3, 3) random rotations of GARF's input frames, fragment i from a fixed stream."""
+    """(K, 3, 3) random rotations of GARF's input frames, one stream per ``seed``."""
     return random_rotation(np.random.default_rng(np.random.SeedSequence([seed, 4243])), n=k)
+
+
+def object_seed(assembled: Sequence[np.ndarray]) -> int:
+    """A seed drawn from the object itself, so each object gets its own GARF input rotations (as
+    GARF draws them per sample) rather than fragment i turning the same way in every object: crc32
+    of the parts' point counts and their GT-assembled centroids in the normalised frame, rounded
+    to 0.01, so any unit, file frame or re-sampling of the same points draws the same rotations."""
+    key = [(len(p), *(np.round(p.mean(0), 2) + 0.0).tolist()) for p in assembled]  # + 0.0: no -0.0
+    return zlib.crc32(repr(key).encode())
+
+
+def normalising_scale(points: Sequence[np.ndarray], gt: np.ndarray) -> float:
+    """The longest side of the GT assembly's bounding box: the unit of the normalised frame."""
+    pooled = np.concatenate([transform(T, p) for T, p in zip(gt, points, strict=True)])
+    side = float((pooled.max(0) - pooled.min(0)).max())
+    if not side > 0:
+        raise ValueError("the GT assembly has zero extent: the points coincide")
+    return side
 
 
 def garf_poses(
@@ -117,17 +143,19 @@ def score_object(
     pa_threshold: float = 0.01,
     anchor: int | None = None,
     input_rotations: np.ndarray | None = None,
+    normalise: bool = True,
 ) -> dict[str, Any]:
     """Score one object.
 
     ``points[i]``: fragment i's evaluation points in its own frame (dataset units); ``pred[i]``,
-    ``gt[i]``: 4x4 poses mapping that frame into the assembled frame. ``anchor`` (default: the
+    ``gt[i]``: 4x4 poses mapping that frame into the assembled frame, in any unit: lengths are
+    divided by :func:`normalising_scale` first (``normalise=False`` keeps the files' units). ``anchor`` (default: the
     fragment with the most points, i.e. the largest area for area-weighted points) fixes the
     global frame: the prediction is aligned to the GT through it; the RPF error sums exclude it,
     the GARF protocol counts every part. ``input_rotations`` (K, 3, 3): the rotations of GARF's
-    input frames (default :func:`garf_input_rotations`).
+    input frames (default :func:`garf_input_rotations` seeded by :func:`object_seed`).
 
-    Returns ``protocol``, ``K``, ``anchor``, the protocol's metrics (see module docstring), and per
+    Returns ``protocol``, ``K``, ``anchor``, ``scale`` (the unit lengths were divided by), the protocol's metrics (see module docstring), and per
     part ``part_cd`` and ``part_correct`` (for ``rpf``: of the part matched to GT part i).
     """
     if protocol not in PROTOCOLS:
@@ -139,10 +167,15 @@ def score_object(
     k = len(pts)
     if anchor is None:
         anchor = int(np.argmax([len(p) for p in pts]))
+    scale = normalising_scale(pts, gt) if normalise else 1.0
+    if scale != 1.0:
+        unit = np.diag([1 / scale] * 3 + [1.0])
+        pts = [p / scale for p in pts]
+        pred, gt = unit @ pred @ np.linalg.inv(unit), unit @ gt @ np.linalg.inv(unit)
     pred = gt[anchor] @ np.linalg.inv(pred[anchor]) @ pred  # anchor-fixed: align through the anchor
     pred_pts = [transform(T, p) for T, p in zip(pred, pts, strict=True)]
     gt_pts = [transform(T, p) for T, p in zip(gt, pts, strict=True)]
-    out: dict[str, Any] = {"protocol": protocol, "K": k, "anchor": anchor}
+    out: dict[str, Any] = {"protocol": protocol, "K": k, "anchor": anchor, "scale": scale}
     pooled_pred, pooled_gt = np.concatenate(pred_pts), np.concatenate(gt_pts)
     if protocol == "garf":
         d = nearest_sq(pooled_pred, pooled_gt) + nearest_sq(pooled_gt, pooled_pred)
@@ -150,7 +183,7 @@ def score_object(
         out["CD"] = float(np.mean([seg.mean() for seg in np.split(d, ends[:-1])]))
         part_cd = np.array([chamfer(p, g) for p, g in zip(pred_pts, gt_pts, strict=True)])
         correct = part_cd < pa_threshold
-        rots = garf_input_rotations(k) if input_rotations is None else np.asarray(input_rotations, dtype=np.float64)
+        rots = garf_input_rotations(k, object_seed(gt_pts)) if input_rotations is None else np.asarray(input_rotations, dtype=np.float64)
         r_pred, t_pred, r_gt, t_gt = garf_poses(pts, pred, gt, rots)
         dr = euler_wrap_diff_deg(euler_xyz_deg(r_pred), euler_xyz_deg(r_gt))
         dt = t_pred - t_gt
