@@ -27,7 +27,7 @@ import yaml
 from sare.config import format_value
 from sare.errors import SareError
 from sare.eval.intervals import bootstrap_ci
-from sare.eval.metrics import DISPLAY, METRICS
+from sare.eval.metrics import DISPLAY, METRICS, object_groups
 
 #: ASCII unit suffixes of the CSV columns (same scaling as the Markdown table)
 CSV_UNITS = {"PA": "pct", "CD": "x1e-3", "RMSE_R": "deg", "RMSE_T": "x1e-2", "RE": "deg", "TE": "x1e-2"}
@@ -60,7 +60,8 @@ class PointResult:
             if low is None or high is None or math.isnan(float(low)):
                 return None
             return float(low) * DISPLAY[metric][1], float(high) * DISPLAY[metric][1]
-        low, high = bootstrap_ci([float(r[metric]) for r in members if r.get(metric) is not None])
+        members = [r for r in members if r.get(metric) is not None]
+        low, high = bootstrap_ci([float(r[metric]) for r in members], groups=object_groups(members))
         scale = DISPLAY[metric][1]
         return None if math.isnan(low) else (low * scale, high * scale)
 

@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from sare.eval.intervals import bootstrap_ci
+from sare.eval.intervals import bootstrap_ci, object_of
 from sare.geometry.chamfer import chamfer, nearest_sq
 from sare.geometry.rotations import euler_wrap_diff_deg, euler_xyz_deg, geodesic_deg, random_rotation
 
@@ -211,6 +211,14 @@ def score_object(
     return out
 
 
+def object_groups(rows: Sequence[Mapping[str, Any]]) -> list[str] | None:
+    """The object of each named row (:func:`sare.eval.intervals.object_of`), for a cluster
+    bootstrap over objects; None when a row has no name."""
+    if not rows or any("name" not in r for r in rows):
+        return None
+    return [object_of(str(r["name"])) for r in rows]
+
+
 def bucket_label(lo: int, hi: int) -> str:
     return f"K {lo}-{hi}"
 
@@ -223,8 +231,8 @@ def aggregate(
     Rows are :func:`score_object` dicts (plus an optional ``subset``). When any row has a subset,
     groups ``"<subset> K lo-hi"`` and ``"<subset> all"`` come first. Returns ``{"protocol",
     "metrics", "groups": {label: {"n": count, metric: mean, "PA_lo", "PA_hi"}}}`` (the PA's
-    bootstrap 95 % interval over objects, :func:`sare.eval.intervals.bootstrap_ci`); empty groups
-    are left out.
+    bootstrap 95 % interval, resampling whole objects when rows are named fractures:
+    :func:`object_groups`); empty groups are left out.
     """
     rows = list(rows)
     protocols = {r["protocol"] for r in rows}
@@ -234,7 +242,7 @@ def aggregate(
     metrics = METRICS[protocol]
 
     def mean_of(members: list[Mapping[str, Any]]) -> dict[str, Any]:
-        lo, hi = bootstrap_ci([r["PA"] for r in members])
+        lo, hi = bootstrap_ci([r["PA"] for r in members], groups=object_groups(members))
         return {"n": len(members), **{m: float(np.mean([r[m] for r in members])) for m in metrics}, "PA_lo": lo, "PA_hi": hi}
 
     def split(members: list[Mapping[str, Any]], prefix: str) -> dict[str, dict[str, Any]]:
