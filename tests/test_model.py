@@ -48,16 +48,33 @@ def test_shapevae_uses_public_parameter_names(registry):
 
 
 def test_shapevae_checkpoint_loads_and_reproduces_outputs(registry, batch, tmp_path):
-    source = shapevae(registry, frozen=False).eval()
-    state = {k: v.half() for k, v in source.state_dict().items()}  # released files are fp16
-    state["post_kl.weight"] = torch.zeros(4, 8)  # decoder tensors are present in full files and ignored
+    """A released-style fp16 file whose residual branches are zeroed (every ``c_proj`` = 0) makes
+    the encoder ``pre_kl(ln_post(input_proj([γ(q), n, 0])))[:embed_dim]``, computed here in numpy
+    from Hunyuan3D-2's formulas: Fourier features [x, sin(2^k x), cos(2^k x)] in coordinate-major
+    order without π, LayerNorm, and the posterior mean as the first half of ``pre_kl``. So the file's
+    tensors must land in the right modules, in both file formats."""
+    rng = np.random.default_rng(0)
+    shapes = {k: tuple(v.shape) for k, v in shapevae(registry).state_dict().items()}
+    state = {k: torch.tensor(rng.normal(0, 0.3, shape), dtype=torch.float16) for k, shape in shapes.items()}
+    for key in state:
+        if ".c_proj." in key:  # attention and MLP output projections: every residual branch adds 0
+            state[key].zero_()
+    state["post_kl.weight"] = torch.zeros(4, 8, dtype=torch.float16)  # decoder tensors in full files are ignored
     save_file(state, str(tmp_path / "model.fp16.safetensors"))
     torch.save(state, tmp_path / "model.fp16.ckpt")
+    w = {k: v.float().numpy().astype(np.float64) for k, v in state.items()}
+    x, n = batch.coord_in.double().numpy(), batch.normal_in.double().numpy()
+    proj = (x[:, :, None] * 2.0 ** np.arange(8)).reshape(len(x), -1)  # the released 8 frequencies
     for name in ("model.fp16.safetensors", "model.fp16.ckpt"):
         loaded = shapevae(registry, checkpoint=str(tmp_path / name)).eval()
-        expected = shapevae(registry, frozen=False).eval()
-        expected.load_state_dict({k: v.float() for k, v in source.state_dict().items() if k in PUBLIC_KEYS and True} | {k: v.half().float() for k, v in source.state_dict().items()})
-        assert torch.allclose(loaded(batch), expected(batch), atol=1e-5)
+        feats = np.concatenate([x, np.sin(proj), np.cos(proj), n, np.zeros((len(x), 1))], 1)
+        h = feats @ w["encoder.input_proj.weight"].T + w["encoder.input_proj.bias"]
+        h = (h - h.mean(1, keepdims=True)) / np.sqrt(h.var(1, keepdims=True) + 1e-5)
+        h = h * w["encoder.ln_post.weight"] + w["encoder.ln_post.bias"]
+        expected = (h @ w["pre_kl.weight"].T + w["pre_kl.bias"])[:, :8]
+        with torch.no_grad():
+            got = loaded(batch).double().numpy()
+        np.testing.assert_allclose(got, expected, atol=2e-4, rtol=1e-4)
         assert not any(p.requires_grad for p in loaded.parameters()), "the paper's encoder is frozen"
 
 
