@@ -179,6 +179,21 @@ def test_sare_score_and_the_evaluator_agree_exactly(registry, tmp_path, capsys, 
     keys = ("PA", "CD", "RMSE_R", "RMSE_T") if protocol == "garf" else ("PA", "CD", "RE", "TE")
     assert {k: row[k] for k in keys} == {k: metrics[k] for k in keys}
     assert row["part_cd"] == metrics["part_cd"] and 0 < metrics["PA"] < 1
+    # both equal GARF's formulas computed here by brute force on the evaluation points, in the
+    # normalised frame (lengths over the GT assembly's longest bounding-box side)
+    gt_pts = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(s.eval_points, s.gt_poses, strict=True)]
+    pred_pts = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(s.eval_points, pred_T, strict=True)]
+    pooled = np.concatenate(gt_pts)
+    side = float(np.max(pooled.max(0) - pooled.min(0)))
+    part_cd = [brute_chamfer(p / side, g / side) for p, g in zip(pred_pts, gt_pts, strict=True)]
+    np.testing.assert_allclose(row["part_cd"], part_cd, rtol=1e-9, atol=1e-20)  # the anchor: 0 up to rounding
+    assert row["PA"] == pytest.approx(np.mean(np.array(part_cd) < 0.01))
+    if protocol == "garf":  # shape_cd: per point nn² to the other pooled assembly, both ways, per part then mean
+        pp, gg = np.concatenate(pred_pts) / side, pooled / side
+        d = ((pp[:, None] - gg[None]) ** 2).sum(-1)
+        per_point = d.min(1) + d.min(0)
+        ends = np.cumsum([len(p) for p in pred_pts])[:-1]
+        assert row["CD"] == pytest.approx(np.mean([seg.mean() for seg in np.split(per_point, ends)]), rel=1e-9)
 
 
 def test_score_json_never_prints_infinity(tmp_path, capsys, monkeypatch):
