@@ -4,6 +4,11 @@
 base: quickstart_2400.yaml
 run:
   name: sare_refine
+data:
+  # the second pass marks verified fragments known (s_i = 1) without clamping them; training must
+  # see that too, or e_known(1) is only ever the clamped anchor's. Half the training objects get a
+  # random connected subset marked known (the paper does not give the rate; 0.5 is ours).
+  known_prob: 0.5
 eval:
   refine_sampler: {name: refine, steps: 20, alpha: 0.5, rigid_projection: true}
   # voxels no finer than the dense-sample spacing (about 0.17 normalised units at M = 128)

@@ -195,3 +195,39 @@ def test_tiny_model_overfits_one_three_fragment_object(registry):
     gt = own_frame_poses(sample, sample.gt_rel[:, :3, :3], sample.gt_rel[:, :3, 3])
     result = score_object(own_frame_points(sample), poses, gt, anchor=sample.anchor)
     assert result["PA"] == 1.0, result
+
+
+@pytest.mark.parametrize("prediction", ["x0", "velocity"])
+def test_known_fragments_besides_the_anchor_are_supervised(registry, batch, prediction):
+    """SARe-Refine marks verified fragments known (s_i = 1) without clamping them. Training sees
+    that only with data.known_prob > 0: the anchor alone is hard-clamped, so in x0 mode its outputs
+    are masked out of the loss. A known, unclamped fragment's own queries carry loss, and through
+    them the known embedding gets gradient, in both prediction modes."""
+    from dataclasses import replace
+
+    model = build_model({**TINY, "prediction": prediction}, registry)
+    free = int(torch.nonzero(~batch.hard)[0])
+    known = batch.known.clone()
+    known[free] = True
+    marked = replace(batch, known=known)
+    g = torch.Generator().manual_seed(0)
+    noise, t = torch.randn(batch.num_queries, 3, generator=g), torch.full((batch.num_objects,), 0.5)
+    cond = model.condition(marked)
+    own = marked.query_mask(torch.arange(len(known)) == free)  # the known, unclamped fragment's queries
+    (grad,) = torch.autograd.grad(cond[own].sum(), model.known_embed.weight, retain_graph=True)
+    assert grad[1].abs().sum() > 0 and grad[0].abs().sum() == 0, "its tokens carry the known embedding"
+    terms = model(marked, noise, t)
+    (seen,) = torch.autograd.grad(terms["flow"], model.known_embed.weight)
+    assert seen[1].abs().sum() > 0
+
+
+def test_recipes_that_refine_train_the_known_indicator():
+    from pathlib import Path
+
+    from sare.config import load_recipe
+
+    for path in sorted(Path(__file__).parents[1].joinpath("recipes").glob("*.yaml")):
+        recipe = load_recipe(path)
+        refines = recipe.eval.get("refine") or "eval.refine" in (recipe.get("sweep") or {})
+        if refines:
+            assert recipe.data.known_prob > 0, f"{path.name} evaluates SARe-Refine but never trains s_i = 1 (data.known_prob)"
