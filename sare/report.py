@@ -26,7 +26,7 @@ import yaml
 
 from sare.errors import SareError
 from sare.eval.intervals import bootstrap_ci
-from sare.eval.metrics import METRICS
+from sare.eval.metrics import METRICS, object_groups
 from sare.eval.tables import DISPLAY
 from sare.sweep_points import format_value
 
@@ -61,7 +61,8 @@ class PointResult:
             if low is None or high is None or math.isnan(float(low)):
                 return None
             return float(low) * DISPLAY[metric][1], float(high) * DISPLAY[metric][1]
-        low, high = bootstrap_ci([float(r[metric]) for r in members if r.get(metric) is not None])
+        members = [r for r in members if r.get(metric) is not None]
+        low, high = bootstrap_ci([float(r[metric]) for r in members], groups=object_groups(members))
         scale = DISPLAY[metric][1]
         return None if math.isnan(low) else (low * scale, high * scale)
 

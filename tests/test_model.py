@@ -48,16 +48,33 @@ def test_shapevae_uses_public_parameter_names(registry):
 
 
 def test_shapevae_checkpoint_loads_and_reproduces_outputs(registry, batch, tmp_path):
-    source = shapevae(registry, frozen=False).eval()
-    state = {k: v.half() for k, v in source.state_dict().items()}  # released files are fp16
-    state["post_kl.weight"] = torch.zeros(4, 8)  # decoder tensors are present in full files and ignored
+    """A released-style fp16 file whose residual branches are zeroed (every ``c_proj`` = 0) makes
+    the encoder ``pre_kl(ln_post(input_proj([γ(q), n, 0])))[:embed_dim]``, computed here in numpy
+    from Hunyuan3D-2's formulas: Fourier features [x, sin(2^k x), cos(2^k x)] in coordinate-major
+    order without π, LayerNorm, and the posterior mean as the first half of ``pre_kl``. So the file's
+    tensors must land in the right modules, in both file formats."""
+    rng = np.random.default_rng(0)
+    shapes = {k: tuple(v.shape) for k, v in shapevae(registry).state_dict().items()}
+    state = {k: torch.tensor(rng.normal(0, 0.3, shape), dtype=torch.float16) for k, shape in shapes.items()}
+    for key in state:
+        if ".c_proj." in key:  # attention and MLP output projections: every residual branch adds 0
+            state[key].zero_()
+    state["post_kl.weight"] = torch.zeros(4, 8, dtype=torch.float16)  # decoder tensors in full files are ignored
     save_file(state, str(tmp_path / "model.fp16.safetensors"))
     torch.save(state, tmp_path / "model.fp16.ckpt")
+    w = {k: v.float().numpy().astype(np.float64) for k, v in state.items()}
+    x, n = batch.coord_in.double().numpy(), batch.normal_in.double().numpy()
+    proj = (x[:, :, None] * 2.0 ** np.arange(8)).reshape(len(x), -1)  # the released 8 frequencies
     for name in ("model.fp16.safetensors", "model.fp16.ckpt"):
         loaded = shapevae(registry, checkpoint=str(tmp_path / name)).eval()
-        expected = shapevae(registry, frozen=False).eval()
-        expected.load_state_dict({k: v.float() for k, v in source.state_dict().items() if k in PUBLIC_KEYS and True} | {k: v.half().float() for k, v in source.state_dict().items()})
-        assert torch.allclose(loaded(batch), expected(batch), atol=1e-5)
+        feats = np.concatenate([x, np.sin(proj), np.cos(proj), n, np.zeros((len(x), 1))], 1)
+        h = feats @ w["encoder.input_proj.weight"].T + w["encoder.input_proj.bias"]
+        h = (h - h.mean(1, keepdims=True)) / np.sqrt(h.var(1, keepdims=True) + 1e-5)
+        h = h * w["encoder.ln_post.weight"] + w["encoder.ln_post.bias"]
+        expected = (h @ w["pre_kl.weight"].T + w["pre_kl.bias"])[:, :8]
+        with torch.no_grad():
+            got = loaded(batch).double().numpy()
+        np.testing.assert_allclose(got, expected, atol=2e-4, rtol=1e-4)
         assert not any(p.requires_grad for p in loaded.parameters()), "the paper's encoder is frozen"
 
 
@@ -179,3 +196,39 @@ def test_tiny_model_overfits_one_three_fragment_object(registry):
     gt = own_frame_poses(sample, sample.gt_rel[:, :3, :3], sample.gt_rel[:, :3, 3])
     result = score_object(own_frame_points(sample), poses, gt, anchor=sample.anchor)
     assert result["PA"] == 1.0, result
+
+
+@pytest.mark.parametrize("prediction", ["x0", "velocity"])
+def test_known_fragments_besides_the_anchor_are_supervised(registry, batch, prediction):
+    """SARe-Refine marks verified fragments known (s_i = 1) without clamping them. Training sees
+    that only with data.known_prob > 0: the anchor alone is hard-clamped, so in x0 mode its outputs
+    are masked out of the loss. A known, unclamped fragment's own queries carry loss, and through
+    them the known embedding gets gradient, in both prediction modes."""
+    from dataclasses import replace
+
+    model = build_model({**TINY, "prediction": prediction}, registry)
+    free = int(torch.nonzero(~batch.hard)[0])
+    known = batch.known.clone()
+    known[free] = True
+    marked = replace(batch, known=known)
+    g = torch.Generator().manual_seed(0)
+    noise, t = torch.randn(batch.num_queries, 3, generator=g), torch.full((batch.num_objects,), 0.5)
+    cond = model.condition(marked)
+    own = marked.query_mask(torch.arange(len(known)) == free)  # the known, unclamped fragment's queries
+    (grad,) = torch.autograd.grad(cond[own].sum(), model.known_embed.weight, retain_graph=True)
+    assert grad[1].abs().sum() > 0 and grad[0].abs().sum() == 0, "its tokens carry the known embedding"
+    terms = model(marked, noise, t)
+    (seen,) = torch.autograd.grad(terms["flow"], model.known_embed.weight)
+    assert seen[1].abs().sum() > 0
+
+
+def test_recipes_that_refine_train_the_known_indicator():
+    from pathlib import Path
+
+    from sare.config import load_recipe
+
+    for path in sorted(Path(__file__).parents[1].joinpath("recipes").glob("*.yaml")):
+        recipe = load_recipe(path)
+        refines = recipe.eval.get("refine") or "eval.refine" in (recipe.get("sweep") or {})
+        if refines:
+            assert recipe.data.known_prob > 0, f"{path.name} evaluates SARe-Refine but never trains s_i = 1 (data.known_prob)"

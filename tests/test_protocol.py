@@ -66,8 +66,8 @@ def test_dense_density_changes_the_verdict_the_fixed_evaluation_set_does_not(reg
         s = pose_object(obj, np.random.default_rng(1), rotate_parts=False)
         gt = np.stack([rigid(), rigid()])
         pred = np.stack([rigid(), slide])
-        old[m] = score_object(own_frame_points(s), pred, gt, anchor=s.anchor)["part_cd"][1]
-        new[m] = score_object(s.eval_points, pred, gt, anchor=s.anchor)["part_cd"][1]
+        old[m] = score_object(own_frame_points(s), pred, gt, anchor=s.anchor, normalise=False)["part_cd"][1]
+        new[m] = score_object(s.eval_points, pred, gt, anchor=s.anchor, normalise=False)["part_cd"][1]
     assert old[16] >= 0.01 > old[512], f"the old rule's verdict must depend on M: {old}"
     assert new[16] == new[512], "the evaluation points do not depend on M"
     plate_b = evaluation_points(fs.fragments, np.array([fragment_area(f) for f in fs.fragments]), 5000)[1]
@@ -102,7 +102,7 @@ def test_garf_rmse_matches_garf_formula_on_a_hand_built_case():
     pred = gt.copy()
     pred[1] = rigid(axis_angle_matrix([1, 2, -1], 20.0), (0.03, -0.01, 0.02)) @ gt[1]  # moved in the assembled frame
     frames = random_rotation(np.random.default_rng(7), n=2)
-    got = score_object(pts, pred, gt, input_rotations=frames)
+    got = score_object(pts, pred, gt, input_rotations=frames, normalise=False)  # the formula in the files' units
 
     def euler(R):
         return Rotation.from_matrix(R).as_euler("XYZ", degrees=True)
@@ -119,8 +119,9 @@ def test_garf_rmse_matches_garf_formula_on_a_hand_built_case():
     assert got["RMSE_R"] == pytest.approx(np.mean(rmse_r), rel=1e-9)
     assert got["RMSE_T"] == pytest.approx(np.mean(rmse_t), rel=1e-9)
     assert got["RMSE_R"] > 0 and rmse_r[0] == 0.0  # the anchor counts, with no error
-    # the default frames come from a fixed stream
-    assert np.array_equal(garf_input_rotations(2), garf_input_rotations(2))
+    # a seed gives its own frames, and the same seed the same ones
+    assert np.array_equal(garf_input_rotations(2, 5), garf_input_rotations(2, 5))
+    assert not np.allclose(garf_input_rotations(2, 5), garf_input_rotations(2, 6))
 
 
 def test_rmse_and_every_metric_are_unchanged_under_other_input_poses():
@@ -178,6 +179,21 @@ def test_sare_score_and_the_evaluator_agree_exactly(registry, tmp_path, capsys, 
     keys = ("PA", "CD", "RMSE_R", "RMSE_T") if protocol == "garf" else ("PA", "CD", "RE", "TE")
     assert {k: row[k] for k in keys} == {k: metrics[k] for k in keys}
     assert row["part_cd"] == metrics["part_cd"] and 0 < metrics["PA"] < 1
+    # both equal GARF's formulas computed here by brute force on the evaluation points, in the
+    # normalised frame (lengths over the GT assembly's longest bounding-box side)
+    gt_pts = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(s.eval_points, s.gt_poses, strict=True)]
+    pred_pts = [p @ T[:3, :3].T + T[:3, 3] for p, T in zip(s.eval_points, pred_T, strict=True)]
+    pooled = np.concatenate(gt_pts)
+    side = float(np.max(pooled.max(0) - pooled.min(0)))
+    part_cd = [brute_chamfer(p / side, g / side) for p, g in zip(pred_pts, gt_pts, strict=True)]
+    np.testing.assert_allclose(row["part_cd"], part_cd, rtol=1e-9, atol=1e-20)  # the anchor: 0 up to rounding
+    assert row["PA"] == pytest.approx(np.mean(np.array(part_cd) < 0.01))
+    if protocol == "garf":  # shape_cd: per point nn² to the other pooled assembly, both ways, per part then mean
+        pp, gg = np.concatenate(pred_pts) / side, pooled / side
+        d = ((pp[:, None] - gg[None]) ** 2).sum(-1)
+        per_point = d.min(1) + d.min(0)
+        ends = np.cumsum([len(p) for p in pred_pts])[:-1]
+        assert row["CD"] == pytest.approx(np.mean([seg.mean() for seg in np.split(per_point, ends)]), rel=1e-9)
 
 
 def test_score_json_never_prints_infinity(tmp_path, capsys, monkeypatch):
