@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib.metadata as md
 import importlib.util
 import os
+import re
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,8 @@ from sare.errors import ConfigError, SareError
 from sare.registry import Entry, Registry
 
 GROUP = "sare"
-SELF_DIST = "sare"
+#: the framework's own distribution (the import package is ``sare``; "sare" on the package index is another project)
+SELF_DIST = "sare-reassembly"
 
 
 @dataclass
@@ -53,13 +55,18 @@ def get_plugin_manager() -> pluggy.PluginManager:
     return pm
 
 
+def canonical_name(name: str) -> str:
+    """A distribution name as the package index compares them (PEP 503: ``Sare_Reassembly`` is ``sare-reassembly``)."""
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
 def _entry_points() -> list[tuple[md.EntryPoint, md.Distribution]]:
     found = []
     for dist in md.distributions():
         for ep in dist.entry_points:
             if ep.group == GROUP:
                 found.append((ep, dist))
-    return sorted(found, key=lambda pair: (pair[1].metadata["Name"] != SELF_DIST, pair[0].name))
+    return sorted(found, key=lambda pair: (canonical_name(pair[1].metadata["Name"]) != SELF_DIST, pair[0].name))
 
 
 def _module_from_path(path: Path) -> ModuleType:
@@ -93,7 +100,7 @@ def load_plugins(
     info: dict[str, PluginInfo] = {}
     for ep, dist in _entry_points():
         dist_name = dist.metadata["Name"]
-        if not autoload and dist_name != SELF_DIST:
+        if not autoload and canonical_name(dist_name) != SELF_DIST:
             continue
         if pm.has_plugin(ep.name):
             continue

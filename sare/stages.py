@@ -6,6 +6,7 @@ an interrupted run (or sweep) redoes only what is unfinished.
 
 from __future__ import annotations
 
+import filecmp
 import hashlib
 import json
 import os
@@ -84,8 +85,22 @@ UNSET_NOT_HASHED = (("model", "head_time"), ("model", "surface_head"))
 EVAL_NOT_HASHED = ("workers",)
 
 
+#: component slots whose code a checkpoint does not depend on (how training is logged)
+CODE_NOT_HASHED = ("run.", "train.loggers.")
+
+
+def component_code(recipe: DictConfig, registry: Registry, sections: tuple[str, ...]) -> dict[str, dict[str, str]]:
+    """Recipe key -> :func:`sare.provenance.code_identity` of each component under ``sections``:
+    an upgraded or (in a source tree) edited component changes the keys that hash this."""
+    from sare.provenance import code_identity
+
+    return {key: code_identity(registry.resolve(slot.kind, node, key, slot.runtime).entry) for key, (slot, node) in recipe_nodes(recipe).items()
+            if key.split(".")[0] in sections and not key.startswith(CODE_NOT_HASHED)}
+
+
 def train_key(recipe: DictConfig, registry: Registry) -> str:
-    """Hash of everything that determines a checkpoint (eval settings excluded), nodes completed."""
+    """Hash of everything that determines a checkpoint (eval settings excluded), nodes completed,
+    with the code of each component it uses (:func:`component_code`)."""
     doc = completed(recipe, registry)
     parts = {k: doc[k] for k in TRAIN_KEYS}
     parts["data"].pop("max_eval_objects", None)
@@ -94,17 +109,19 @@ def train_key(recipe: DictConfig, registry: Registry) -> str:
             parts[section].pop(key, None)
     parts["train"] = weight_settings(parts["train"])
     parts["seed"] = int(recipe.run.seed)
+    parts["code"] = component_code(recipe, registry, TRAIN_KEYS)
     return _digest(parts)
 
 
 def fingerprint(recipe: DictConfig, registry: Registry) -> str:
-    """Hash of what an evaluation's numbers depend on (data, model, training, eval, seed), with
-    the same completed nodes as :func:`train_key`."""
+    """Hash of what an evaluation's numbers depend on (data, model, training, eval, seed, the code
+    of every component), with the same completed nodes as :func:`train_key`."""
     doc = completed(recipe, registry)
     parts = {k: doc[k] for k in (*TRAIN_KEYS, "eval")}
     for key in EVAL_NOT_HASHED:
         parts["eval"].pop(key, None)
     parts["seed"] = int(recipe.run.seed)
+    parts["code"] = component_code(recipe, registry, (*TRAIN_KEYS, "eval"))
     return _digest(parts)
 
 
@@ -305,9 +322,18 @@ def eval_done(recipe: DictConfig, out_dir: Path, registry: Registry) -> bool:
     if not (done.is_file() and (out_dir / "summary.json").is_file()):
         return False
     try:
-        return json.loads(done.read_text()).get("fingerprint") == fingerprint(recipe, registry)
+        record = json.loads(done.read_text())
+        return record.get("fingerprint") == fingerprint(recipe, registry) and _same_checkpoint(record.get("checkpoint"), out_dir / "model.safetensors")
     except (json.JSONDecodeError, AttributeError):
         return False
+
+
+def _same_checkpoint(trained: str | None, evaluated: Path) -> bool:
+    """False when the checkpoint the evaluation read has been trained again since (``--force``):
+    the point's link no longer matches it. A training dir since removed leaves the point done."""
+    if not trained or not Path(trained).is_file() or not evaluated.is_file():
+        return True
+    return os.path.samefile(trained, evaluated) or filecmp.cmp(trained, evaluated, shallow=False)
 
 
 def _link(src: Path, dst: Path) -> None:

@@ -16,6 +16,7 @@ unfinished points. Trainings run first (through the launcher), evaluations after
 from __future__ import annotations
 
 import json
+import os
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -24,7 +25,7 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from sare import stages
+from sare import eval_cache, stages
 from sare.config import SweepPoint, expand, load_recipe, sweep_axes, to_yaml
 from sare.errors import ConfigError, SareError
 from sare.plugins import Plugins, load_plugins
@@ -127,9 +128,15 @@ class Plan:
     stages: tuple[str, ...]
     registry: Registry
     groups: dict[str, list[int]] = field(default_factory=dict)  # train key -> point indices
+    forced: set[int] = field(default_factory=set)  # points evaluated afresh (`--force`): no stored evaluation reused
 
     def point_dir(self, i: int) -> Path:
         return self.sweep_dir / self.labels[i]
+
+    def eval_entry(self, i: int) -> Path:
+        """Where point ``i``'s evaluation is stored for every sweep under the same ``run.out``."""
+        checkpoint = self.train_dir(self.keys[i]) / "model.safetensors"
+        return eval_cache.entry_dir(self.sweep_dir.parent, eval_cache.eval_key(self.points[i].recipe, self.registry, checkpoint))
 
     def train_dir(self, key: str) -> Path:
         """Shared by every recipe under the same ``run.out``: equal keys reuse one checkpoint."""
@@ -140,6 +147,24 @@ class Plan:
 
     def trained(self, key: str) -> bool:
         return (self.train_dir(key) / "train_done.json").is_file()
+
+    def status(self, i: int) -> str:
+        """done | trained | partial (step N) | pending, as ``--dry-run`` lists the point."""
+        if self.done(i):
+            return "done"
+        if self.trained(self.keys[i]):
+            return "trained"
+        step = partial_step(self.train_dir(self.keys[i]))
+        return f"partial (step {step})" if step else "pending"
+
+
+def partial_step(train_dir: Path) -> int | None:
+    """The step of an unfinished training's last checkpoint (None when it saved none)."""
+    state = train_dir / "checkpoint" / "state.json"
+    try:
+        return int(json.loads(state.read_text())["step"]) if state.is_file() else None
+    except (ValueError, KeyError, TypeError):
+        return None
 
 
 def unique_labels(points: Sequence[SweepPoint]) -> list[str]:
@@ -169,7 +194,7 @@ def print_plan(p: Plan) -> None:
     for col in ("point", "overrides", "train key", "status"):
         table.add_column(col)
     for i, point in enumerate(p.points):
-        status = "done" if p.done(i) else "trained" if p.trained(p.keys[i]) else "pending"
+        status = p.status(i)
         overrides = " ".join(f"{k}={json.dumps(v, separators=(',', ':'))}" for k, v in point.overrides.items()) or "-"
         table.add_row(p.labels[i], overrides, p.keys[i], status)
     console().print(table)
@@ -209,6 +234,8 @@ def train_jobs(p: Plan, plugins: Plugins, progress: bool) -> list[PointJob]:
 
 
 def eval_jobs(p: Plan, plugins: Plugins, progress: bool) -> tuple[list[PointJob], list[JobResult]]:
+    """The evaluations to run; a point whose evaluation another sweep already made (same inputs,
+    :mod:`sare.eval_cache`) takes its files instead."""
     jobs, missing = [], []
     for i, point in enumerate(p.points):
         if p.done(i):
@@ -218,8 +245,57 @@ def eval_jobs(p: Plan, plugins: Plugins, progress: bool) -> tuple[list[PointJob]
             hint = "its training failed" if "train" in p.stages else "add 'train' to run.stages"
             missing.append(JobResult(p.labels[i], "eval", False, str(p.point_dir(i)), f"no trained checkpoint at {checkpoint} ({hint})"))
             continue
+        if i not in p.forced and eval_cache.reuse(p.eval_entry(i), p.point_dir(i), checkpoint) and p.done(i):
+            print(f"{p.labels[i]}: evaluation reused from {p.eval_entry(i)}", flush=True)
+            continue
         jobs.append(PointJob(to_yaml(point.recipe), p.labels[i], "eval", str(p.point_dir(i)), str(checkpoint), plugins.plugins_dir, progress, plugins))
     return jobs, missing
+
+
+def publish_evaluations(p: Plan) -> None:
+    """Store every finished point's evaluation for other sweeps (:mod:`sare.eval_cache`)."""
+    for i in range(len(p.points)):
+        if p.trained(p.keys[i]) and p.done(i):
+            eval_cache.publish(p.point_dir(i), p.eval_entry(i), replace=i in p.forced)
+
+
+def forced_points(p: Plan, labels: Sequence[str]) -> list[int]:
+    """The indices of the points ``labels`` name (every point when empty); an unknown label is an error."""
+    unknown = [lab for lab in labels if lab not in p.labels]
+    if unknown:
+        raise ConfigError(f"--force: '{unknown[0]}' is not a point of this sweep (points: {', '.join(p.labels)})")
+    return [i for i, lab in enumerate(p.labels) if not labels or lab in labels]
+
+
+def force(p: Plan, labels: Sequence[str]) -> None:
+    """Forget the trainings and evaluations of the points ``labels`` name (every point when empty),
+    so they run again: each training dir is removed under its lock; every point of the sweep that
+    shares a removed training is evaluated again too."""
+    chosen = forced_points(p, labels)
+    keys = {p.keys[i] for i in chosen}
+    for key in keys:
+        forget_training(p.train_dir(key))
+    for i, _ in enumerate(p.points):
+        if i in chosen or p.keys[i] in keys:
+            (p.point_dir(i) / "eval_done.json").unlink(missing_ok=True)
+            p.forced.add(i)
+
+
+def forget_training(train_dir: Path) -> None:
+    """Remove a training dir (its checkpoint, marker and logs), holding its lock: a concurrent
+    run training it finishes first."""
+    import shutil
+    import uuid
+
+    from sare.io import TMP_SUFFIX
+    from sare.locking import hold
+
+    if not train_dir.exists():
+        return
+    with hold(train_dir, "training"):
+        gone = train_dir.with_name(f".{train_dir.name}.forced.{uuid.uuid4().hex}{TMP_SUFFIX}")
+        os.replace(train_dir, gone)
+        shutil.rmtree(gone, ignore_errors=True)
 
 
 def run(
@@ -230,21 +306,28 @@ def run(
     jobs: int | None = None,
     *,
     plugins: Plugins,
+    forced: Sequence[str] | None = None,
+    smoke: bool = False,
 ) -> Path:
     """Run (or with ``dry_run`` only list and validate) every point of a recipe with ``plugins``;
     returns the sweep dir. Jobs a launcher sends to other processes load the same entry points
-    and ``plugins.plugins_dir`` there.
+    and ``plugins.plugins_dir`` there. ``forced`` (point labels; empty: every point) trains and
+    evaluates those points again (:func:`force`); ``smoke``: with the smoke profile (:mod:`sare.smoke`).
 
     Raises :class:`SareError` after writing the table when some points failed.
     """
-    recipe = load_recipe(recipe_path, list(overrides))
+    recipe = load_recipe(recipe_path, with_profile(recipe_path, overrides, smoke, plugins.registry))
     points = expand(recipe, list(multi))
     validate(points, plugins.registry)
     workers = int(jobs if jobs is not None else recipe.run.jobs)
     launcher = _launcher(recipe, plugins.registry, workers)
     p = plan(recipe, points, plugins)
+    if forced is not None and not dry_run:
+        force(p, forced)
     print_plan(p)
     if dry_run:
+        if forced is not None:
+            forced_points(p, forced)
         return p.sweep_dir
     write_sweep_json(p, sweep_axes(recipe, list(multi)))
     for i, point in enumerate(points):
@@ -259,8 +342,18 @@ def run(
     if "eval" in p.stages:
         todo, missing = eval_jobs(p, plugins, progress)
         failures += missing + [r for r in launcher.launch(todo) if not r.ok]
+        publish_evaluations(p)
     finish(p, failures)
     return p.sweep_dir
+
+
+def with_profile(recipe_path: str | Path, overrides: Sequence[str], smoke: bool, registry: Registry) -> list[str]:
+    """The command line's overrides, after the smoke profile's when ``smoke`` (they win)."""
+    if not smoke:
+        return list(overrides)
+    from sare import smoke as profile
+
+    return [*profile.overrides(load_recipe(recipe_path, list(overrides)), registry), *overrides]
 
 
 def finish(p: Plan, failures: list[JobResult]) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.metadata as md
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -12,10 +13,11 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import tomllib
 
 from sare.errors import DuplicateComponentError, SareError, UnknownComponentError
 from sare.hookspecs import hookimpl
-from sare.plugins import load_plugins
+from sare.plugins import SELF_DIST, canonical_name, load_plugins
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -45,12 +47,21 @@ class DuplicatePlugin:
 
 
 def test_builtins_come_from_entry_points_of_the_sare_distribution():
-    dist = md.distribution("sare")
+    dist = md.distribution(SELF_DIST)
     groups = {ep.name for ep in dist.entry_points if ep.group == "sare"}
     assert {"allocators", "shapevae", "dit", "heads", "samplers", "verifiers", "fracture", "readers"} <= groups
     plugins = load_plugins(autoload=False)
     entry = plugins.registry.get("allocator", "area")
-    assert entry.provider == "allocators" and entry.version.startswith("sare ")
+    assert entry.provider == "allocators" and entry.version.startswith(f"{SELF_DIST} ")
+
+
+def test_the_example_plugin_depends_on_the_frameworks_own_distribution():
+    """"sare" on the package index is another project: a plugin naming it would pull that in."""
+    root = Path(__file__).resolve().parent.parent
+    ours = tomllib.loads((root / "pyproject.toml").read_text())["project"]["name"]
+    needs = tomllib.loads((root / "plugins" / "sare-toy-encoder" / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert canonical_name(ours) == SELF_DIST != "sare"
+    assert SELF_DIST in [canonical_name(re.split(r"[<>=!~;\[ ]", d)[0]) for d in needs]
 
 
 def test_in_process_plugin_registers_through_the_hook():

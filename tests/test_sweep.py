@@ -6,6 +6,8 @@ import csv
 import functools
 import json
 import os
+import shutil
+import sys
 from pathlib import Path
 
 import pytest
@@ -104,7 +106,8 @@ def test_distinct_train_keys_each_train_then_eval(recipe, monkeypatch):
 def test_rerun_after_a_kill_redoes_only_the_unfinished_point(recipe, monkeypatch):
     fake = FakeStages(monkeypatch)
     sweep_dir = run(recipe, multi=["model.head_layer=1,2"])
-    (sweep_dir / "head_layer=2" / "eval_done.json").unlink()  # killed after summary.json, before the marker
+    (sweep_dir / "head_layer=2" / "eval_done.json").unlink()  # killed after summary.json, before the marker,
+    shutil.rmtree(sweep_dir.parent / "_eval")  # so never stored for other sweeps either
     fake.train.clear()
     fake.eval.clear()
     run(recipe, multi=["model.head_layer=1,2"])
@@ -215,3 +218,171 @@ def test_report_without_sweep_json_uses_the_keys_that_differ(tmp_path):
 def test_report_of_an_empty_dir_is_a_sare_error(tmp_path):
     with pytest.raises(SareError, match="no finished points"):
         build_report(tmp_path)
+
+
+# -- caches that notice code changes ---------------------------------------------------------
+def install_probe(site: Path, version: str, editable: bool) -> Path:
+    """A distribution ``probe-plugin`` in ``site`` (a sys.path folder), registering the encoder
+    ``probe`` through the entry point, as pip would install it (``editable``: with PEP 610's
+    marker); returns its encoder module."""
+    package = site / "probe_plugin"
+    package.mkdir(parents=True, exist_ok=True)
+    (package / "__init__.py").write_text(
+        "from sare.hookspecs import hookimpl\n\n\n@hookimpl\ndef register_components(register):\n"
+        "    register('encoder', 'probe', 'probe_plugin.encoder:ProbeEncoder')\n")
+    module = package / "encoder.py"
+    if not module.is_file():
+        module.write_text("class ProbeEncoder:\n    def __init__(self, width: int = 4):\n        self.width = width\n")
+    info = site / "probe_plugin-0.dist-info"
+    info.mkdir(exist_ok=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: probe-plugin\nVersion: {version}\n")
+    (info / "entry_points.txt").write_text("[sare]\nprobe = probe_plugin\n")
+    (info / "top_level.txt").write_text("probe_plugin\n")
+    if editable:
+        (info / "direct_url.json").write_text(json.dumps({"url": f"file://{site}", "dir_info": {"editable": True}}))
+    else:
+        (info / "RECORD").write_text("".join(f"{f.relative_to(site)},,\n" for f in sorted(package.glob("*.py"))))
+    return module
+
+
+@pytest.fixture
+def probe_sweep(recipe, monkeypatch, tmp_path):
+    """Two points, one with the probe encoder; returns a runner giving (trained, evaluated) labels."""
+    site = tmp_path / "site"
+    site.mkdir()
+    monkeypatch.syspath_prepend(str(site))
+    for name in ("probe_plugin", "probe_plugin.encoder"):  # imported by an earlier test, from its own folder
+        monkeypatch.delitem(sys.modules, name, raising=False)
+    fake = FakeStages(monkeypatch)
+
+    def again(**kwargs):
+        fake.train.clear()
+        fake.eval.clear()
+        sweep.run(recipe, multi=["model.encoder=probe,shapevae"], plugins=load_plugins(), **kwargs)
+        return len(fake.train), sorted(d.name for d, _ in fake.eval)
+
+    return site, again
+
+
+@pytest.mark.parametrize("editable", [True, False])
+def test_bumping_a_components_version_invalidates_the_points_that_used_it(probe_sweep, editable):
+    site, again = probe_sweep
+    install_probe(site, "0.1.0", editable)
+    assert again() == (2, ["encoder=probe", "encoder=shapevae"])
+    assert again() == (0, [])
+    install_probe(site, "0.2.0", editable)  # pip install -U probe-plugin
+    assert again() == (1, ["encoder=probe"])
+
+
+def test_editing_an_editable_components_code_invalidates_the_points_that_used_it(probe_sweep):
+    site, again = probe_sweep
+    module = install_probe(site, "0.1.0", editable=True)
+    assert again() == (2, ["encoder=probe", "encoder=shapevae"])
+    module.write_text(module.read_text() + "        self.pool = 'mean'  # was max\n")  # same version
+    assert again() == (1, ["encoder=probe"])
+    assert again() == (0, [])
+
+
+def test_a_regular_installs_files_are_identified_by_its_version(probe_sweep):
+    """A wheel install changes its files only with its version: they are not read for the keys."""
+    site, again = probe_sweep
+    module = install_probe(site, "0.1.0", editable=False)
+    assert again() == (2, ["encoder=probe", "encoder=shapevae"])
+    module.write_text(module.read_text() + "# touched\n")
+    assert again() == (0, [])
+
+
+def test_force_reruns_the_named_point_and_the_points_sharing_its_training(recipe, monkeypatch, tmp_path):
+    fake = FakeStages(monkeypatch)
+    sweep_dir = run(recipe, multi=["model.head_layer=1,2", "eval.queries=64,128"])
+    (sweep_dir.parent / "_train" / "unrelated").mkdir()
+    fake.train.clear()
+    fake.eval.clear()
+    run(recipe, multi=["model.head_layer=1,2", "eval.queries=64,128"], forced=["head_layer=2,queries=64"])
+    assert len(fake.train) == 1  # head_layer=2's checkpoint, trained again
+    assert sorted(d.name for d, _ in fake.eval) == ["head_layer=2,queries=128", "head_layer=2,queries=64"]
+    assert (sweep_dir.parent / "_train" / "unrelated").is_dir()
+    fake.train.clear()
+    fake.eval.clear()
+    run(recipe, multi=["model.head_layer=1,2"], forced=[])  # every point
+    assert len(fake.train) == 2 and len(fake.eval) == 2
+    with pytest.raises(SareError, match=r"--force: 'head_layer=9' is not a point of this sweep \(points: head_layer=1, head_layer=2\)"):
+        run(recipe, multi=["model.head_layer=1,2"], forced=["head_layer=9"])
+
+
+def test_force_on_the_command_line_with_overrides_anywhere(recipe, monkeypatch, tmp_path):
+    import yaml
+
+    from sare.cli.main import main
+
+    fake = FakeStages(monkeypatch)
+    assert main(["run", str(recipe), "--jobs", "1", "-m", "model.head_layer=1,2", "train.max_steps=5"]) == 0
+    resolved = yaml.safe_load((tmp_path / "runs" / "s" / "head_layer=1" / "resolved.yaml").read_text())
+    assert len(fake.train) == 2 and resolved["recipe"]["train"]["max_steps"] == 5
+    fake.train.clear()
+    fake.eval.clear()
+    assert main(["run", str(recipe), "-m", "model.head_layer=1,2", "--force", "head_layer=1", "train.max_steps=5"]) == 0
+    assert len(fake.train) == 1 and [d.name for d, _ in fake.eval] == ["head_layer=1"]
+
+
+def test_dry_run_shows_a_half_trained_point_as_partial(recipe, monkeypatch, capsys):
+    FakeStages(monkeypatch)
+    p = sweep.plan(*_planned(recipe))
+    state = p.train_dir(p.keys[1]) / "checkpoint" / "state.json"
+    state.parent.mkdir(parents=True)
+    state.write_text(json.dumps({"step": 7, "total": 20}))
+    capsys.readouterr()
+    run(recipe, multi=["model.head_layer=1,2"], dry_run=True)
+    out = capsys.readouterr().out
+    assert "partial (step 7)" in out and out.count("pending") == 1
+
+
+def _planned(recipe):
+    from sare.config import expand, load_recipe
+
+    plugins = load_plugins()
+    loaded = load_recipe(recipe)
+    return loaded, expand(loaded, ["model.head_layer=1,2"]), plugins
+
+
+# -- repeated work across sweeps -------------------------------------------------------------
+def test_an_identical_evaluation_of_another_sweep_is_reused(recipe, monkeypatch, tmp_path):
+    fake = FakeStages(monkeypatch)
+    layer = run(recipe, multi=["model.head_layer=1,2"])
+    fake.train.clear()
+    fake.eval.clear()
+    other = run(recipe, ["run.name=encoder"], multi=["model.head_layer=2,3"])
+    assert [d.name for d, _ in fake.eval] == ["head_layer=3"]  # head_layer=2 is the layer sweep's
+    assert (other / "head_layer=2" / "summary.json").read_text() == (layer / "head_layer=2" / "summary.json").read_text()
+    assert [p.label for p in load_points(other)[1]] == ["head_layer=2", "head_layer=3"]
+    fake.eval.clear()
+    run(recipe, ["run.name=steps", "eval.sampler.steps=5"], multi=["model.head_layer=2"])
+    assert [d.name for d, _ in fake.eval] == ["head_layer=2"]  # other eval settings: evaluated
+
+
+def test_a_flow_mapping_without_the_space_yaml_needs_is_named(recipe, monkeypatch, capsys):
+    from sare.cli.main import main
+
+    fake = FakeStages(monkeypatch)
+    assert main(["run", str(recipe), "--dry-run", "model.encoder={name:pointnet}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "a colon needs a space after it" in err and "model.encoder='{name: pointnet}'" in err
+    assert main(["run", str(recipe), "--jobs", "1", "--bogus"]) == 2
+    assert "unrecognized arguments: --bogus" in capsys.readouterr().err
+    assert fake.train == [] and fake.eval == []
+
+
+def test_a_point_of_another_sweep_is_evaluated_again_after_its_checkpoint_is_retrained(recipe, monkeypatch, tmp_path):
+    """Points evaluate the shared ``_train`` checkpoint through a link: retrained (another sweep's
+    ``--force``), the link no longer matches and the point is not done."""
+    fake = FakeStages(monkeypatch)
+    first = run(recipe, multi=["model.head_layer=1"])
+    (first / "head_layer=1" / "model.safetensors").write_bytes(b"weights")  # the evaluator's link
+    (first / "head_layer=1" / "eval_done.json").write_text(json.dumps(
+        {**json.loads((first / "head_layer=1" / "eval_done.json").read_text()), "checkpoint": str(fake.train[0] / "model.safetensors")}))
+    fake.eval.clear()
+    run(recipe, multi=["model.head_layer=1"])
+    assert fake.eval == []
+    (fake.train[0] / "model.safetensors").write_bytes(b"new weights")  # (another evaluation key, too)
+    run(recipe, multi=["model.head_layer=1"])
+    assert [d.name for d, _ in fake.eval] == ["head_layer=1"]

@@ -66,7 +66,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         known, _ = plugin_options().parse_known_args(argv)
         parser = build_parser(load_plugins(known.plugins_dir))
-        args = parser.parse_args(argv)
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # recipe overrides after a flag (`sare run R --jobs 1 train.max_steps=5`)
+            if not getattr(args, "takes_overrides", False) or any(item.startswith("-") or "=" not in item for item in extra):
+                parser.error(f"unrecognized arguments: {' '.join(extra)}")
+            args.overrides = [*args.overrides, *extra]
         if not getattr(args, "func", None):
             parser.print_help()
             return 0
