@@ -32,8 +32,13 @@ VelocityField = Callable[[Tensor, Tensor], Tensor]
 class Encoder(nn.Module, abc.ABC):
     """Dense surface samples + queries -> one latent per query: ``forward(batch) -> (N, latent_dim)``.
 
-    Works in the fragments' input frames (``batch.coord_in``, ``batch.dense_coord``); a query's
-    latent may depend only on its own fragment.
+    Works in the fragments' input frames (``batch.coord_in``, ``batch.dense_coord``), as
+    :func:`sare.data.preprocess.pose_object` makes them: a free fragment centred on the mean of its
+    dense samples and turned by an unknown rotation (a random one in training; its principal axes
+    with ``data.canonical``), the anchor in the assembled frame centred on its own mean; every
+    coordinate divided by the object's scale (the radius of the sphere with the fragments' total
+    area), so an object spans about [-1, 1] whatever its units. Normals are unit vectors in the
+    same frames. A query's latent may depend only on its own fragment.
     """
 
     latent_dim: int

@@ -27,7 +27,7 @@ import yaml
 from sare.config import format_value
 from sare.errors import SareError
 from sare.eval.intervals import bootstrap_ci
-from sare.eval.metrics import DISPLAY, METRICS
+from sare.eval.metrics import DISPLAY, METRICS, legend
 
 #: ASCII unit suffixes of the CSV columns (same scaling as the Markdown table)
 CSV_UNITS = {"PA": "pct", "CD": "x1e-3", "RMSE_R": "deg", "RMSE_T": "x1e-2", "RE": "deg", "TE": "x1e-2"}
@@ -175,11 +175,44 @@ def _estimate(p: PointResult, group: str, metric: str) -> Estimate | None:
     return None if mean is None else Estimate(mean, p.interval(group, metric) if p.group(group) else None)
 
 
-def table(sweep_dir: str | Path) -> tuple[list[str], list[str], list[list[Any]]]:
+def paired_delta(point: PointResult, baseline: PointResult, metric: str = "PA") -> Estimate | None:
+    """``metric`` of ``point`` minus ``baseline``'s over the fractures both evaluated (by name), in
+    display units, with a bootstrap 95 % interval of the mean paired difference (resampling the
+    same fractures for both); None without per-object rows or shared fractures."""
+    if point.rows is None or baseline.rows is None:
+        return None
+    theirs = {r["name"]: r.get(metric) for r in baseline.rows}
+    diffs = [float(r[metric]) - float(theirs[r["name"]]) for r in point.rows
+             if r.get(metric) is not None and theirs.get(r["name"]) is not None]
+    if not diffs:
+        return None
+    scale = DISPLAY[metric][1]
+    low, high = bootstrap_ci(diffs)
+    return Estimate(float(np.mean(diffs)) * scale, None if math.isnan(low) else (low * scale, high * scale))
+
+
+def baseline_point(points: list[PointResult], label: str | None) -> PointResult | None:
+    """The point named ``label`` (``--baseline``); an unknown label is one line listing the points."""
+    if label is None:
+        return None
+    for p in points:
+        if p.label == label:
+            return p
+    raise SareError(f"--baseline: no finished point '{label}' (points: {', '.join(p.label for p in points) or 'none'})")
+
+
+def delta_title(baseline: str) -> str:
+    return f"ΔPA vs {baseline} (pp) [95% CI, paired]"
+
+
+def table(sweep_dir: str | Path, baseline: str | None = None) -> tuple[list[str], list[str], list[list[Any]]]:
     """(Markdown column titles, CSV column names, rows of values in display units; None = empty).
 
-    PA cells are :class:`Estimate` objects; each takes three CSV columns (mean, ``_lo``, ``_hi``)."""
+    PA cells are :class:`Estimate` objects; each takes three CSV columns (mean, ``_lo``, ``_hi``).
+    With ``baseline`` (a point label), a column of :func:`paired_delta` against that point follows
+    the overall PA."""
     keys, points = load_points(sweep_dir)
+    base = baseline_point(points, baseline)
     metrics, buckets = metric_names(points), bucket_names(points)
     md_cols, csv_cols = ["point", *keys, "n"], ["point", *keys, "n"]
     for group in ["all", *buckets]:
@@ -189,6 +222,9 @@ def table(sweep_dir: str | Path) -> tuple[list[str], list[str], list[list[Any]]]
         for m in metrics:
             name = f"{m}_{CSV_UNITS[m]}"
             csv_cols += [name + at, *((f"{name}_lo{at}", f"{name}_hi{at}") if m == "PA" else ())]
+        if group == "all" and base is not None:
+            md_cols.append(delta_title(base.label))
+            csv_cols += ["dPA_pp", "dPA_pp_lo", "dPA_pp_hi"]
     md_cols += ["PA if left in place (%)", "time/obj (s)", "parameters"]
     csv_cols += ["baseline_PA_pct", "time_per_object_s", "parameters"]
     rows = []
@@ -196,15 +232,29 @@ def table(sweep_dir: str | Path) -> tuple[list[str], list[str], list[list[Any]]]
         row: list[Any] = [p.label, *(format_value(p.values[k]) for k in keys), p.summary["overall"].get("n")]
         for group in ["all", *buckets]:
             row += [_estimate(p, group, m) if m == "PA" else _cell(p.group(group), m) for m in metrics]
-        baseline = p.summary.get("baseline_PA")
-        row += [None if baseline is None else 100 * baseline, p.summary.get("time_per_object"), p.summary.get("parameters")]
+            if group == "all" and base is not None:
+                row.append(Delta(paired_delta(p, base)))
+        left = p.summary.get("baseline_PA")
+        row += [None if left is None else 100 * left, p.summary.get("time_per_object"), p.summary.get("parameters")]
         rows.append(row)
     return md_cols, csv_cols, rows
+
+
+@dataclass(frozen=True)
+class Delta:
+    """A paired difference cell: signed, with its interval; three CSV columns."""
+
+    estimate: Estimate | None
 
 
 def _text(value: Any) -> str:
     if value is None:
         return "-"
+    if isinstance(value, Delta):
+        e = value.estimate
+        if e is None:
+            return "-"
+        return f"{e.mean:+.2f}" + ("" if e.interval is None else f" [{e.interval[0]:+.1f}, {e.interval[1]:+.1f}]")
     if isinstance(value, Estimate):
         return _text(value.mean) + ("" if value.interval is None else f" [{value.interval[0]:.1f}, {value.interval[1]:.1f}]")
     if isinstance(value, float):
@@ -215,17 +265,20 @@ def _text(value: Any) -> str:
 def _csv_cells(row: list[Any]) -> list[Any]:
     out: list[Any] = []
     for v in row:
-        if isinstance(v, Estimate):
+        if isinstance(v, Delta):
+            e = v.estimate
+            out += ["", "", ""] if e is None else [e.mean, *(e.interval if e.interval else ("", ""))]
+        elif isinstance(v, Estimate):
             out += [v.mean, *(v.interval if v.interval else ("", ""))]
         else:
             out.append("" if v is None else v)
     return out
 
 
-def write_tables(sweep_dir: Path) -> tuple[Path, Path]:
+def write_tables(sweep_dir: Path, baseline: str | None = None) -> tuple[Path, Path]:
     from sare.io import atomic_write_text
 
-    md_cols, csv_cols, rows = table(sweep_dir)
+    md_cols, csv_cols, rows = table(sweep_dir, baseline)
     points = load_points(sweep_dir)[1]
     protocols = sorted({p.summary.get("protocol", "?") for p in points})
     merged = [b for b in bucket_names(points, distinct=False) if same_as_all(points, b)]
@@ -234,9 +287,13 @@ def write_tables(sweep_dir: Path) -> tuple[Path, Path]:
         notes.append("PA: mean over objects [bootstrap 95 % interval over objects, 2000 resamples].")
     if merged:
         notes.append(f"Every object falls in {', '.join(merged)}: shown once, as 'all'.")
+    if baseline is not None:
+        notes.append(f"ΔPA: each point's PA minus {baseline}'s on the fractures both evaluated, in percentage points "
+                     "[bootstrap 95 % interval of the mean paired difference, the same fractures resampled for both].")
     lines = [f"# {sweep_dir.name}", "", " ".join(notes), "",
              "| " + " | ".join(md_cols) + " |", "|" + "|".join("---" if i == 0 else "---:" for i in range(len(md_cols))) + "|"]
     lines += ["| " + " | ".join(_text(v) for v in r) + " |" for r in rows]
+    lines += [""] + [legend(protocol) for protocol in protocols if protocol in METRICS]
     md = sweep_dir / "results.md"
     atomic_write_text(md, "\n".join(lines) + "\n")
     out = sweep_dir / "results.csv"
@@ -344,12 +401,13 @@ def write_plots(sweep_dir: Path) -> list[Path]:
     return plots
 
 
-def build_report(sweep_dir: str | Path) -> tuple[Path, Path, list[Path]]:
-    """Write ``results.md``, ``results.csv`` and the PNG plots into ``sweep_dir``."""
+def build_report(sweep_dir: str | Path, baseline: str | None = None) -> tuple[Path, Path, list[Path]]:
+    """Write ``results.md``, ``results.csv`` and the PNG plots into ``sweep_dir``; ``baseline``
+    (a point label) adds the paired ΔPA column (:func:`paired_delta`)."""
     sweep_dir = Path(sweep_dir)
     if not load_points(sweep_dir)[1]:
         raise SareError(f"{sweep_dir}: no finished points (no <point>/summary.json with resolved.yaml); run `sare run` first")
-    md, out = write_tables(sweep_dir)
+    md, out = write_tables(sweep_dir, baseline)
     write_refine_comparison(sweep_dir)
     return md, out, write_plots(sweep_dir)
 
@@ -380,19 +438,22 @@ def console() -> Any:
     return Console(width=None if sys.stdout.isatty() else 200)
 
 
-def print_table(sweep_dir: str | Path) -> None:
-    """A compact sweep table on the terminal (rich): overall metrics and PA per bucket;
-    ``results.md`` has every column."""
+def print_table(sweep_dir: str | Path, baseline: str | None = None) -> None:
+    """A compact sweep table on the terminal (rich): overall metrics and PA per bucket (and ΔPA
+    against ``baseline``); ``results.md`` has every column."""
     from rich.table import Table
 
     keys, points = load_points(sweep_dir)
+    base = baseline_point(points, baseline)
     metrics, buckets = metric_names(points), bucket_names(points)
     t = Table(title=f"{Path(sweep_dir)}: {len(points)} points")
-    for col in ["point", *keys, "n", *(DISPLAY[m][0] for m in metrics), *(f"PA {b}" for b in buckets), "PA left in place", "s/obj", "params"]:
+    delta = [f"ΔPA vs {base.label}"] if base is not None else []
+    for col in ["point", *keys, "n", *(DISPLAY[m][0] for m in metrics), *delta, *(f"PA {b}" for b in buckets), "PA left in place", "s/obj", "params"]:
         t.add_column(col, justify="left" if col == "point" else "right")
     for p in points:
         cells = [p.label, *(format_value(p.values[k]) for k in keys), p.summary["overall"].get("n")]
         cells += [_estimate(p, "all", m) if m == "PA" else _cell(p.group("all"), m) for m in metrics]
+        cells += [Delta(paired_delta(p, base))] if base is not None else []
         cells += [_estimate(p, b, "PA") for b in buckets]
         baseline = p.summary.get("baseline_PA")
         extra = [None if baseline is None else 100 * baseline, p.summary.get("time_per_object"), p.summary.get("parameters")]

@@ -50,17 +50,24 @@ COMPONENT_SETTINGS: dict[str, dict[str, Any]] = {
 FOLDER = "smoke"
 
 
-def overrides(recipe: DictConfig, registry: Registry) -> list[str]:
-    """The profile's overrides for ``recipe`` (loaded with the command line's overrides)."""
+def overrides(recipe: DictConfig, registry: Registry) -> tuple[list[str], list[str]]:
+    """The profile's overrides for ``recipe`` (loaded with the command line's overrides): the
+    settings (the command line's overrides win over them) and the folders (``run.out`` and
+    ``data.root`` moved under ``<run.out>/smoke``: applied after the command line's)."""
     raw = OmegaConf.to_container(recipe, resolve=False)
     out_dir = f"{raw['run']['out']}/{FOLDER}"
     root = PurePosixPath(str(raw["data"]["root"]))
-    items = {**SETTINGS, "run.out": out_dir, "data.root": f"{out_dir}/data/{root.relative_to(root.anchor) if root.anchor else root}"}
+    settings = dict(SETTINGS)
     for key, params in COMPONENT_SETTINGS.items():
         node = OmegaConf.select(recipe, key)
         if node is None:
             continue
         slot = BY_KEY[key]
         taken = registry.resolve(slot.kind, node, key, slot.runtime).params
-        items.update({f"{key}.{name}": value for name, value in params.items() if name in taken})
-    return [f"{key}={json.dumps(value)}" for key, value in items.items()]
+        settings.update({f"{key}.{name}": value for name, value in params.items() if name in taken})
+    folders = {"run.out": out_dir, "data.root": f"{out_dir}/data/{root.relative_to(root.anchor) if root.anchor else root}"}
+    return _items(settings), _items(folders)
+
+
+def _items(values: dict[str, Any]) -> list[str]:
+    return [f"{key}={json.dumps(value)}" for key, value in values.items()]

@@ -353,7 +353,8 @@ def with_profile(recipe_path: str | Path, overrides: Sequence[str], smoke: bool,
         return list(overrides)
     from sare import smoke as profile
 
-    return [*profile.overrides(load_recipe(recipe_path, list(overrides)), registry), *overrides]
+    settings, folders = profile.overrides(load_recipe(recipe_path, list(overrides)), registry)
+    return [*settings, *overrides, *folders]
 
 
 def finish(p: Plan, failures: list[JobResult]) -> None:

@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 import torch
 
-from sare.data.fragments import Fragment, FragmentSet
-from sare.data.preprocess import collate, pose_object, sample_object
 from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
+from sare.testing.fixtures import batch, batch_and_samples, fractured, make_batch, objects, seeded  # noqa: F401  (shared with sare.testing)
 
 
 @pytest.fixture
@@ -24,49 +23,8 @@ def registry(plugins: Plugins) -> Registry:
     return plugins.registry
 
 
-def fractured(registry: Registry, family: str = "box", pieces: int = 3, seed: int = 0, fracturer: str = "planar") -> FragmentSet:
-    """A procedural shape broken into ``pieces`` fragments, in the assembled frame."""
-    from sare.data.shapes import make_shape
-
-    mesh = make_shape(family, np.random.default_rng(seed))
-    parts = registry.build("fracturer", {"name": fracturer}, key="test").fracture(mesh, pieces, seed)
-    frags = [Fragment(f"piece_{i}", np.asarray(p.vertices, float), np.asarray(p.faces, np.int64)) for i, p in enumerate(parts)]
-    return FragmentSet(f"{family}_{seed}", frags, np.tile(np.eye(4), (len(frags), 1, 1)))
-
-
-@pytest.fixture(scope="session")
-def objects() -> list[FragmentSet]:
-    registry = load_plugins().registry
-    return [fractured(registry, fam, k, seed) for seed, (fam, k) in enumerate([("box", 3), ("vase", 2), ("blob", 4)])]
-
-
-def make_batch(registry: Registry, objects: list[FragmentSet], queries: int = 96, seed: int = 0, canonical: str = "none"):
-    alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="test")
-    samples = []
-    for i, fs in enumerate(objects):
-        obj = sample_object(fs, alloc, queries, np.random.default_rng([seed, i]), dense_per_query=3)
-        samples.append(pose_object(obj, np.random.default_rng([seed, i, 1]), canonical=canonical))
-    return samples, collate(samples)
-
-
-@pytest.fixture(scope="session")
-def batch_and_samples(objects):
-    return make_batch(load_plugins().registry, objects)
-
-
-@pytest.fixture
-def batch(batch_and_samples):
-    return batch_and_samples[1]
-
-
-@pytest.fixture(autouse=True)
-def _seed():
-    torch.manual_seed(0)
-
-
 def tiny_model(registry: Registry, heads: list[str]):
     """A randomly initialised, tiny SARe-Gen (seeded) with the given structure heads, in eval mode."""
-    import torch
 
     from sare.model.build import build_model
 

@@ -117,3 +117,35 @@ def test_metrics_md_does_not_repeat_a_group_holding_the_same_objects():
     mixed = aggregate([row(i, 3 if i < 4 else 25, i % 2) for i in range(6)])
     assert repeated_groups(mixed["groups"]) == {"everyday all": "all"}
     assert "| K 2-20 | 4 |" in markdown_table(mixed) and "| K 21-50 | 2 |" in markdown_table(mixed)
+
+
+def test_paired_difference_against_a_baseline_point(tmp_path, capsys):
+    """ΔPA pairs the same fractures: the mean of per-fracture differences, with the bootstrap
+    interval of that mean (not of the two PAs' separate intervals)."""
+    from sare.cli.main import main
+    from sare.report import table
+
+    base = [(3, 0.5), (3, 1.0), (4, 0.25), (2, 0.5), (5, 0.6)]
+    better = [(3, 1.0), (3, 1.0), (4, 0.5), (2, 0.5), (5, 0.8)]
+    synthetic_point(tmp_path, "queries=64", 64, base)
+    synthetic_point(tmp_path, "queries=128", 128, better)
+    md_cols, csv_cols, rows = table(tmp_path, baseline="queries=64")
+    col = md_cols.index("ΔPA vs queries=64 (pp) [95% CI, paired]")
+    diffs = [b - a for (_, a), (_, b) in zip(base, better)]  # 0.5, 0, 0.25, 0, 0.2
+    by_label = {r[0]: r[col].estimate for r in rows}
+    assert by_label["queries=128"].mean == pytest.approx(100 * np.mean(diffs)) == pytest.approx(19.0)
+    low, high = bootstrap_ci(diffs)
+    assert by_label["queries=128"].interval == pytest.approx((100 * low, 100 * high))
+    assert 0 < by_label["queries=128"].interval[0] < 19.0 < by_label["queries=128"].interval[1]  # paired: excludes 0
+    assert by_label["queries=64"].mean == 0.0 and by_label["queries=64"].interval == (0.0, 0.0)
+    assert {"dPA_pp", "dPA_pp_lo", "dPA_pp_hi"} <= set(csv_cols)
+    assert main(["report", str(tmp_path), "--baseline", "queries=64"]) == 0
+    text = (tmp_path / "results.md").read_text()
+    assert "+19.00 [" in text and "paired difference" in text
+    assert "counts toward PA" in text and "below 0.01" in text  # the legend
+    with open(tmp_path / "results.csv") as fh:
+        row = {r["point"]: r for r in csv.DictReader(fh)}["queries=128"]
+    assert float(row["dPA_pp"]) == pytest.approx(19.0)
+    capsys.readouterr()
+    assert main(["report", str(tmp_path), "--baseline", "queries=32"]) == 2
+    assert "no finished point 'queries=32' (points: queries=128, queries=64)" in capsys.readouterr().err

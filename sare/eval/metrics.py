@@ -75,6 +75,20 @@ VARIANT: dict[str, str] = {
 }
 
 
+#: PA's threshold on a fragment's Chamfer distance (squared distances, in the data's units)
+PA_THRESHOLD = 0.01
+
+
+def legend(protocol: str) -> str:
+    """The paragraph under every results table (``metrics.md``, a sweep's ``results.md``): what PA counts."""
+    matching = "parts matched to each other by the Hungarian method first" if protocol == "rpf" else "no matching between parts"
+    return (f"PA: the share of an object's fragments placed correctly, averaged over objects. A fragment is correct when the Chamfer "
+            f"distance (mean squared nearest-neighbour distance, both ways, in the data's units) between its predicted and its true "
+            f"placement, on the object's fixed evaluation points, is below {PA_THRESHOLD:g} ({matching}). The anchor fragment is given at "
+            f"its true pose and counts toward PA, as in GARF and Breaking Bad, so an object of K fragments scores at least 1/K; "
+            f"'PA if left in place' is the PA of leaving every fragment where it arrived.")
+
+
 def transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 rigid transform to (n, 3) points: ``R p + t``."""
     return points @ T[:3, :3].T + T[:3, 3]
@@ -114,7 +128,7 @@ def score_object(
     pred: np.ndarray | Sequence[np.ndarray],
     gt: np.ndarray | Sequence[np.ndarray],
     protocol: str = "garf",
-    pa_threshold: float = 0.01,
+    pa_threshold: float = PA_THRESHOLD,
     anchor: int | None = None,
     input_rotations: np.ndarray | None = None,
 ) -> dict[str, Any]:
@@ -263,6 +277,7 @@ def markdown_table(agg: Mapping[str, Any], structure: Mapping[str, Mapping[str, 
         lines.append("| " + " | ".join(cells) + " |")
     if repeated:
         lines += ["", "Same objects as a row above, not repeated: " + ", ".join(f"{k} = {v}" for k, v in repeated.items()) + "."]
+    lines += ["", legend(str(agg["protocol"]))]
     if structure:
         lines += ["", "Structure heads (pooled over the group's queries / fragment pairs; threshold 0.5 for F1)", "",
                   "| group | n | " + " | ".join(STRUCTURE_TITLES.values()) + " |",
