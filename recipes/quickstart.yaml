@@ -12,7 +12,7 @@
 base: sare_gen.yaml
 run:
   name: quickstart
-  threads: 2               # the 2-core machine: 5.7 step/s against 4.2 with one thread (idle machine, same losses)
+  threads: null            # from the load (sare.threads): 2 on the idle 2-core machine (5.7 step/s against 4.2 with one), 1 when it is loaded
 data:
   root: data/quickstart
   generate: {objects: 60, pieces: "2-5", fractures: 3, seed: 0, subset: everyday, fracturer: {name: voronoi}}

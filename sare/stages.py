@@ -41,8 +41,12 @@ TRAIN_KEYS = ("data", "model", "train")
 
 
 def set_threads(threads: int | None) -> None:
-    if threads:
-        torch.set_num_threads(int(threads))
+    """Torch's intra-op threads from ``run.threads`` (:func:`sare.threads.choose`), said in the log."""
+    from sare.threads import choose
+
+    count, why = choose(threads)
+    torch.set_num_threads(count)
+    print(f"threads: {count} ({why})", flush=True)
 
 
 def pick_device(name: str) -> torch.device:
