@@ -137,3 +137,18 @@ def test_example_plugin_installed_via_pip_is_discovered(tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert out.stdout.strip() == "ToyMLPEncoder", out.stderr[-2000:]
+
+
+def test_plugins_table_fits_80_columns_without_breaking_names(monkeypatch, capsys):
+    from sare.cli.main import main
+
+    monkeypatch.setenv("COLUMNS", "80")
+    assert main(["plugins"]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    cells = [line.split() for line in lines]
+    for entry in load_plugins().registry:  # every name whole, on its own row, the kind once per group
+        assert any(entry.name in row[:2] for row in cells), entry.name
+    assert sum(row[:1] == ["encoder"] for row in cells) == 1
+    assert "(from sare-toy-encoder 0.1.0)" in " ".join(out.split()) and f"built-in: {SELF_DIST} 0.1.0" in out

@@ -75,6 +75,8 @@ def test_resume_after_interruption_equals_uninterrupted_run(data_root, tmp_path,
     assert full.keys() == resumed.keys()
     assert all(torch.equal(full[k], resumed[k]) for k in full), "resume must be bit-identical"
     assert [r["step"] for r in read_csv(tmp_path / "resumed" / "metrics.csv")] == [str(i) for i in range(1, 7)]
+    times = [float(r["time"]) for r in read_csv(tmp_path / "resumed" / "metrics.csv")]
+    assert times == sorted(times) and times[0] > 0, "the time column continues across the resume"
 
 
 def read_csv(path: Path, drop: tuple[str, ...] = ()) -> list[dict[str, str]]:

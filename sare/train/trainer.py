@@ -146,9 +146,11 @@ class Trainer:
 
     def run(self, resume: bool = True) -> Path:
         start = 0
+        self.elapsed_before = 0.0  # training seconds of earlier runs of this training: the `time` column continues
         if resume and (self.checkpoint_dir / "state.json").is_file():
             state = load_training(self.checkpoint_dir, self.model, self.optimizer)
             start, self.best = int(state["step"]), state.get("best")
+            self.elapsed_before = float(state.get("elapsed", 0.0))
             if state.get("scaler"):
                 self.scaler.load_state_dict(state["scaler"])
         surface = self.model.surface_head
@@ -159,14 +161,14 @@ class Trainer:
         loggers = self.loggers if self.rank == 0 else []
         for logger in loggers:
             logger.open(self.run_dir, start, {"train": asdict(self.settings), **self.meta})
-        begun = time.time()
+        begun = self.begun = time.time()
         try:
             with _progress(self.progress and self.rank == 0, self.total, start, self.settings.progress_seconds) as bar:
                 step = start
                 while step < self.total:
                     row = self.train_step(step)
                     step += 1
-                    row["time"] = round(time.time() - begun, 3)
+                    row["time"] = round(self.elapsed(), 3)
                     if step % self.settings.log_every == 0 or step == self.total:
                         for logger in loggers:
                             logger.log(step, row)
@@ -200,8 +202,12 @@ class Trainer:
             save_weights(self.run_dir / "best.safetensors", self.model, self.meta)
             atomic_write_text(self.run_dir / "best.json", json.dumps(self.best) + "\n")
 
+    def elapsed(self) -> float:
+        """Training seconds so far, over every run of this training (resumes included)."""
+        return self.elapsed_before + time.time() - self.begun
+
     def save(self, step: int) -> None:
-        state = {"step": step, "total": self.total, "best": self.best, "scaler": self.scaler.state_dict()}
+        state = {"step": step, "total": self.total, "best": self.best, "scaler": self.scaler.state_dict(), "elapsed": self.elapsed()}
         save_training(self.checkpoint_dir, self.model, self.optimizer, state, self.meta)
 
 
