@@ -129,6 +129,32 @@ def fingerprint(recipe: DictConfig, registry: Registry) -> str:
     return _digest(parts)
 
 
+def surface_key(recipe: DictConfig, registry: Registry) -> str | None:
+    """Hash of what the surface head's fit depends on (None without a surface head): the training
+    data as the dataset serves it, the seed, the head's completed node, and the code of the data
+    components, the head and the fitting (:mod:`sare.train.surface`, :mod:`sare.registration`)."""
+    if recipe.model.get("surface_head") is None:
+        return None
+    from sare.provenance import source_digest
+
+    doc = completed(recipe, registry)
+    data = dict(doc["data"])
+    data.pop("max_eval_objects", None)
+    code = component_code(recipe, registry, ("data", "model"))
+    parts = {"data": data, "surface_head": doc["model"]["surface_head"], "seed": int(recipe.run.seed),
+             "code": {k: v for k, v in code.items() if k.startswith("data.") or k == "model.surface_head"},
+             "fitting": [source_digest(f"{m}:_") for m in ("sare.train.surface", "sare.registration")]}
+    return _digest(parts)
+
+
+def surface_cache(recipe: DictConfig, registry: Registry, train_dir: Path) -> Path | None:
+    """Where a sweep's training stores its surface head's fit for every training under the same
+    ``run.out`` with the same :func:`surface_key` (``<run.out>/_surface/<key>.safetensors``);
+    None for a training dir outside a sweep's ``<run.out>/_train/``."""
+    key = surface_key(recipe, registry) if train_dir.parent.name == "_train" else None
+    return None if key is None else train_dir.parent.parent / "_surface" / f"{key}.safetensors"
+
+
 def resolution(recipe: DictConfig, registry: Registry) -> dict[str, dict[str, str]]:
     """Recipe key -> the implementation and distribution each component name resolved to."""
     out = {}
@@ -248,7 +274,8 @@ def _train(recipe: DictConfig, train_dir: Path, plugins: Plugins, progress: bool
         device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))  # one GPU per DDP worker
     loggers = [registry.build("logger", node, key=f"train.loggers.{i}") for i, node in enumerate(container(recipe.train.loggers))]
     validator = make_validator(recipe, registry, train_dir / "val") if settings.val_every and os.environ.get("RANK", "0") == "0" else None
-    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), device, int(recipe.run.seed), progress, loggers, validator)
+    trainer = Trainer(model, dataset, settings, train_dir, model_meta(recipe), device, int(recipe.run.seed), progress, loggers, validator,
+                      surface_cache=surface_cache(recipe, registry, train_dir))
     return trainer.run(resume=True)
 
 

@@ -36,7 +36,7 @@ from sare.model.sare_gen import SAReGen
 from sare.precision import autocast, check_precision, grad_scaler
 from sare.train.checkpoint import load_training, save_training
 from sare.train.settings import TrainSettings
-from sare.train.surface import fit_surface_head
+from sare.train.surface import fit_surface_head, load_fit, store_fit
 from sare.train.validation import Validator, best_mode, improves, metric_names
 
 LOSS_TERMS = ("loss", "flow", "fracture", "contact")
@@ -80,8 +80,9 @@ class Trainer:
     """
 
     def __init__(self, model: SAReGen, dataset: FragmentDataset, settings: TrainSettings, run_dir: Path, meta: dict[str, Any], device: torch.device, seed: int = 0,
-                 progress: bool = True, loggers: Sequence[Logger] = (), validator: Validator | None = None):
+                 progress: bool = True, loggers: Sequence[Logger] = (), validator: Validator | None = None, surface_cache: Path | None = None):
         self.model, self.dataset, self.settings, self.run_dir, self.meta, self.seed = model, dataset, settings, run_dir, meta, seed
+        self.surface_cache = surface_cache  # where the surface head's fit is stored by its inputs (None: fitted here, not stored)
         self.device, self.progress, self.loggers, self.validator = device, progress, list(loggers), validator
         self.rank, self.world = _dist()
         check_precision(settings.precision, "train.precision")
@@ -155,9 +156,13 @@ class Trainer:
                 self.scaler.load_state_dict(state["scaler"])
         surface = self.model.surface_head
         if surface is not None and not surface.fitted:  # once, before the flow's first step (every rank alike)
-            fit = fit_surface_head(surface, self.dataset, self.seed)
+            stored = load_fit(surface, self.surface_cache) if self.surface_cache is not None else None
+            fit = stored if stored is not None else fit_surface_head(surface, self.dataset, self.seed)
+            if stored is None and self.surface_cache is not None and self.rank == 0:
+                store_fit(surface, self.surface_cache, fit)
             if self.progress and self.rank == 0:
-                print(f"surface head fitted on {int(fit['samples'])} samples ({fit['positive_share']:.1%} fracture), BCE {fit['bce']:.3f}", flush=True)
+                how = f"loaded from {self.surface_cache}" if stored is not None else "fitted"
+                print(f"surface head {how}: {int(fit.get('samples', 0))} samples ({fit.get('positive_share', 0):.1%} fracture), BCE {fit.get('bce', 0):.3f}", flush=True)
         loggers = self.loggers if self.rank == 0 else []
         for logger in loggers:
             logger.open(self.run_dir, start, {"train": asdict(self.settings), **self.meta})
