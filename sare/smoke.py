@@ -1,5 +1,5 @@
 """The smoke profile, ``sare run RECIPE --smoke``: every point of a recipe run end to end in
-seconds (a few objects, a few steps, no regrouping), to check that a recipe, or a plugin named in
+seconds (a few objects, a few steps, small models, no regrouping), to check that a recipe, or a plugin named in
 it, works before the real budget is spent. Its numbers mean nothing.
 
 The profile is a list of overrides put before the command line's own (which win, and the sweep's
@@ -39,7 +39,10 @@ SETTINGS: dict[str, Any] = {
 
 #: component parameters the profile sets where the recipe's component takes them
 COMPONENT_SETTINGS: dict[str, dict[str, Any]] = {
-    "model.encoder": {"checkpoint": None, "frozen": False},  # no pretrained weights to download
+    # no pretrained weights to download; the bundled recipes' small widths (sare_gen's 1024-wide
+    # encoder would take most of a smoke run), the backbone's depth kept (model.head_layer sweeps it)
+    "model.encoder": {"checkpoint": None, "frozen": False, "width": 64, "heads": 4, "num_layers": 1},
+    "model.backbone": {"width": 64, "heads": 4},
     "model.surface_head": {"points": 200, "steps": 20},
     "eval.sampler": {"steps": 2},
     "eval.refine_sampler": {"steps": 2},

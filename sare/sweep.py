@@ -245,7 +245,7 @@ def eval_jobs(p: Plan, plugins: Plugins, progress: bool) -> tuple[list[PointJob]
             hint = "its training failed" if "train" in p.stages else "add 'train' to run.stages"
             missing.append(JobResult(p.labels[i], "eval", False, str(p.point_dir(i)), f"no trained checkpoint at {checkpoint} ({hint})"))
             continue
-        if i not in p.forced and eval_cache.reuse(p.eval_entry(i), p.point_dir(i), checkpoint) and p.done(i):
+        if i not in p.forced and checkpoint.is_file() and eval_cache.reuse(p.eval_entry(i), p.point_dir(i), checkpoint) and p.done(i):
             print(f"{p.labels[i]}: evaluation reused from {p.eval_entry(i)}", flush=True)
             continue
         jobs.append(PointJob(to_yaml(point.recipe), p.labels[i], "eval", str(p.point_dir(i)), str(checkpoint), plugins.plugins_dir, progress, plugins))
@@ -255,7 +255,7 @@ def eval_jobs(p: Plan, plugins: Plugins, progress: bool) -> tuple[list[PointJob]
 def publish_evaluations(p: Plan) -> None:
     """Store every finished point's evaluation for other sweeps (:mod:`sare.eval_cache`)."""
     for i in range(len(p.points)):
-        if p.trained(p.keys[i]) and p.done(i):
+        if p.trained(p.keys[i]) and (p.train_dir(p.keys[i]) / "model.safetensors").is_file() and p.done(i):
             eval_cache.publish(p.point_dir(i), p.eval_entry(i), replace=i in p.forced)
 
 
