@@ -272,7 +272,7 @@ def force(p: Plan, labels: Sequence[str]) -> None:
     so they run again: each training dir is removed under its lock; every point of the sweep that
     shares a removed training is evaluated again too."""
     chosen = forced_points(p, labels)
-    keys = {p.keys[i] for i in chosen}
+    keys = {p.keys[i] for i in chosen} if "train" in p.stages else set()  # without the train stage: evaluated again only
     for key in keys:
         forget_training(p.train_dir(key))
     for i, _ in enumerate(p.points):

@@ -386,3 +386,12 @@ def test_a_point_of_another_sweep_is_evaluated_again_after_its_checkpoint_is_ret
     (fake.train[0] / "model.safetensors").write_bytes(b"new weights")  # (another evaluation key, too)
     run(recipe, multi=["model.head_layer=1"])
     assert [d.name for d, _ in fake.eval] == ["head_layer=1"]
+
+
+def test_force_without_the_train_stage_evaluates_again_only(recipe, monkeypatch):
+    fake = FakeStages(monkeypatch)
+    run(recipe, multi=["model.head_layer=1,2"])
+    fake.train.clear()
+    fake.eval.clear()
+    run(recipe, ["run.stages=[eval]"], multi=["model.head_layer=1,2"], forced=["head_layer=1"])
+    assert fake.train == [] and [d.name for d, _ in fake.eval] == ["head_layer=1"]
