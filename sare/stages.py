@@ -6,6 +6,7 @@ an interrupted run (or sweep) redoes only what is unfinished.
 
 from __future__ import annotations
 
+import filecmp
 import hashlib
 import json
 import os
@@ -41,8 +42,12 @@ TRAIN_KEYS = ("data", "model", "train")
 
 
 def set_threads(threads: int | None) -> None:
-    if threads:
-        torch.set_num_threads(int(threads))
+    """Torch's intra-op threads from ``run.threads`` (:func:`sare.threads.choose`), said in the log."""
+    from sare.threads import choose
+
+    count, why = choose(threads)
+    torch.set_num_threads(count)
+    print(f"threads: {count} ({why})", flush=True)
 
 
 def pick_device(name: str) -> torch.device:
@@ -85,8 +90,22 @@ UNSET_NOT_HASHED = (("model", "head_time"), ("model", "surface_head"))
 EVAL_NOT_HASHED = ("workers",)
 
 
+#: component slots whose code a checkpoint does not depend on (how training is logged)
+CODE_NOT_HASHED = ("run.", "train.loggers.")
+
+
+def component_code(recipe: DictConfig, registry: Registry, sections: tuple[str, ...]) -> dict[str, dict[str, str]]:
+    """Recipe key -> :func:`sare.provenance.code_identity` of each component under ``sections``:
+    an upgraded or (in a source tree) edited component changes the keys that hash this."""
+    from sare.provenance import code_identity
+
+    return {key: code_identity(registry.resolve(slot.kind, node, key, slot.runtime).entry) for key, (slot, node) in recipe_nodes(recipe).items()
+            if key.split(".")[0] in sections and not key.startswith(CODE_NOT_HASHED)}
+
+
 def train_key(recipe: DictConfig, registry: Registry) -> str:
-    """Hash of everything that determines a checkpoint (eval settings excluded), nodes completed."""
+    """Hash of everything that determines a checkpoint (eval settings excluded), nodes completed,
+    with the code of each component it uses (:func:`component_code`)."""
     doc = completed(recipe, registry)
     parts = {k: doc[k] for k in TRAIN_KEYS}
     parts["data"].pop("max_eval_objects", None)
@@ -95,18 +114,46 @@ def train_key(recipe: DictConfig, registry: Registry) -> str:
             parts[section].pop(key, None)
     parts["train"] = weight_settings(parts["train"])
     parts["seed"] = int(recipe.run.seed)
+    parts["code"] = component_code(recipe, registry, TRAIN_KEYS)
     return _digest(parts)
 
 
 def fingerprint(recipe: DictConfig, registry: Registry) -> str:
-    """Hash of what an evaluation's numbers depend on (data, model, training, eval, seed), with
-    the same completed nodes as :func:`train_key`."""
+    """Hash of what an evaluation's numbers depend on (data, model, training, eval, seed, the code
+    of every component), with the same completed nodes as :func:`train_key`."""
     doc = completed(recipe, registry)
     parts = {k: doc[k] for k in (*TRAIN_KEYS, "eval")}
     for key in EVAL_NOT_HASHED:
         parts["eval"].pop(key, None)
     parts["seed"] = int(recipe.run.seed)
+    parts["code"] = component_code(recipe, registry, (*TRAIN_KEYS, "eval"))
     return _digest(parts)
+
+
+def surface_key(recipe: DictConfig, registry: Registry) -> str | None:
+    """Hash of what the surface head's fit depends on (None without a surface head): the training
+    data as the dataset serves it, the seed, the head's completed node, and the code of the data
+    components, the head and the fitting (:mod:`sare.train.surface`, :mod:`sare.registrar_inputs`)."""
+    if recipe.model.get("surface_head") is None:
+        return None
+    from sare.provenance import source_digest
+
+    doc = completed(recipe, registry)
+    data = dict(doc["data"])
+    data.pop("max_eval_objects", None)
+    code = component_code(recipe, registry, ("data", "model"))
+    parts = {"data": data, "surface_head": doc["model"]["surface_head"], "seed": int(recipe.run.seed),
+             "code": {k: v for k, v in code.items() if k.startswith("data.") or k == "model.surface_head"},
+             "fitting": [source_digest(f"{m}:_") for m in ("sare.train.surface", "sare.registrar_inputs")]}
+    return _digest(parts)
+
+
+def surface_cache(recipe: DictConfig, registry: Registry, train_dir: Path) -> Path | None:
+    """Where a sweep's training stores its surface head's fit for every training under the same
+    ``run.out`` with the same :func:`surface_key` (``<run.out>/_surface/<key>.safetensors``);
+    None for a training dir outside a sweep's ``<run.out>/_train/``."""
+    key = surface_key(recipe, registry) if train_dir.parent.name == "_train" else None
+    return None if key is None else train_dir.parent.parent / "_surface" / f"{key}.safetensors"
 
 
 def resolution(recipe: DictConfig, registry: Registry) -> dict[str, dict[str, str]]:
@@ -206,7 +253,8 @@ def _train(recipe: DictConfig, train_dir: Path, plugins: Plugins, progress: bool
         device = torch.device("cuda", int(os.environ["LOCAL_RANK"]))  # one GPU per DDP worker
     loggers = [registry.build("logger", node, key=f"train.loggers.{i}") for i, node in enumerate(container(recipe.train.loggers))]
     validator = make_validator(recipe, registry, train_dir / "val") if settings.val_every and os.environ.get("RANK", "0") == "0" else None
-    trainer = Trainer(model, dataset, settings, train_dir, checkpoint_meta(recipe), device, int(recipe.run.seed), progress, loggers, validator)
+    trainer = Trainer(model, dataset, settings, train_dir, checkpoint_meta(recipe), device, int(recipe.run.seed), progress, loggers, validator,
+                      surface_cache=surface_cache(recipe, registry, train_dir))
     return trainer.run(resume=True)
 
 
@@ -282,9 +330,18 @@ def eval_done(recipe: DictConfig, out_dir: Path, registry: Registry) -> bool:
     if not (done.is_file() and (out_dir / "summary.json").is_file()):
         return False
     try:
-        return json.loads(done.read_text()).get("fingerprint") == fingerprint(recipe, registry)
+        record = json.loads(done.read_text())
+        return record.get("fingerprint") == fingerprint(recipe, registry) and _same_checkpoint(record.get("checkpoint"), out_dir / "model.safetensors")
     except (json.JSONDecodeError, AttributeError):
         return False
+
+
+def _same_checkpoint(trained: str | None, evaluated: Path) -> bool:
+    """False when the checkpoint the evaluation read has been trained again since (``--force``):
+    the point's link no longer matches it. A training dir since removed leaves the point done."""
+    if not trained or not Path(trained).is_file() or not evaluated.is_file():
+        return True
+    return os.path.samefile(trained, evaluated) or filecmp.cmp(trained, evaluated, shallow=False)
 
 
 def _link(src: Path, dst: Path) -> None:

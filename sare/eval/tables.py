@@ -9,7 +9,7 @@ import os
 from collections.abc import Mapping
 from typing import Any
 
-from sare.eval.metrics import VARIANT
+from sare.eval.metrics import VARIANT, legend
 
 #: (column title, multiplier) of each metric in printed tables
 DISPLAY: dict[str, tuple[str, float]] = {
@@ -72,6 +72,7 @@ def markdown_table(agg: Mapping[str, Any], structure: Mapping[str, Mapping[str, 
         lines.append("| " + " | ".join(cells) + " |")
     if repeated:
         lines += ["", "Same objects as a row above, not repeated: " + ", ".join(f"{k} = {v}" for k, v in repeated.items()) + "."]
+    lines += ["", legend(str(agg["protocol"]))]
     if structure:
         lines += ["", "Structure heads (pooled over the group's queries / fragment pairs; threshold 0.5 for F1)", "",
                   "| group | n | " + " | ".join(STRUCTURE_TITLES.values()) + " |",
