@@ -15,13 +15,13 @@ SARE = Path(__file__).resolve().parents[1] / "sare"
 FLOORS: tuple[tuple[str, ...], ...] = (
     # ground: plain data and small utilities, no sare import above them
     ("sare", "sare.errors", "sare.paths", "sare.atomic", "sare.locking", "sare.value_ranges", "sare.kinds",
-     "sare.settings", "sare.fragments", "sare.hookspecs", "sare.precision", "sare.workers"),
+     "sare.settings", "sare.fragments", "sare.hookspecs", "sare.precision", "sare.workers", "sare.threads"),
     # tensors and geometry
     ("sare.batch", "sare.geometry", "sare.ops"),
     # component contracts and their lookup
-    ("sare.interfaces", "sare.registry", "sare.plugins"),
+    ("sare.interfaces", "sare.registry", "sare.plugins", "sare.provenance"),
     # recipes
-    ("sare.recipe_slots", "sare.recipe_schema", "sare.config", "sare.sweep_points"),
+    ("sare.recipe_slots", "sare.recipe_schema", "sare.config", "sare.sweep_points", "sare.smoke"),
     # data: formats, preprocessing, datasets
     ("sare.data",),
     # the model
@@ -36,10 +36,12 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("sare.train",),
     # a run's stages, reassembly, reports
     ("sare.stages", "sare.assemble", "sare.report"),
-    # sweeps
-    ("sare.sweep",),
+    # sweeps, and the evaluations they share
+    ("sare.sweep", "sare.eval_cache"),
     # the command line
     ("sare.cli",),
+    # the installable conformance suite (builds every kind of component)
+    ("sare.testing",),
 )
 
 
