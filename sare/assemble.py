@@ -25,6 +25,8 @@ from sare.inference import Outcome, Pipeline, Refiner, infer
 from sare.interfaces import SurfaceHead
 from sare.io import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
+from sare.outdir import check_fresh, check_utf8, staged_dir
+from sare.progress import PROGRESS_SECONDS, Stage, heartbeat
 from sare.registry import Registry
 from sare.viz import query_views, write_views
 from sare.viz.scene import write_merged_ply
@@ -35,6 +37,7 @@ class AssembleResult:
     poses: dict[str, np.ndarray]
     anchor: str
     report: dict[str, Any]
+    files: list[Path]  # every file written, in ``out``
 
 
 def piece_paths(inputs: list[str]) -> list[Path]:
@@ -48,6 +51,8 @@ def piece_paths(inputs: list[str]) -> list[Path]:
             paths.append(p)
         else:
             raise SareError(f"fragment file not found: {p}")
+    for p in paths:  # its name keys poses.json and labels the figures
+        check_utf8(p.name, "fragment file name")
     names = [p.name for p in paths]
     if len(set(names)) != len(names):
         raise SareError(f"fragment file names must be unique (poses.json is keyed by name): {sorted(names)}")
@@ -70,13 +75,29 @@ def assemble(
     registrar: str | None = None,
     no_registrar: bool = False,
     flow_check: bool | None = None,
+    force: bool = False,
+    progress_seconds: float = PROGRESS_SECONDS,
 ) -> AssembleResult:
     """Assemble ``inputs`` and write ``poses.json``, ``report.json``, ``assembled.ply`` and the
     views of :func:`sare.viz.write_views` into ``out``; ``gt``: a ``gt_poses.json`` drawn in the preview.
 
     The registrar is the one the checkpoint was evaluated with (``eval.registrar``), unless
     ``registrar`` names another or ``no_registrar`` turns it off; likewise the flow's check of the
-    registrar's assembly (``eval.flow_check``) unless ``flow_check`` says otherwise."""
+    registrar's assembly (``eval.flow_check``) unless ``flow_check`` says otherwise.
+
+    Nothing is written until everything is: the files go to a temporary sibling of ``out``,
+    renamed into place under ``out``'s lock (:func:`sare.outdir.staged_dir`); a non-empty ``out``
+    is refused unless ``force`` replaces it. A line every ``progress_seconds`` says what runs."""
+    check_fresh(out, "--out", force)  # before the model runs; again under the lock when writing
+    with heartbeat("assemble", seconds=progress_seconds) as stage:
+        return _assemble(inputs, checkpoint, out, registry, refine, samples, fixed, seed, steps, gt, registrar, no_registrar, flow_check,
+                         force, stage)
+
+
+def _assemble(inputs: list[str], checkpoint: Path, out: Path, registry: Registry, refine: bool, samples: int, fixed: list[str] | None, seed: int,
+              steps: int | None, gt: Path | None, registrar: str | None, no_registrar: bool, flow_check: bool | None, force: bool,
+              stage: Stage) -> AssembleResult:
+    stage.now = "reading the fragments"
     paths = piece_paths(inputs)
     fragments = [load_fragment(p, name=p.name) for p in paths]
     names = [f.name for f in fragments]
@@ -86,6 +107,7 @@ def assemble(
     unknown = sorted(set(fixed or []) - set(names))
     if unknown:
         raise SareError(f"--fixed names {unknown} are not among the fragments {names}")
+    stage.now = f"loading {checkpoint}"
     model, meta = load_checkpoint(checkpoint, registry)
     d = meta["data"]
     if len(fragments) > int(meta["model"]["max_parts"]):
@@ -103,6 +125,7 @@ def assemble(
     checked = bool(meta.get("flow_check", False)) if flow_check is None else flow_check
     pipeline = assembly_pipeline(meta, registry, refine=refine, samples=samples, steps=steps, registrar=registrar_node, surface_head=surface,
                                  flow_check=checked)
+    stage.now = f"sampling {samples} assembl{'y' if samples == 1 else 'ies'} of {len(fragments)} fragments" + (" and registering" if registrar_node else "")
     outcome = infer(model, batch, [sample], pipeline, seed=seed, indices=[0], fragment_sets=[fs])[0][0]
     poses_own = own_frame_poses(sample, outcome.rotations, outcome.translations)
     poses = {sample.names[i]: poses_own[i] for i in range(len(sample.names))}
@@ -127,13 +150,17 @@ def assemble(
         "fragment_order": sample.names,
         **outcome.record(),
     }
-    out.mkdir(parents=True, exist_ok=True)
-    write_poses(out / "poses.json", poses, anchor=anchor)
-    atomic_write_text(out / "report.json", json.dumps(report, indent=1))
-    write_merged_ply(out / "assembled.ply", fragments, poses)
+    if gt_poses is not None:
+        report["gt"] = truth_report(fragments, poses, gt_poses, anchor, report["confidence"], str(gt), seed)
     queries, fracture = query_views(sample, structure["fracture"]) if "fracture" in structure else (None, None)
-    write_views(out, fragments, poses, report, queries=queries, fracture=fracture, gt=gt_poses, title=out.name)
-    return AssembleResult(poses, anchor, report)
+    stage.now = f"writing {out}"
+    with staged_dir(out, "--out", force, lock="assembly") as tmp:
+        write_poses(tmp / "poses.json", poses, anchor=anchor)
+        atomic_write_text(tmp / "report.json", json.dumps(report, indent=1))
+        write_merged_ply(tmp / "assembled.ply", fragments, poses)
+        views = write_views(tmp, fragments, poses, report, queries=queries, fracture=fracture, gt=gt_poses, title=out.name)
+        files = [out / name for name in ("poses.json", "report.json", "assembled.ply")] + [out / p.name for p in views]
+    return AssembleResult(poses, anchor, report, files)
 
 
 
@@ -151,6 +178,22 @@ def assembly_pipeline(meta: dict[str, Any], registry: Registry, *, refine: bool,
     reg = registry.build("registrar", registrar, key="--registrar") if registrar else None
     return Pipeline(sampler, samples, refiner, reg, structure_time=float(meta.get("structure_time", 0.0)), surface_head=surface_head,
                     flow_check=flow_check)
+
+
+def truth_report(fragments: list[Any], poses: dict[str, np.ndarray], gt: dict[str, np.ndarray], anchor: str, confidence: dict[str, float],
+                 source: str, seed: int, points: int = 5000) -> dict[str, Any]:
+    """How right the assembly is, as ``sare score`` (GARF protocol, in the files' units) measures it,
+    overall and per fragment (``rmse_r_deg``, ``part_cd``, ``correct``, beside its ``confidence``),
+    so confidence can be read against correctness."""
+    from sare.data.preprocess import evaluation_points, fragment_area
+    from sare.eval.metrics import score_object
+
+    names = [f.name for f in fragments]
+    pts = evaluation_points(list(fragments), np.array([fragment_area(f) for f in fragments]), points, seed)
+    r = score_object(pts, np.stack([poses[n] for n in names]), np.stack([gt[n] for n in names]), protocol="garf", anchor=names.index(anchor))
+    per = {n: {"rmse_r_deg": round(float(r["part_rmse_r"][i]), 4), "part_cd": float(r["part_cd"][i]), "correct": bool(r["part_correct"][i]),
+               "confidence": confidence.get(n)} for i, n in enumerate(names)}
+    return {"file": source, "protocol": "garf", **{k: r[k] for k in ("PA", "CD", "RMSE_R", "RMSE_T")}, "fragments": per}
 
 
 def fragment_confidence(sample: Sample, outcome: Outcome) -> dict[str, float]:

@@ -23,6 +23,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from sare.bounds import bounded, check_bounds, folder_name, pieces_range
+from sare.envrefs import refuse_env
 from sare.errors import ConfigError, close_match
 from sare.slots import BY_KEY, SLOTS, node_name
 from sare.train.settings import TrainSettings
@@ -156,7 +157,7 @@ class EvalSection:
     split: str = "val"
     root: str | None = None  # evaluate on this Breaking Bad root (e.g. a real-object set); None = data.root
     sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
-    samples: int = bounded(1, ge=1)
+    samples: int = bounded(1, ge=1, le=64)  # each sample is a full sampling run; `sare assemble --samples` has the same bound
     refine: bool = False
     refine_sampler: Any = field(default_factory=lambda: {"name": "refine", "alpha": 0.5})
     verifier: Any = field(default_factory=lambda: {"name": "voxel"})
@@ -192,7 +193,10 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"recipe not found: {path} (bundled recipes: {', '.join(sorted(p.name for p in RECIPES_DIR.glob('*.yaml')))})")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except UnicodeDecodeError as exc:
+        line = exc.object[: exc.start].count(b"\n") + 1
+        raise ConfigError(f"{path}:{line}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x}); save the recipe as UTF-8") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}" if mark else ""
@@ -300,6 +304,7 @@ def load_recipe(path: str | Path, overrides: list[str] | None = None) -> DictCon
 
 def check_values(node: DictConfig, origin: str) -> None:
     """Resolve every interpolation and check every value against the schema's ranges, naming the key."""
+    refuse_env(node, origin)
     try:
         values = OmegaConf.to_container(node, resolve=True)
     except OmegaConfBaseException as exc:

@@ -2,7 +2,8 @@
 
 ``hold(folder)`` locks ``<parent>/.<name>.lock`` (beside the folder, so the folder itself can be
 replaced or removed). A second process waits for the first, after one stderr line saying who holds
-the lock. Locks are re-entrant within a process (``data_stage`` and ``generate_dataset`` may both
+the lock. A lock whose folder is absent or empty when it is released (a failed first write) is
+removed too, so a failure leaves nothing behind. Locks are re-entrant within a process (``data_stage`` and ``generate_dataset`` may both
 hold a data root's lock). The lock file names its holder (pid, host, start time, command).
 """
 
@@ -42,6 +43,15 @@ def hold(folder: str | os.PathLike[str], what: str = "folder") -> Iterator[None]
         yield
     finally:
         lock.release()
+        if not lock.is_locked and _empty(Path(folder)):
+            path.unlink(missing_ok=True)
+
+
+def _empty(folder: Path) -> bool:
+    try:
+        return not folder.is_dir() or not any(folder.iterdir())
+    except OSError:
+        return False
 
 
 def _write_holder(path: Path) -> None:

@@ -35,7 +35,7 @@ class Slot:
 
 
 SLOTS: tuple[Slot, ...] = (
-    Slot("run.launcher", "launcher", runtime=("jobs",)),
+    Slot("run.launcher", "launcher", runtime=("jobs", "out")),
     Slot("data.generate.fracturer", "fracturer", used=lambda r: r.data.generate is not None),
     Slot("data.reader", "reader", runtime=("root", "split")),
     Slot("data.allocator", "allocator", cheap=True),

@@ -269,12 +269,21 @@ def _train_worker(rank: int, world: int, port: int, recipe_yaml: str, train_dir:
 
 # -- eval ------------------------------------------------------------------------------------
 def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plugins, progress: bool = True) -> dict[str, Any]:
-    """Evaluate ``checkpoint`` on ``eval.split``; idempotent (``eval_done.json`` marks completion)."""
-    from sare.eval.evaluator import Refiner, evaluate
-
+    """Evaluate ``checkpoint`` on ``eval.split``; idempotent (``eval_done.json`` marks completion).
+    One process evaluates a point dir at a time (its lock)."""
     registry = plugins.registry
     if eval_done(recipe, out_dir, registry):
         return json.loads((out_dir / "summary.json").read_text())
+    with hold(out_dir, "evaluation"):  # a second run of this point waits, then reuses the result
+        if eval_done(recipe, out_dir, registry):
+            return json.loads((out_dir / "summary.json").read_text())
+        return _evaluate(recipe, out_dir, checkpoint, plugins, progress)
+
+
+def _evaluate(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plugins, progress: bool) -> dict[str, Any]:
+    from sare.eval.evaluator import Refiner, evaluate
+
+    registry = plugins.registry
     out_dir.mkdir(parents=True, exist_ok=True)
     write_resolved(recipe, out_dir, registry)
     set_threads(recipe.run.threads)
@@ -292,7 +301,8 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
                        samples=int(e.samples), refiner=refiner, batch_size=int(e.batch_size), seed=int(recipe.run.seed),
                        device=device, subset=subset, progress=progress, gallery=int(e.gallery), registrar=registrar,
                        registrar_labels=str(e.registrar_labels), precision=str(e.precision), structure_time=float(e.structure_time),
-                       workers=int(e.workers), surface_head=bool(e.surface_head), flow_check=bool(e.flow_check))
+                       workers=int(e.workers), surface_head=bool(e.surface_head), flow_check=bool(e.flow_check),
+                       progress_seconds=float(recipe.train.progress_seconds))
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe, registry)}) + "\n")
     return summary

@@ -29,7 +29,7 @@ from sare.config import SweepPoint, expand, load_recipe, sweep_axes, to_yaml
 from sare.errors import ConfigError, SareError
 from sare.plugins import Plugins, load_plugins
 from sare.registry import Registry
-from sare.slots import Slot, recipe_nodes
+from sare.slots import Slot, node_name, recipe_nodes
 
 STAGES = ("data", "train", "eval")
 
@@ -94,6 +94,9 @@ def check_component(registry: Registry, slot: Slot, node: Any, key: str, recipe:
     """Resolve a node's name and check its keys and types against the constructor signature;
     build it when that is cheap, or (a reader, with ``data``) when its data should be there:
     ``data.generate`` is off or has run."""
+    requires = getattr(registry.resolve(slot.kind, node, key, slot.runtime).factory, "REQUIRES", None)
+    if requires and not _installed(requires):  # e.g. a tensorboard logger: found now, not at the train stage
+        raise ConfigError(f"{key}: '{node_name(node)}' needs the {requires} package, which is not installed: pip install {requires}")
     if slot.cheap:
         registry.build(slot.kind, node, key=key)
     elif data and slot.kind == "reader" and (recipe.data.generate is None or (Path(recipe.data.root) / "data_split").is_dir()):
@@ -102,14 +105,30 @@ def check_component(registry: Registry, slot: Slot, node: Any, key: str, recipe:
         registry.resolve(slot.kind, node, key, slot.runtime)
 
 
+def _installed(module: str) -> bool:
+    import importlib.util
+    import sys
+
+    if module in sys.modules:  # imported already (or blocked: None)
+        return sys.modules[module] is not None
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
 def validate(points: Sequence[SweepPoint], registry: Registry, data: bool = True) -> None:
     """Every component node of every point (each distinct node once), before any work starts;
     ``data=False`` leaves the data the readers read unopened."""
+    from sare.precision import check_precision
+
     seen: set[str] = set()
     for point in points:
         bad = [s for s in point.recipe.run.stages if s not in STAGES]
         if bad:
             raise ConfigError(f"run.stages: unknown stage '{bad[0]}'; use a subset of {', '.join(STAGES)}")
+        for key in ("train.precision", "eval.precision"):
+            check_precision(str(OmegaConf.select(point.recipe, key)), key)
         for key, (slot, node) in recipe_nodes(point.recipe).items():
             ident = json.dumps([key, node, str(point.recipe.data.root)], sort_keys=True, default=str)
             if ident not in seen:
@@ -185,7 +204,7 @@ def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
 
 # -- running ---------------------------------------------------------------------------------
 def _launcher(recipe: DictConfig, registry: Registry, jobs: int) -> Any:
-    return registry.build("launcher", recipe.run.launcher, key="run.launcher", jobs=jobs)
+    return registry.build("launcher", recipe.run.launcher, key="run.launcher", jobs=jobs, out=str(recipe.run.out))
 
 
 def run_data(p: Plan, plugins: Plugins) -> None:

@@ -4,12 +4,14 @@ or key, no traceback, and nothing written (the workspace is unchanged, byte for 
 A new bad input is one row of ``CASES``: (command line, text the error must contain). Placeholders:
 ``{ws}`` the workspace, ``{frac}`` a generated fracture folder, ``{inst}`` a scrambled instance
 (pieces + gt_poses.json), ``{Q}`` the quickstart recipe, ``{runs}`` overrides that point a run into
-the workspace.
+the workspace, ``{latin}`` a fragment file and ``{latinout}`` an output folder whose names hold a
+byte that is not UTF-8 (Latin-1 ``\xe9``).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -20,6 +22,9 @@ from safetensors.torch import save_file
 from sare.cli.main import main
 from sare.data.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
+from sare.model.build import build_model
+from sare.model.checkpoint import save_weights
+from sare.plugins import load_plugins
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = "run.out={ws}/runs data.root={ws}/data"
@@ -47,6 +52,11 @@ CASES: list[tuple[str, str]] = [
     ("config {Q} run.name=${{nope}}", "invalid value at 'run.name': Interpolation key 'nope' not found"),
     ("config {Q} train.lrr=1", "unknown key 'train.lrr'"),
     ("config {Q} eval.samples=0", "'eval.samples' must be >= 1, got 0"),
+    ("config {Q} eval.samples=1000000000", "'eval.samples' must be <= 64, got 1000000000"),
+    ("config {ws}/latin1.yaml", "{ws}/latin1.yaml:1: not UTF-8 text (byte 0xe9); save the recipe as UTF-8"),
+    ("config {Q} run.name=${{oc.env:HOME}}", "'run.name' reads an environment variable (oc.env)"),
+    ("run {Q} {runs} model.encoder.checkpoint=${{oc.env:HOME}}/x --dry-run", "'model.encoder.checkpoint' reads an environment variable"),
+    ("run {Q} {runs} train.precision=fp8 --dry-run", "train.precision: 'fp8' is not a precision (fp32, bf16, fp16)"),
     # sare report
     ("report {ws}/missing", "run directory not found: {ws}/missing"),
     ("report {ws}/corrupt", "{ws}/corrupt/p/summary.json is corrupt"),
@@ -61,6 +71,7 @@ CASES: list[tuple[str, str]] = [
     ("data generate --out {ws}/gen --objects 2 --fracturer voronoj", "unknown fracturer 'voronoj'"),
     ("data generate --out {ws}/afile --objects 2", "--out {ws}/afile is a file, not a folder"),
     ("data generate --out {ws}/afile/sub --objects 2", "--out {ws}/afile/sub lies under the file {ws}/afile"),
+    ("data generate --out {ws}/gen --objects 2 --pieces 2-70", "breaks into at most max_pieces=64; lower --pieces (data.generate.pieces), or raise the limit: --max-pieces 70"),
     # sare data scramble
     ("data scramble {frac} --out {ws}/scr --seed -1", "argument --seed: must be >= 0, got -1"),
     ("data scramble {frac} --out {ws}/nonempty", "--out {ws}/nonempty is not empty"),
@@ -69,7 +80,10 @@ CASES: list[tuple[str, str]] = [
     ("data scramble {frac} --out {ws}/afile", "--out {ws}/afile is a file, not a folder"),
     ("data scramble {frac} --out . --force", "--out . is the working directory or holds it"),
     ("data scramble {ws}/missing --out {ws}/scr", "no piece files (.obj/.ply) in {ws}/missing"),
-    ("data scramble {ws}/junkfrac --out {ws}/scr", "junkfrac/piece_0.obj has no vertices"),
+    ("data scramble {ws}/junkfrac --out {ws}/scr", "{ws}/junkfrac holds one piece (piece_0.obj); a fracture to scramble needs at least 2"),
+    ("data scramble {ws}/junk2 --out {ws}/scr", "junk2/piece_0.obj has no vertices"),
+    ("data scramble {frac} --out {ws}/link --force", "--out {ws}/link is a symbolic link (to {ws}/nonempty); pass the folder itself"),
+    ("data scramble {frac} --out {ws}/scr --gt-out {ws}/scr/gt.json", "--gt-out {ws}/scr/gt.json lies in --out {ws}/scr"),
     # sare data convert
     ("data convert {ws}/missing --out {ws}/x.hdf5", "Breaking Bad root not found: {ws}/missing"),
     ("data convert {ws}/ds --out {ws}/afile/x.hdf5", "folder {ws}/afile is a file, not a folder"),
@@ -91,6 +105,13 @@ CASES: list[tuple[str, str]] = [
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/missing.safetensors --out {ws}/asm", "checkpoint not found: {ws}/missing.safetensors"),
     ("assemble {inst}/piece_1.obj {ws}/junkfrac/piece_0.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "junkfrac/piece_0.obj has no vertices"),
     ("assemble {inst}/piece_0.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "need at least 2 fragment files"),
+    ("assemble {latin} {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm", "fragment file name pi\\xe9ce_0.obj is not valid UTF-8"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {latinout}", "--out {ws}/asm\\xe9 is not valid UTF-8"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/nonempty", "--out {ws}/nonempty is not empty"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/wide.safetensors --out {ws}/asm",
+     "wide.safetensors: weights do not match the architecture in its metadata (38 shapes differ, 0 tensors missing, 0 unexpected; 'encoder.encoder.input_proj.weight' is [32, 31] in the file, [200000, 31] in the metadata)"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --samples 1000000000", "argument --samples: must be <= 64, got 1000000000"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --steps 99999999", "argument --steps: must be <= 1000, got 99999999"),
 ]
 
 
@@ -108,6 +129,14 @@ def workspace(tmp_path_factory) -> dict[str, str]:
     (ws / "badplugins" / "broken.py").write_text("raise RuntimeError('boom')\n")
     (ws / "junkfrac").mkdir()
     (ws / "junkfrac" / "piece_0.obj").write_bytes(bytes(range(256)) * 4)
+    (ws / "junk2").mkdir()
+    (ws / "junk2" / "piece_0.obj").write_bytes(bytes(range(256)) * 4)
+    shutil.copy(inst / "piece_1.obj", ws / "junk2" / "piece_1.obj")
+    (ws / "link").symlink_to(ws / "nonempty")
+    latin = Path(os.fsdecode(os.fsencode(ws) + b"/latin/pi\xe9ce_0.obj"))
+    latin.parent.mkdir()
+    shutil.copy(inst / "piece_0.obj", latin)
+    (ws / "latin1.yaml").write_bytes(b"# caf\xe9\nbase: quickstart.yaml\n")
     (ws / "emptygt").mkdir()
     for name in ("piece_0.obj", "piece_1.obj"):
         shutil.copy(inst / name, ws / "emptygt" / name)
@@ -127,7 +156,14 @@ def workspace(tmp_path_factory) -> dict[str, str]:
     save_file(weights, str(ws / "badjson.safetensors"), metadata={"sare.model": "{not json"})
     save_file(weights, str(ws / "nokeys.safetensors"), metadata={"sare.model": json.dumps({"model": {"max_parts": 8}})})
     save_file(weights, str(ws / "c.safetensors"), metadata={"sare.model": "{}"})
-    return {"ws": str(ws), "frac": str(frac), "inst": str(inst), "Q": str(ROOT / "recipes" / "quickstart.yaml")}
+    tiny = {"encoder": {"name": "shapevae", "width": 32, "heads": 2, "num_layers": 1, "embed_dim": 16, "num_freqs": 4, "frozen": False},
+            "backbone": {"name": "dit", "width": 32, "num_layers": 1, "heads": 2, "ff_mult": 2}, "heads": ["fracture"], "head_layer": 1,
+            "max_parts": 8, "fourier_freqs": 4}
+    data = {"queries": 96, "dense_per_query": 3, "min_dense": 64, "allocator": {"name": "area", "min_per_part": 8}, "frac_tau": None}
+    wide = {**tiny, "encoder": {**tiny["encoder"], "width": 200000}}  # crafted: a 160 GB model over a small file's tensors
+    save_weights(ws / "wide.safetensors", build_model(tiny, load_plugins().registry), {"model": wide, "data": data, "sampler": {"name": "euler"}})
+    return {"ws": str(ws), "frac": str(frac), "inst": str(inst), "Q": str(ROOT / "recipes" / "quickstart.yaml"),
+            "latin": str(latin), "latinout": os.fsdecode(os.fsencode(ws) + b"/asm\xe9")}
 
 
 def snapshot(root: Path) -> dict[str, tuple[int, int]]:

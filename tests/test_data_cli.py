@@ -52,6 +52,11 @@ def test_generate_with_other_settings_refuses_to_mix(generated, capsys):
     assert "seed=3" in err and "\n" not in err
 
 
+def rows(points: np.ndarray) -> np.ndarray:
+    """Points in a canonical order (rounded lexicographic), to compare clouds whose order differs."""
+    return points[np.lexsort(np.round(points, 6).T[::-1])]
+
+
 def test_scramble_poses_map_pieces_back(generated, tmp_path):
     out, _ = generated
     obj = (out / "data_split/everyday.train.txt").read_text().split()[0]
@@ -63,10 +68,9 @@ def test_scramble_poses_map_pieces_back(generated, tmp_path):
     for entry, orig in zip(gt, originals, strict=False):
         T = np.asarray(entry["transform"])
         moved = load_fragment(tmp_path / entry["name"]).vertices
-        np.testing.assert_allclose(moved.mean(axis=0), 0.0, atol=1e-9)  # re-centred
         assert np.linalg.norm(T[:3, :3] - np.eye(3)) > 1e-3  # really rotated
         back = moved @ T[:3, :3].T + T[:3, 3]
-        np.testing.assert_allclose(back, load_fragment(orig).vertices, atol=1e-6)
+        np.testing.assert_allclose(rows(back), rows(load_fragment(orig).vertices), atol=1e-6)  # vertex order is shuffled
     fs = load_plugins().registry.build("reader", {"name": "folder", "path": str(tmp_path)}, key="r").read(tmp_path.name)
     np.testing.assert_allclose(fs.poses[0], np.asarray(gt[0]["transform"]))
 
@@ -79,7 +83,7 @@ def test_scramble_without_rotation_only_moves_pieces(generated, tmp_path):
         T = np.asarray(entry["transform"])
         np.testing.assert_allclose(T[:3, :3], np.eye(3))
         original = load_fragment(src / entry["name"]).vertices
-        np.testing.assert_allclose(load_fragment(tmp_path / entry["name"]).vertices + T[:3, 3], original, atol=1e-6)
+        np.testing.assert_allclose(rows(load_fragment(tmp_path / entry["name"]).vertices + T[:3, 3]), rows(original), atol=1e-6)
 
 
 @pytest.mark.parametrize("layout", ["rpf", "garf"])

@@ -104,7 +104,8 @@ def test_scramble_reads_ascii_ply_pieces(tmp_path):
     for i, c in enumerate(clouds):
         moved = load_fragment(tmp_path / "out" / f"piece_{i}.obj").vertices
         T = poses[f"piece_{i}.obj"]
-        assert np.allclose(moved @ T[:3, :3].T + T[:3, 3], c.astype(np.float32), atol=1e-6)
+        back = moved @ T[:3, :3].T + T[:3, 3]
+        assert np.allclose(back[np.lexsort(back.T)], c[np.lexsort(c.T)], atol=1e-6)  # vertex order is shuffled
 
 
 # -- 2. concurrent writers: locks, stale temporaries ----------------------------------------
@@ -283,7 +284,7 @@ def test_failed_generate_leaves_a_root_the_corrected_rerun_can_take(tmp_path, mo
         patch.setattr("sare.data.generate._fracture", lambda *a, **k: (_ for _ in ()).throw(SareError("cannot fracture")))
         with pytest.raises(SareError, match="cannot fracture"):
             generate_dataset(other, objects=2, pieces=(2, 3), fractures=1, seed=5, fracturer={"name": "planar"}, progress=False, registry=load_plugins().registry)
-    assert json.loads((other / "meta.json").read_text())["seed"] == 5
+    assert not other.exists()  # nothing that looks like data (issue 39 item 7)
     generate_dataset(other, objects=2, pieces=(2, 3), fractures=1, seed=6, fracturer={"name": "planar"}, progress=False, registry=load_plugins().registry)
     assert json.loads((other / "meta.json").read_text())["seed"] == 6 and len(split_names(other)) == 2
 

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 from sare.cli.main import main
 from sare.data.fragments import Fragment
 from sare.viz.colors import PALETTE, probability_rgba
-from sare.viz.contacts import contact_figure, write_contacts
+from sare.viz.contacts import KEPT_COLOR, REJECTED_COLOR, UNDECIDED_COLOR, contact_figure, write_contacts
 from sare.viz.fracture import write_fracture_ply
 from sare.viz.scene import write_glb
 
@@ -126,13 +126,16 @@ def test_contact_graph_draws_kept_edges_solid_and_rejected_dashed_with_reasons(t
     fig = contact_figure(names, contact, registration, verification)
     reg_ax, ver_ax = fig.axes
     for ax, kept, rejected, reasons in ((reg_ax, 1, 1, ["rmse too high"]), (ver_ax, 1, 2, ["penetration", "no fracture match"])):
-        styles = [line.get_linestyle() for line in ax.lines]
-        assert styles.count("-") == kept and styles.count("--") == rejected
+        styles = [(line.get_linestyle(), line.get_color()) for line in ax.lines]
+        assert styles.count(("-", KEPT_COLOR)) == kept and styles.count(("--", REJECTED_COLOR)) == rejected
         widths = sorted(line.get_linewidth() for line in ax.lines)
         text = " ".join(t.get_text().replace("\n", " ") for t in ax.texts)
         assert all(r in text for r in reasons) and "p=0.90" in text
         assert widths[-1] > widths[0]  # the 0.9 edge is the widest
     assert "1 kept, 2 rejected" in ver_ax.get_title()
+    # the registrar's panel draws the whole predicted graph (the 4 other pairs, p = 0.2) in grey
+    assert [c for _, c in ((line.get_linestyle(), line.get_color()) for line in reg_ax.lines)].count(UNDECIDED_COLOR) == 4
+    assert reg_ax.get_title() == "registrar: 1 used, 1 rejected, 4 more predicted"
     assert write_contacts(tmp_path / "c.png", names, contact, registration, verification).stat().st_size > 0
     assert write_contacts(tmp_path / "none.png", names) is None
 

@@ -131,7 +131,8 @@ class VoronoiFracturer(Fracturer):
         if not isinstance(num_pieces, (int, np.integer)) or num_pieces < 2:
             raise FractureError(f"num_pieces must be an integer >= 2, got {num_pieces!r}")
         if num_pieces > self.max_pieces:
-            raise FractureError(f"num_pieces {num_pieces} exceeds max_pieces={self.max_pieces}; raise max_pieces")
+            raise FractureError(f"num_pieces {num_pieces} exceeds max_pieces={self.max_pieces}; raise the fracturer's max_pieces "
+                                "(`sare data generate --max-pieces`, data.generate.fracturer.max_pieces in a recipe)")
 
     def fracture(self, mesh: trimesh.Trimesh, num_pieces: int, seed: int) -> list[trimesh.Trimesh]:
         self._check(mesh, num_pieces)

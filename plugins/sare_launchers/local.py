@@ -2,32 +2,22 @@
 
 from __future__ import annotations
 
-import multiprocessing
-import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import TypeVar
 
 from sare.errors import SareError
 from sare.interfaces import Launcher
+from sare.workers import process_pool
 
 R = TypeVar("R")
-
-
-def _limit_threads(threads: int) -> None:
-    """Worker initializer: share the CPU cores between workers instead of oversubscribing them."""
-    os.environ["OMP_NUM_THREADS"] = str(threads)
-    import torch
-
-    torch.set_num_threads(threads)
 
 
 class LocalLauncher(Launcher):
     """Run jobs on this machine: inline when ``jobs == 1``, else in ``jobs`` spawned processes.
 
-    Each worker gets ``cpu_count // jobs`` torch threads (at least one). ``spawn`` (not fork) keeps
-    workers free of the parent's threads and CUDA state.
+    Workers come from :func:`sare.workers.process_pool`: spawned (not forked: free of the parent's
+    threads and CUDA state), each with its share of the cores, each ending with this process.
     """
 
     def __init__(self, jobs: int = 1):
@@ -38,11 +28,8 @@ class LocalLauncher(Launcher):
     def launch(self, jobs: Sequence[Callable[[], R]]) -> list[R]:
         if self.jobs == 1 or len(jobs) <= 1:
             return [job() for job in jobs]
-        workers = min(self.jobs, len(jobs))
-        threads = max(1, (os.cpu_count() or 1) // workers)
-        context = multiprocessing.get_context("spawn")
         try:
-            with ProcessPoolExecutor(workers, mp_context=context, initializer=_limit_threads, initargs=(threads,)) as pool:
+            with process_pool(min(self.jobs, len(jobs))) as pool:
                 futures = [pool.submit(job) for job in jobs]
                 return [f.result() for f in futures]
         except BrokenProcessPool as exc:

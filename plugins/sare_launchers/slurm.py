@@ -10,6 +10,7 @@ subprocesses on this machine, without Slurm.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any, TypeVar
 
 from sare.errors import ConfigError, SareError
@@ -21,7 +22,8 @@ CLUSTERS = ("slurm", "local", "debug")
 
 class SubmititLauncher(Launcher):
     """``folder``: where submitit keeps pickles and each job's stdout/stderr (``%j`` is the job
-    id); ``cluster``: ``slurm``, ``local`` or ``debug`` (in this process), None: Slurm when
+    id; default ``<run.out>/_submitit/%j``, beside the runs, never the working directory; ``out``
+    is run.out, given by the sweep); ``cluster``: ``slurm``, ``local`` or ``debug`` (in this process), None: Slurm when
     ``sbatch`` is on the PATH, else local. ``setup``: shell lines run before each job (e.g.
     ``source .venv/bin/activate``); ``slurm``: further sbatch options (``{account: x, qos: y}``)."""
 
@@ -29,14 +31,14 @@ class SubmititLauncher(Launcher):
     REQUIRES = "submitit"
     TEST_CONFIG = {"cluster": "debug"}  # the conformance tests run the submission path in this process
 
-    def __init__(self, jobs: int = 1, folder: str = "runs/_submitit/%j", cluster: str | None = None, partition: str | None = None,
+    def __init__(self, jobs: int = 1, folder: str | None = None, cluster: str | None = None, partition: str | None = None,
                  timeout_min: int = 1440, gpus_per_node: int = 0, cpus_per_task: int | None = None, mem_gb: float | None = None,
-                 setup: tuple[str, ...] = (), slurm: dict[str, Any] = {}):  # noqa: B006 (recipe schema; the registry copies the default)
+                 setup: tuple[str, ...] = (), slurm: dict[str, Any] = {}, out: str = "runs"):  # noqa: B006 (recipe schema; the registry copies the default)
         if jobs < 1:
             raise ValueError(f"jobs must be >= 1, got {jobs}")
         if cluster is not None and cluster not in CLUSTERS:
             raise ConfigError(f"run.launcher.cluster: '{cluster}' is not one of {', '.join(CLUSTERS)} (or null: Slurm when available)")
-        self.jobs, self.folder, self.cluster = jobs, folder, cluster
+        self.jobs, self.folder, self.cluster = jobs, folder if folder is not None else str(Path(out) / "_submitit" / "%j"), cluster
         self.parameters: dict[str, Any] = {
             "timeout_min": timeout_min, "gpus_per_node": gpus_per_node, "cpus_per_task": cpus_per_task, "mem_gb": mem_gb,
             "nodes": 1, "tasks_per_node": 1, "name": "sare", "slurm_partition": partition, "slurm_array_parallelism": jobs,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 
 
 def _number(text: str, kind: type) -> float:
@@ -19,6 +20,18 @@ def positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
     return value
+
+
+def int_range(lo: int, hi: int) -> Callable[[str], int]:
+    """An argparse type: an integer in [lo, hi] (a bound on work that would otherwise run for ever)."""
+
+    def parse(text: str) -> int:
+        value = int(_number(text, int))
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {value}" if value < lo else f"must be <= {hi}, got {value}")
+        return value
+
+    return parse
 
 
 def seed(text: str) -> int:

@@ -6,20 +6,23 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sare.cli.argtypes import positive_int, seed
-from sare.paths import check_out_dir
+from sare.cli.argtypes import int_range, non_negative_float, seed
+from sare.progress import PROGRESS_SECONDS
+
+#: the most assemblies ``--samples`` draws and sampling ``--steps`` (each is a full sampling run)
+MAX_SAMPLES, MAX_STEPS = 64, 1000
 
 
 def run(args: argparse.Namespace) -> int:
     from sare.assemble import assemble
 
     fixed = [n for n in (args.fixed or "").split(",") if n]
-    check_out_dir(args.out, "--out")  # before the model runs, not after
     result = assemble(args.pieces, Path(args.checkpoint), Path(args.out), args.plugins.registry, refine=args.refine,
                       samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
                       gt=Path(args.gt) if args.gt else None, registrar=args.registrar, no_registrar=args.no_registrar,
-                      flow_check=args.flow_check)
-    print(f"anchor: {result.anchor}; wrote {args.out}/poses.json, report.json, assembled.ply, assembled.glb, preview.png")
+                      flow_check=args.flow_check, force=args.force,
+                      progress_seconds=args.progress_seconds)
+    print(f"anchor: {result.anchor}; wrote {args.out}/: {', '.join(p.name for p in result.files)}")
     return 0
 
 
@@ -28,12 +31,15 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("pieces", nargs="+", help="fragment files (OBJ/PLY/STL, meshes or point clouds) or folders of them")
     p.add_argument("--checkpoint", required=True, help="model.safetensors written by `sare run`")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--force", action="store_true", help="replace what --out holds (by default a non-empty --out is refused)")
     p.add_argument("--refine", action="store_true", help="SARe-Refine second pass guided by verified subassemblies")
-    p.add_argument("--samples", type=positive_int, default=1, help="draw N assemblies, keep the most rigid (model-side score)")
+    p.add_argument("--samples", type=int_range(1, MAX_SAMPLES), default=1, help=f"draw N assemblies (at most {MAX_SAMPLES}), keep the most rigid (model-side score)")
     p.add_argument("--fixed", default="", help="comma-separated fragment names already in place (pinned, like the anchor)")
-    p.add_argument("--steps", type=positive_int, default=None, help="override the checkpoint's sampling steps")
+    p.add_argument("--steps", type=int_range(1, MAX_STEPS), default=None, help=f"override the checkpoint's sampling steps (at most {MAX_STEPS})")
     p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--gt", default=None, help="gt_poses.json of the pieces: also draw the ground truth in preview.png (and gt.glb)")
+    p.add_argument("--progress-seconds", type=non_negative_float, default=PROGRESS_SECONDS,
+                   help=f"a line saying what runs this often (default {PROGRESS_SECONDS:g})")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--registrar", default=None, help="registrar to use (default: the one the checkpoint was evaluated with; see `sare plugins`)")
     which.add_argument("--no-registrar", action="store_true", help="poses from the flow alone")

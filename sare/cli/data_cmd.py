@@ -2,7 +2,7 @@
 
     sare data generate --out DIR --objects N --pieces A-B --fractures F --seed S [--format bb|hdf5]
     sare data generate --out DIR --mesh PATH... [--val-fraction 1]   (your own meshes; category = folder)
-    sare data scramble FRACTURE_DIR --out DIR --seed S [--no-rotation] [--force]
+    sare data scramble FRACTURE_DIR --out DIR --seed S [--no-rotation] [--force] [--gt-out PATH]
     sare data convert BB_ROOT --out FILE.hdf5 [--layout rpf|garf] [--subset everyday]
 """
 
@@ -17,6 +17,7 @@ from sare.cli.argtypes import fraction, non_negative_float, positive_int, seed
 from sare.data.shapes import ALL_FAMILIES, FAMILIES
 from sare.errors import SareError
 from sare.paths import check_out_dir, check_out_file
+from sare.progress import PROGRESS_SECONDS
 
 
 def _pieces(text: str) -> tuple[int, int]:
@@ -40,7 +41,8 @@ def _generate(args: argparse.Namespace) -> int:
 
     if (args.objects is None) == (not args.mesh):
         raise SareError("sare data generate: give either --objects N (procedural shapes) or --mesh PATH... (your meshes)")
-    fracturer = {"name": args.fracturer, **({"roughness": args.roughness} if args.roughness is not None else {})}
+    fracturer = {"name": args.fracturer, **({"roughness": args.roughness} if args.roughness is not None else {}),
+                 **({"max_pieces": args.max_pieces} if args.max_pieces is not None else {})}
     out = check_out_dir(args.out, "--out")
     args.plugins.registry.build("fracturer", fracturer, key="--fracturer")  # a bad name or parameter: before any write
     with hold(out, "data root"):  # one writer per root: a second run waits, then resumes (skips what exists)
@@ -54,6 +56,7 @@ def _generate(args: argparse.Namespace) -> int:
             fracturer=fracturer,
             val_fraction=args.val_fraction,
             progress=not args.quiet,
+            progress_seconds=args.progress_seconds,
             registry=args.plugins.registry,
             meshes=args.mesh,
             shapes={"families": args.families, "stretch": args.stretch, "random_up": args.random_up},
@@ -77,8 +80,8 @@ def _generate(args: argparse.Namespace) -> int:
 def _scramble(args: argparse.Namespace) -> int:
     from sare.data.scramble import GT_FILE, scramble_fracture
 
-    poses = scramble_fracture(args.fracture_dir, args.out, seed=args.seed, rotate=not args.no_rotation, force=args.force)
-    print(f"{args.out}: {len(poses)} scrambled pieces + {GT_FILE}")
+    poses = scramble_fracture(args.fracture_dir, args.out, seed=args.seed, rotate=not args.no_rotation, force=args.force, gt_out=args.gt_out)
+    print(f"{args.out}: {len(poses)} scrambled pieces; ground truth: {args.gt_out or Path(args.out) / GT_FILE}")
     return 0
 
 
@@ -115,8 +118,11 @@ def add_parser(subparsers: Any) -> None:
     g.add_argument("--fracturer", default="voronoi", help="registered fracturer: voronoi (default, smooth bends), rough (faceted, "
                    "jagged), planar; see `sare plugins`")
     g.add_argument("--roughness", type=non_negative_float, default=None, help="fracture surface roughness (voronoi; 0 = planar)")
+    g.add_argument("--max-pieces", type=positive_int, default=None, help="the fracturer's largest K (voronoi, rough: default 64)")
     g.add_argument("--val-fraction", type=fraction, default=0.2, help="fraction of objects in val (default 0.2)")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.add_argument("--progress-seconds", type=non_negative_float, default=PROGRESS_SECONDS,
+                   help=f"without a terminal: a progress line this often (default {PROGRESS_SECONDS:g})")
     g.set_defaults(func=_generate)
 
     s = sub.add_parser("scramble", help="write a fracture's pieces under random poses + gt_poses.json")
@@ -124,6 +130,8 @@ def add_parser(subparsers: Any) -> None:
     s.add_argument("--out", required=True, help="output folder")
     s.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     s.add_argument("--force", action="store_true", help="replace what --out holds (by default a non-empty --out is refused)")
+    s.add_argument("--gt-out", default=None, metavar="PATH", help="write the ground-truth poses to PATH instead of OUT/gt_poses.json "
+                   "(a benchmark instance whose folder holds only the pieces)")
     s.add_argument("--no-rotation", action="store_true", help="only move the pieces (keep their orientation), as the CPU quickstart is trained")
     s.set_defaults(func=_scramble)
 

@@ -21,7 +21,8 @@ import hashlib
 import json
 import os
 import shutil
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,8 @@ from sare.bounds import folder_name_problem
 from sare.data.mesh_io import save_mesh
 from sare.data.shapes import FAMILIES, ShapeSpace, category
 from sare.errors import SareError
+from sare.progress import PROGRESS_SECONDS
+from sare.progress import progress as report_progress
 from sare.registry import Registry
 
 #: redraws of K for one fracture when the fracturer cannot meet its constraints
@@ -144,10 +147,16 @@ def _check_settings(pieces: tuple[int, int], fractures: int, val_fraction: float
     return lo, hi
 
 
-def _fracturer(fracturer: Mapping[str, Any] | None, registry: Registry) -> tuple[dict[str, Any], Any]:
-    """The fracturer node (default voronoi) and the component ``registry`` builds from it."""
+def _fracturer(fracturer: Mapping[str, Any] | None, registry: Registry, most: int) -> tuple[dict[str, Any], Any]:
+    """The fracturer node (default voronoi) and the component ``registry`` builds from it, which
+    must break into ``most`` pieces if it has a limit (checked before anything is written)."""
     node = dict(fracturer or {"name": "voronoi"})
-    return node, registry.build("fracturer", node, key="data.fracturer")
+    breaker = registry.build("fracturer", node, key="data.fracturer")
+    limit = getattr(breaker, "max_pieces", None)
+    if isinstance(limit, int) and most > limit:
+        raise SareError(f"pieces up to {most}, but fracturer '{node['name']}' breaks into at most max_pieces={limit}; lower --pieces "
+                        f"(data.generate.pieces), or raise the limit: --max-pieces {most} (data.generate.fracturer.max_pieces in a recipe)")
+    return node, breaker
 
 
 def generate_dataset(
@@ -164,6 +173,7 @@ def generate_dataset(
     shapes: Mapping[str, Any] | None = None,
     *,
     registry: Registry,
+    progress_seconds: float = PROGRESS_SECONDS,
 ) -> GenerateSummary:
     """Write (or complete) a Breaking-Bad-layout dataset under ``out``; see the module docstring.
 
@@ -171,16 +181,18 @@ def generate_dataset(
     (the run's plugin set).
     ``meshes``: fracture these mesh files / folders instead of ``objects`` procedural shapes
     (:func:`generate_from_meshes`). ``shapes``: a :meth:`ShapeSpace.from_node` node (families,
-    stretch, random_up) for the procedural objects.
+    stretch, random_up) for the procedural objects. ``progress``: a bar in a terminal, else a line
+    every ``progress_seconds``.
     """
     if seed < 0:
         raise SareError(f"seed must be >= 0, got {seed}")
     if meshes:
-        return generate_from_meshes(out, meshes, pieces, fractures, seed, subset, fracturer, val_fraction, progress, registry=registry)
+        return generate_from_meshes(out, meshes, pieces, fractures, seed, subset, fracturer, val_fraction, progress, registry=registry,
+                                    progress_seconds=progress_seconds)
     if objects < 1:
         raise SareError(f"need objects >= 1, got {objects}")
     lo, hi = _check_settings(pieces, fractures, val_fraction, subset, all_val=False)
-    node, breaker = _fracturer(fracturer, registry)
+    node, breaker = _fracturer(fracturer, registry, hi)
     space = ShapeSpace.from_node(shapes)
     out = Path(out)
     meta = {
@@ -197,15 +209,19 @@ def generate_dataset(
         **({"random_up": True} if space.random_up else {}),
     }
     _check_meta(out, meta)
+    with _undone_on_failure(out):
+        return _generate_shapes(out, meta, objects, fractures, seed, subset, val_fraction, progress, progress_seconds, space, breaker, lo, hi)
+
+
+def _generate_shapes(out: Path, meta: dict[str, Any], objects: int, fractures: int, seed: int, subset: str, val_fraction: float, progress: bool,
+                     progress_seconds: float, space: ShapeSpace, breaker: Any, lo: int, hi: int) -> GenerateSummary:
     out.mkdir(parents=True, exist_ok=True)
     _remove_temporaries(out)
     _write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
-
     written = skipped = 0
     names = [object_path(subset, i, space.families) for i in range(objects)]
     todo = [(i, k) for i in range(objects) for k in range(fractures)]
-    with _progress(progress) as bar:
-        task = bar.add_task("fracturing", total=len(todo)) if bar else None
+    with report_progress("fracturing", len(todo), progress, progress_seconds) as bar:
         mesh_cache: dict[int, Any] = {}
         for i, k in todo:
             folder = out / names[i] / f"fractured_{k}"
@@ -217,8 +233,7 @@ def generate_dataset(
                     mesh_cache[i] = space.draw(i, np.random.default_rng([seed, i]))
                 _write_fracture(folder, _fracture(breaker, mesh_cache[i], names[i], seed, i, k, lo, hi))
                 written += 1
-            if bar:
-                bar.update(task, advance=1, description=f"fracturing {names[i]}")
+            bar.advance(1, names[i])
     split_dir = out / "data_split"
     split_dir.mkdir(exist_ok=True)
     train, val = _split(names, seed, val_fraction)
@@ -245,6 +260,7 @@ def generate_from_meshes(
     progress: bool = True,
     *,
     registry: Registry,
+    progress_seconds: float = PROGRESS_SECONDS,
 ) -> GenerateSummary:
     """Fracture user meshes into ``out/<subset>/<Category>/<stem>/fractured_<k>/`` beside the
     normalised ``original.obj`` and ``original.json`` (source file, repairs)
@@ -255,10 +271,11 @@ def generate_from_meshes(
     the other files; the object-level split takes ``val_fraction`` of the objects (1: all val,
     a held-out set).
     """
-    from sare.data.mesh_source import MeshRefused, find_meshes, prepare_mesh
+    from sare.data.mesh_source import find_meshes
+
     lo, hi = _check_settings(pieces, fractures, val_fraction, subset, all_val=True)
     sources, refused = find_meshes(meshes)
-    node, breaker = _fracturer(fracturer, registry)
+    node, breaker = _fracturer(fracturer, registry, hi)
     out = Path(out)
     meta = {
         "generator": "sare.data.generate",
@@ -271,14 +288,21 @@ def generate_from_meshes(
         "val_fraction": val_fraction,
     }
     _check_meta(out, meta)
+    with _undone_on_failure(out):
+        return _generate_meshes(out, meta, sources, refused, meshes, fractures, seed, subset, val_fraction, progress, progress_seconds, breaker, lo, hi)
+
+
+def _generate_meshes(out: Path, meta: dict[str, Any], sources: list[Any], refused: list[str], meshes: Sequence[str | os.PathLike[str]], fractures: int,
+                     seed: int, subset: str, val_fraction: float, progress: bool, progress_seconds: float, breaker: Any, lo: int, hi: int) -> GenerateSummary:
+    from sare.data.mesh_source import MeshRefused, prepare_mesh
+
     out.mkdir(parents=True, exist_ok=True)
     _remove_temporaries(out)
     _write_text(out / "meta.json", json.dumps(meta, indent=2) + "\n")
     written = skipped = 0
     names: list[str] = []
     repaired: list[str] = []
-    with _progress(progress) as bar:
-        task = bar.add_task("fracturing", total=len(sources) * fractures) if bar else None
+    with report_progress("fracturing", len(sources) * fractures, progress, progress_seconds) as bar:
         for src in sources:
             name = f"{subset}/{src.category}/{src.name}"
             folder = out / name
@@ -295,8 +319,7 @@ def generate_from_meshes(
                     repaired.append(f"{src.path}: {', '.join(repairs)}")
                 for k in todo:
                     _write_fracture(folder / f"fractured_{k}", _fracture(breaker, mesh, name, seed, index, k, lo, hi))
-                    if bar:
-                        bar.update(task, advance=1, description=f"fracturing {name}")
+                    bar.advance(1, name)
             except MeshRefused as exc:
                 refused.append(str(exc))
                 continue
@@ -307,8 +330,7 @@ def generate_from_meshes(
             written += len(todo)
             skipped += fractures - len(todo)
             names.append(name)
-            if bar:
-                bar.update(task, advance=fractures - len(todo))
+            bar.advance(fractures - len(todo), name)
     if not names:
         raise SareError(f"no usable mesh in {', '.join(map(str, meshes))} ({len(refused)} refused; first: {refused[0] if refused else 'no files'})")
     if val_fraction == 1:
@@ -320,6 +342,28 @@ def generate_from_meshes(
     _write_text(split_dir / f"{subset}.train.txt", "".join(f"{n}\n" for n in train))
     _write_text(split_dir / f"{subset}.val.txt", "".join(f"{n}\n" for n in val))
     return GenerateSummary(len(names), written, skipped, len(train), len(val), tuple(refused), tuple(repaired))
+
+
+@contextmanager
+def _undone_on_failure(out: Path) -> Iterator[None]:
+    """A run that fails (or is interrupted) before any fracture of ``out`` exists leaves ``out`` as it
+    found it: a new root is removed, an existing one gets its ``meta.json`` back (so a failed
+    first run does not leave a folder that looks like data). Written fractures are kept: a rerun
+    resumes from them, and ``meta.json`` describes them."""
+    created = not out.exists()
+    meta = out / "meta.json"
+    before = meta.read_bytes() if meta.is_file() else None
+    try:
+        yield
+    except BaseException:
+        if not any(out.glob("*/*/*/fractured_*")):
+            if created:
+                shutil.rmtree(out, ignore_errors=True)
+            elif before is None:
+                meta.unlink(missing_ok=True)
+            else:
+                meta.write_bytes(before)
+        raise
 
 
 def _write_mesh(path: Path, mesh: Any) -> None:
@@ -339,19 +383,3 @@ def _fracture(breaker: Any, mesh: Any, name: str, seed: int, i: int, k: int, lo:
         except SareError as exc:  # the fracturer could not meet its constraints for this K
             last = exc
     raise SareError(f"cannot fracture {name} (fracture {k}) after {K_REDRAWS} draws of K: {last}")
-
-
-class _NoBar:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
-
-
-def _progress(enabled: bool) -> Any:
-    if not enabled:
-        return _NoBar()
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())

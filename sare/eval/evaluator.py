@@ -32,6 +32,7 @@ from sare.inference import Pipeline, Refiner, infer
 from sare.interfaces import Registrar, Sampler
 from sare.io import atomic_write_text
 from sare.model.sare_gen import Prediction, SAReGen
+from sare.progress import PROGRESS_SECONDS, track
 from sare.workers import process_pool
 
 
@@ -117,12 +118,14 @@ def evaluate(
     workers: int = 1,
     surface_head: bool = True,
     flow_check: bool = False,
+    progress_seconds: float = PROGRESS_SECONDS,
 ) -> dict[str, Any]:
     """Evaluate every object; writes ``results.jsonl``, ``metrics.md``, ``metrics.csv``, ``summary.json``,
     and with ``gallery`` N > 0 the views of the N worst objects and ``gallery.md`` (:mod:`sare.viz.gallery`).
     With ``workers`` > 1 the registrar runs a batch's objects in that many processes (same results).
     ``surface_head``: the registrar reads the model's surface head, when it has one; ``flow_check``:
-    the flow checks the registrar's assembly (each fragment's confidence)."""
+    the flow checks the registrar's assembly (each fragment's confidence). ``progress``: a bar in a
+    terminal, else a line every ``progress_seconds``."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
@@ -132,7 +135,7 @@ def evaluate(
     with _registrar_pool(registrar, workers) as executor:
         pipeline = Pipeline(sampler, samples, refiner, registrar, registrar_labels, precision=precision, structure_time=structure_time,
                             executor=executor, surface_head=model.surface_head if surface_head else None, flow_check=flow_check)
-        for indices in _track(list(_chunks(len(dataset), batch_size)), progress):
+        for indices in track(list(_chunks(len(dataset), batch_size)), "eval", progress, progress_seconds):
             batch_samples = [dataset.get(i) for i in indices]
             batch = collate(batch_samples).to(device)
             fragment_sets = [dataset.reader.read(dataset.items[i]) for i in indices] if registrar is not None else None
@@ -182,12 +185,3 @@ def _registrar_pool(registrar: Registrar | None, workers: int) -> AbstractContex
     if registrar is None or workers < 2:
         return nullcontext()
     return process_pool(workers)
-
-
-def _track(chunks: list[list[int]], enabled: bool) -> Iterator[list[int]]:
-    if not enabled:
-        yield from chunks
-        return
-    from rich.progress import track
-
-    yield from track(chunks, description="eval")

@@ -128,7 +128,8 @@ def score_object(
     input frames (default :func:`garf_input_rotations`).
 
     Returns ``protocol``, ``K``, ``anchor``, the protocol's metrics (see module docstring), and per
-    part ``part_cd`` and ``part_correct`` (for ``rpf``: of the part matched to GT part i).
+    part ``part_cd`` and ``part_correct`` (for ``rpf``: of the part matched to GT part i), and for
+    ``garf`` ``part_rmse_r`` (degrees; ``RMSE_R`` is their mean).
     """
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown protocol '{protocol}'; choose one of {', '.join(PROTOCOLS)}")
@@ -155,7 +156,9 @@ def score_object(
         dr = euler_wrap_diff_deg(euler_xyz_deg(r_pred), euler_xyz_deg(r_gt))
         dt = t_pred - t_gt
         out["PA"] = float(correct.mean())
-        out["RMSE_R"] = float(np.sqrt((dr**2).mean(axis=1)).mean())
+        part_rmse_r = np.sqrt((dr**2).mean(axis=1))
+        out["RMSE_R"] = float(part_rmse_r.mean())
+        out["part_rmse_r"] = part_rmse_r.tolist()
         out["RMSE_T"] = float(np.sqrt((dt**2).mean(axis=1)).mean())
     else:
         out["CD"] = chamfer(pooled_pred, pooled_gt)

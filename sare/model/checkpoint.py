@@ -63,9 +63,30 @@ def _parse_meta(path: Path, text: str) -> dict[str, Any]:
     return meta
 
 
+def check_shapes(path: Path, state: dict[str, torch.Tensor], meta: dict[str, Any], registry: Registry) -> None:
+    """The architecture the metadata describes must hold exactly the tensors the file holds, shape
+    for shape: checked on a model built on the ``meta`` device (no memory), so crafted sizes
+    (``width: 200000``) are a one-line error instead of a 160 GB allocation."""
+    try:
+        with torch.device("meta"):
+            skeleton = build_model(meta["model"], registry, timestep=meta.get("timestep", "uniform"))
+    except SareError as exc:
+        raise SareError(f"{path}: the model in its metadata cannot be built ({exc})") from None
+    expected = {k: tuple(v.shape) for k, v in skeleton.state_dict().items()}
+    found = {k: tuple(v.shape) for k, v in state.items()}
+    missing, extra = sorted(set(expected) - set(found)), sorted(set(found) - set(expected))
+    wrong = [k for k in expected if k in found and expected[k] != found[k]]
+    if missing or extra or wrong:
+        first = (f"'{wrong[0]}' is {list(found[wrong[0]])} in the file, {list(expected[wrong[0]])} in the metadata" if wrong
+                 else f"tensor '{missing[0]}' missing" if missing else f"unexpected tensor '{extra[0]}'")
+        raise SareError(f"{path}: weights do not match the architecture in its metadata ({len(wrong)} shapes differ, {len(missing)} tensors "
+                        f"missing, {len(extra)} unexpected; {first}); was the metadata edited?")
+
+
 def load_checkpoint(path: Path, registry: Registry, device: torch.device | str = "cpu") -> tuple[nn.Module, dict[str, Any]]:
     """Rebuild a model from ``model.safetensors`` (architecture from its metadata), in eval mode."""
     state, meta = read_weights(Path(path))
+    check_shapes(path, state, meta, registry)
     model = build_model(meta["model"], registry, timestep=meta.get("timestep", "uniform"))
     try:
         model.load_state_dict(state, strict=True)

@@ -231,10 +231,13 @@ class _Bar:
     """Progress for a terminal: a rich bar with the loss terms."""
 
     def __init__(self, total: int, start: int):
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        from rich.progress import Progress
 
-        self.bar = Progress(TextColumn("train"), BarColumn(), TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.description}"),
-                            refresh_per_second=1)  # rendering holds the GIL: 10 Hz cost a 1-thread CPU run ~25 %
+        from sare.progress import bar_columns
+
+        # the loss terms are cut at 80 columns, not the elapsed time and ETA; rendering holds the
+        # GIL: 10 Hz cost a 1-thread CPU run ~25 %
+        self.bar = Progress(*bar_columns("train", total), refresh_per_second=1)
         self.task = self.bar.add_task("", total=total, completed=start)
 
     def update(self, step: int, row: dict[str, Any]) -> None:

@@ -1,9 +1,12 @@
 """``contacts.png``: the contact graph. Fragments are nodes; an edge's width grows with its
-predicted contact probability; edges a stage kept are solid, rejected ones dashed with their reason.
+predicted contact probability; edges a stage used are solid green, rejected ones dashed with their
+reason, predicted pairs no stage decided on grey.
 
 One panel per decision source present: the registrar (``report["registration"]["edges"]``) and
-SARe-Refine's verifier (``report["verification"]``). Without either, one panel shows every pair
-whose predicted probability reaches ``min_prob``.
+SARe-Refine's verifier (``report["verification"]``). The registrar's panel draws the whole
+predicted graph (every pair whose probability reaches ``min_prob``) and marks the pairs it used
+to place a fragment; "used" says what the registrar did, not that the contact is right. Without
+either source, one panel shows the predicted graph alone.
 """
 
 from __future__ import annotations
@@ -87,8 +90,11 @@ def _draw(ax: Any, names: Sequence[str], edges: list[Edge], title: str, stable: 
     ax.set_xlim(-1.55, 1.55), ax.set_ylim(-1.45, 1.45)
     ax.set_aspect("equal")
     ax.axis("off")
-    kept = sum(e.kept is True for e in edges)
-    ax.set_title(title if title == "predicted contacts" else f"{title}: {kept} kept, {len(edges) - kept} rejected", fontsize=10)
+    kept, rejected = sum(e.kept is True for e in edges), sum(e.kept is False for e in edges)
+    undecided = len(edges) - kept - rejected
+    word = "used" if title == "registrar" else "kept"  # the registrar places through a contact; the verifier keeps a checked one
+    ax.set_title(title if title == "predicted contacts" else f"{title}: {kept} {word}, {rejected} rejected"
+                 + (f", {undecided} more predicted" if undecided else ""), fontsize=10)
 
 
 def contact_figure(
@@ -110,7 +116,10 @@ def contact_figure(
     panels: list[tuple[str, list[Edge], set[int], set[int]]] = []
     if registration:
         placed = set(registration.get("placed", range(len(names))))
-        panels.append(("registrar", registrar_edges(registration, contact), set(), set(range(len(names))) - placed))
+        decided = registrar_edges(registration, contact)
+        seen = {frozenset((e.first, e.second)) for e in decided}
+        others = [e for e in predicted_edges(contact, min_prob) if frozenset((e.first, e.second)) not in seen] if contact is not None else []
+        panels.append(("registrar", decided + others, set(), set(range(len(names))) - placed))
     if verification:
         panels.append(("SARe-Refine verifier", verifier_edges(verification, contact), set(verification.get("stable", [])), set()))
     if not panels and contact is not None:
@@ -121,15 +130,15 @@ def contact_figure(
     for ax, (title, edges, stable, unplaced) in zip(axes[0], panels, strict=True):
         _draw(ax, names, edges, title, stable, unplaced)
     decided = any(e.kept is not None for _, edges, _, _ in panels for e in edges)
-    legend = [Line2D([], [], color=KEPT_COLOR, lw=3, label="kept"),
+    legend = [Line2D([], [], color=KEPT_COLOR, lw=3, label="used to place a fragment (not checked against the truth)"),
               Line2D([], [], color=REJECTED_COLOR, lw=3, linestyle=(0, (4, 3)), label="rejected (reason)")] if decided else []
-    legend.append(Line2D([], [], color=UNDECIDED_COLOR, lw=1, label="width: contact probability"))
+    legend.append(Line2D([], [], color=UNDECIDED_COLOR, lw=1, label=f"predicted contact (p >= {min_prob:g}); width: probability"))
     if any(p[2] for p in panels):
         legend.append(Line2D([], [], marker="o", color="white", markeredgecolor="black", markeredgewidth=2.5, markersize=12,
                              label="verified subassembly"))
     if any(p[3] for p in panels):
         legend.append(Line2D([], [], marker="o", color="white", markerfacecolor="lightgrey", markersize=12, label="not placed"))
-    columns = len(legend) if len(panels) > 1 else min(len(legend), 3)
+    columns = min(len(legend), 3 if len(panels) > 1 else 2)
     fig.legend(handles=legend, loc="lower center", ncol=columns, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.04 * -(-len(legend) // columns) + 0.02, 1, 1))
     return fig

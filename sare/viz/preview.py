@@ -45,10 +45,14 @@ def write_preview(
     views: Mapping[str, Mapping[str, np.ndarray]],
     title: str | None = None,
     points: Sequence[np.ndarray] | None = None,
+    notes: Mapping[str, str] | None = None,
+    anchor: str | None = None,
 ) -> Path:
     """Render each ``views[label]`` (fragment name -> own->assembled pose) from two viewpoints.
 
-    ``points``: per-fragment own-frame points to draw (default :func:`surface_points`).
+    ``points``: per-fragment own-frame points to draw (default :func:`surface_points`);
+    ``notes``: text after a fragment's name in the legend (e.g. its confidence); ``anchor``: that
+    fragment's legend marker is a star, its name says "anchor", and it is drawn with dark edges.
     """
     import matplotlib
 
@@ -68,18 +72,29 @@ def write_preview(
         half = float((every.max(0) - every.min(0)).max()) / 2 * 1.05 or 1.0
         for col, (elev, azim) in enumerate(VIEWPOINTS):
             ax = fig.add_subplot(len(views), 2, 2 * row + col + 1, projection="3d")
-            for i, q in enumerate(placed):
-                ax.scatter(q[:, 0], q[:, 1], q[:, 2], s=1.5, color=PALETTE[i % len(PALETTE)] / 255.0, depthshade=True, linewidths=0)
+            for i, (frag, q) in enumerate(zip(fragments, placed, strict=True)):
+                mark = {"s": 3.0, "edgecolors": "black", "linewidths": 0.15} if frag.name == anchor else {"s": 1.5, "linewidths": 0}
+                ax.scatter(q[:, 0], q[:, 1], q[:, 2], color=PALETTE[i % len(PALETTE)] / 255.0, depthshade=True, **mark)
             for axis, c in zip("xyz", center, strict=True):
                 getattr(ax, f"set_{axis}lim")(c - half, c + half)
             ax.set_box_aspect((1, 1, 1))
             ax.view_init(elev=elev, azim=azim)
             ax.set_xticklabels([]), ax.set_yticklabels([]), ax.set_zticklabels([])
             ax.set_title(f"{label} (azimuth {azim:g}°)", fontsize=10)
-    handles = [Line2D([], [], marker="o", linestyle="", color=PALETTE[i % len(PALETTE)] / 255.0, label=f.name)
+    handles = [Line2D([], [], marker="*" if f.name == anchor else "o", markersize=10 if f.name == anchor else 6, linestyle="",
+                      color=PALETTE[i % len(PALETTE)] / 255.0, label=legend_label(f.name, anchor, notes))
                for i, f in enumerate(fragments)]
-    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
+    columns = min(len(handles), 3 if notes else 6)  # longer labels with notes: fewer per row
+    fig.legend(handles=handles, loc="lower center", ncol=columns, fontsize=8, frameon=False)
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.tight_layout(rect=(0, 0.04 + 0.02 * ((len(handles) - 1) // 6), 1, 0.97 if title else 1))
+    fig.tight_layout(rect=(0, 0.04 + 0.02 * ((len(handles) - 1) // columns), 1, 0.97 if title else 1))
     return save_figure(fig, path)
+
+
+def legend_label(name: str, anchor: str | None, notes: Mapping[str, str] | None) -> str:
+    """``piece_1.obj (anchor)``, ``piece_2.obj: confidence 0.25``."""
+    if name == anchor:
+        return f"{name} (anchor)"
+    note = (notes or {}).get(name)
+    return f"{name}: {note}" if note else name

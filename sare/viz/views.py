@@ -35,7 +35,8 @@ def write_views(
       ``gt`` is first moved into the assembly's frame through ``report["anchor"]`` (as ``sare score``
       aligns predictions), so the two can be overlaid;
     - ``preview.png``: the pieces as given (``inputs``, default: their own frames), the assembly and
-      the ground truth, two viewpoints each;
+      the ground truth, two viewpoints each; the legend marks ``report["anchor"]`` and gives each
+      other fragment's ``report["confidence"]`` (and, with ``report["gt"]``, whether it is correct);
     - ``fracture.ply`` with ``queries`` and ``fracture`` (own-frame query points and their fracture
       probabilities, per fragment name), the queries placed by ``poses``;
     - ``contacts.png`` from ``report``'s ``contact_probability`` (K, K), ``registration`` and
@@ -49,7 +50,8 @@ def write_views(
         written.append(write_glb(out / "gt.glb", fragments, gt))
     own = {f.name: np.eye(4) for f in fragments}
     views = {"input pieces": inputs or own, "assembly": poses, **({"ground truth": gt} if gt is not None else {})}
-    written.append(write_preview(out / "preview.png", fragments, views, title=title))
+    written.append(write_preview(out / "preview.png", fragments, views, title=title, notes=fragment_notes(report),
+                                 anchor=report.get("anchor")))
     if queries and fracture:
         placed = [np.asarray(q, dtype=np.float64) @ np.asarray(poses[n])[:3, :3].T + np.asarray(poses[n])[:3, 3] for n, q in queries.items()]
         written.append(write_fracture_ply(out / "fracture.ply", np.concatenate(placed), np.concatenate([fracture[n] for n in queries])))
@@ -78,3 +80,14 @@ def query_views(sample: Any, fracture_prob: np.ndarray) -> tuple[dict[str, np.nd
         queries[sample.names[i]] = q @ sample.input_rot[i] * sample.scale + sample.input_center[i]
         fracture[sample.names[i]] = prob[a:e]
     return queries, fracture
+
+
+def fragment_notes(report: Mapping[str, Any]) -> dict[str, str]:
+    """Per fragment, what the legend says after its name: ``confidence 0.25`` (``report["confidence"]``),
+    and with a ground truth (``report["gt"]["fragments"]``) ``, right`` or ``, wrong``."""
+    truth = (report.get("gt") or {}).get("fragments") or {}
+    notes = {}
+    for name, conf in (report.get("confidence") or {}).items():
+        verdict = truth.get(name, {}).get("correct")
+        notes[name] = f"confidence {conf:.2f}" + ("" if verdict is None else ", right" if verdict else ", wrong")
+    return notes
