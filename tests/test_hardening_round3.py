@@ -425,13 +425,11 @@ def test_progress_lines_every_few_seconds(capsys, monkeypatch):
 
 # -- 11. a scrambled instance leaves no trace of the assembled frame -------------------------
 @pytest.mark.parametrize("rotate", [True, False])
-def test_scramble_shuffles_order_moves_pieces_anywhere_and_can_keep_the_truth_elsewhere(world, tmp_path, rotate):
+def test_scramble_shuffles_vertex_and_face_order_and_moves_pieces_anywhere(world, tmp_path, rotate):
     from sare.data.scramble import scramble_fracture
 
-    out, gt = tmp_path / "inst", tmp_path / "hidden" / "truth.json"
-    poses = scramble_fracture(world["frac"], out, seed=5, rotate=rotate, gt_out=gt)
-    assert sorted(p.name for p in out.iterdir()) == sorted(poses)  # the folder holds only the pieces
-    assert [f["name"] for f in json.loads(gt.read_text())["fragments"]] == sorted(poses, key=lambda n: int(n[6:-4]))
+    out = tmp_path / "inst"
+    poses = scramble_fracture(world["frac"], out, seed=5, rotate=rotate)
     extent = 0.0
     for name, T in poses.items():
         original, moved = load_fragment(world["frac"] / name), load_fragment(out / name)
@@ -451,8 +449,17 @@ def test_scramble_shuffles_order_moves_pieces_anywhere_and_can_keep_the_truth_el
         assert np.linalg.norm(moved.vertices.mean(axis=0)) > 0.05 * extent or np.linalg.norm(T[:3, 3]) > 0.05 * extent
     centres = np.array([load_fragment(out / n).vertices.mean(axis=0) for n in poses])
     assert np.linalg.norm(centres, axis=1).max() > 0.1 * extent  # not every piece's mean at the origin
-    assert main(["data", "scramble", str(world["frac"]), "--out", str(tmp_path / "plain"), "--seed", "5"]) == 0
-    assert (tmp_path / "plain" / "gt_poses.json").is_file()  # the default, as before
+
+
+@pytest.mark.parametrize("gt_out", ["hidden/truth.json", None])
+def test_scramble_can_write_the_ground_truth_elsewhere(world, tmp_path, capsys, gt_out):
+    argv = ["data", "scramble", str(world["frac"]), "--out", str(tmp_path / "inst"), "--seed", "5"]
+    assert main(argv + (["--gt-out", str(tmp_path / gt_out)] if gt_out else [])) == 0
+    gt = tmp_path / gt_out if gt_out else tmp_path / "inst" / "gt_poses.json"  # the default, as before
+    names = [f["name"] for f in json.loads(gt.read_text())["fragments"]]
+    assert names == [f"piece_{i}.obj" for i in range(3)]
+    assert sorted(p.name for p in (tmp_path / "inst").iterdir()) == sorted(names if gt_out else [*names, "gt_poses.json"])
+    assert f"ground truth: {gt}" in capsys.readouterr().out
 
 
 # -- 12. what the views say about each fragment ----------------------------------------------
