@@ -28,6 +28,8 @@ from sare.fragments import FragmentSet
 from sare.inference import Outcome, Pipeline, infer
 from sare.model.checkpoint import load_checkpoint
 from sare.recipe_slots import node_name, plain
+from sare.outdir import check_fresh, check_utf8, staged_dir
+from sare.progress import PROGRESS_SECONDS, Stage, heartbeat
 from sare.registry import Registry
 from sare.settings import InferenceSettings
 from sare.viz import query_views, write_views
@@ -39,6 +41,7 @@ class AssembleResult:
     poses: dict[str, np.ndarray]
     anchor: str
     report: dict[str, Any]
+    files: list[Path]  # every file written, in ``out``
 
 
 def piece_paths(inputs: list[str]) -> list[Path]:
@@ -52,6 +55,8 @@ def piece_paths(inputs: list[str]) -> list[Path]:
             paths.append(p)
         else:
             raise SareError(f"fragment file not found: {p}")
+    for p in paths:  # its name keys poses.json and labels the figures
+        check_utf8(p.name, "fragment file name")
     names = [p.name for p in paths]
     if len(set(names)) != len(names):
         raise SareError(f"fragment file names must be unique (poses.json is keyed by name): {sorted(names)}")
@@ -75,6 +80,8 @@ def assemble(
     no_registrar: bool = False,
     flow_check: bool | None = None,
     run: Path | None = None,
+    force: bool = False,
+    progress_seconds: float = PROGRESS_SECONDS,
 ) -> AssembleResult:
     """Assemble ``inputs`` and write ``poses.json``, ``report.json``, ``assembled.ply`` and the
     views of :func:`sare.viz.write_views` into ``out``; ``gt``: a ``gt_poses.json`` drawn in the preview.
@@ -82,11 +89,27 @@ def assemble(
     The inference settings are a run's (``run``: a point folder, its ``resolved.yaml``'s ``eval``
     section; its ``model.safetensors`` unless ``checkpoint`` names another), else the recipe
     defaults; the arguments given (not None) are laid over them (:func:`lay_over`). ``report.json``
-    states the settings used and where they came from."""
+    states the settings used and where they came from.
+
+    Nothing is written until everything is: the files go to a temporary sibling of ``out``,
+    renamed into place under ``out``'s lock (:func:`sare.outdir.staged_dir`); a non-empty ``out``
+    is refused unless ``force`` replaces it. A line every ``progress_seconds`` says what runs."""
     settings, source = run_settings(run)
     settings, flags = lay_over(settings, refine=refine, samples=samples, steps=steps, registrar=registrar, no_registrar=no_registrar,
                                flow_check=flow_check)
     checkpoint = checkpoint if checkpoint is not None else run_checkpoint(run)
+    if run is None and (checkpoint.parent / "resolved.yaml").is_file():
+        warnings.warn(f"{checkpoint}: assembling with the recipe defaults; --run {checkpoint.parent} uses the settings it was evaluated with",
+                      stacklevel=2)
+    check_fresh(out, "--out", force)  # before the model runs; again under the lock when writing
+    with heartbeat("assemble", seconds=progress_seconds) as stage:
+        return _assemble(inputs, checkpoint, out, registry, settings, (source, flags), fixed, seed, gt, force, stage)
+
+
+def _assemble(inputs: list[str], checkpoint: Path, out: Path, registry: Registry, settings: InferenceSettings, origin: tuple[str, list[str]],
+              fixed: list[str] | None, seed: int, gt: Path | None, force: bool, stage: Stage) -> AssembleResult:
+    source, flags = origin
+    stage.now = "reading the fragments"
     paths = piece_paths(inputs)
     fragments = [load_fragment(p, name=p.name) for p in paths]
     names = [f.name for f in fragments]
@@ -96,6 +119,7 @@ def assemble(
     unknown = sorted(set(fixed or []) - set(names))
     if unknown:
         raise SareError(f"--fixed names {unknown} are not among the fragments {names}")
+    stage.now = f"loading {checkpoint}"
     model, meta = load_checkpoint(checkpoint, registry)
     d = meta["data"]
     if len(fragments) > int(meta["model"]["max_parts"]):
@@ -111,6 +135,8 @@ def assemble(
     sample = pose_object(obj, np.random.default_rng(seed), rotate_parts=False, fixed=pinned, canonical=d.get("canonical", "none"))
     batch = collate([sample])
     pipeline = Pipeline.from_settings(settings, registry, model)
+    stage.now = (f"sampling {settings.samples} assembl{'y' if settings.samples == 1 else 'ies'} of {len(fragments)} fragments"
+                 + (" and registering" if settings.registrar is not None else ""))
     outcome = infer(model, batch, [sample], pipeline, seed=seed, indices=[0], fragment_sets=[fs])[0][0]
     poses_own = own_frame_poses(sample, outcome.rotations, outcome.translations)
     poses = {sample.names[i]: poses_own[i] for i in range(len(sample.names))}
@@ -137,13 +163,17 @@ def assemble(
         "fragment_order": sample.names,
         **outcome.record(),
     }
-    out.mkdir(parents=True, exist_ok=True)
-    write_poses(out / "poses.json", poses, anchor=anchor)
-    atomic_write_text(out / "report.json", json.dumps(report, indent=1))
-    write_merged_ply(out / "assembled.ply", fragments, poses)
+    if gt_poses is not None:
+        report["gt"] = truth_report(fragments, poses, gt_poses, anchor, report["confidence"], str(gt), seed)
     queries, fracture = query_views(sample, structure["fracture"]) if "fracture" in structure else (None, None)
-    write_views(out, fragments, poses, report, queries=queries, fracture=fracture, gt=gt_poses, title=out.name)
-    return AssembleResult(poses, anchor, report)
+    stage.now = f"writing {out}"
+    with staged_dir(out, "--out", force, lock="assembly") as tmp:
+        write_poses(tmp / "poses.json", poses, anchor=anchor)
+        atomic_write_text(tmp / "report.json", json.dumps(report, indent=1))
+        write_merged_ply(tmp / "assembled.ply", fragments, poses)
+        views = write_views(tmp, fragments, poses, report, queries=queries, fracture=fracture, gt=gt_poses, title=out.name)
+        files = [out / name for name in ("poses.json", "report.json", "assembled.ply")] + [out / p.name for p in views]
+    return AssembleResult(poses, anchor, report, files)
 
 
 #: where a checkpoint alone takes its inference settings from
@@ -197,6 +227,22 @@ def lay_over(settings: InferenceSettings, *, refine: bool | None = None, samples
         else:
             changes[flag[2:].replace("-", "_")] = value
     return replace(settings, **changes), flags
+
+
+def truth_report(fragments: list[Any], poses: dict[str, np.ndarray], gt: dict[str, np.ndarray], anchor: str, confidence: dict[str, float],
+                 source: str, seed: int, points: int = 5000) -> dict[str, Any]:
+    """How right the assembly is, as ``sare score`` (GARF protocol, in the files' units) measures it,
+    overall and per fragment (``rmse_r_deg``, ``part_cd``, ``correct``, beside its ``confidence``),
+    so confidence can be read against correctness."""
+    from sare.data.preprocess import evaluation_points, fragment_area
+    from sare.eval.metrics import score_object
+
+    names = [f.name for f in fragments]
+    pts = evaluation_points(list(fragments), np.array([fragment_area(f) for f in fragments]), points, seed)
+    r = score_object(pts, np.stack([poses[n] for n in names]), np.stack([gt[n] for n in names]), protocol="garf", anchor=names.index(anchor))
+    per = {n: {"rmse_r_deg": round(float(r["part_rmse_r"][i]), 4), "part_cd": float(r["part_cd"][i]), "correct": bool(r["part_correct"][i]),
+               "confidence": confidence.get(n)} for i, n in enumerate(names)}
+    return {"file": source, "protocol": "garf", **{k: r[k] for k in ("PA", "CD", "RMSE_R", "RMSE_T")}, "fragments": per}
 
 
 def fragment_confidence(sample: Sample, outcome: Outcome) -> dict[str, float]:

@@ -22,6 +22,7 @@ import yaml
 from omegaconf import DictConfig, ListConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from sare.envrefs import refuse_env
 from sare.errors import ConfigError, close_match
 from sare.recipe_schema import Recipe
 from sare.recipe_slots import BY_KEY, SLOTS, head_nodes, node_name
@@ -84,7 +85,10 @@ def _read_yaml(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise ConfigError(f"recipe not found: {path} (bundled recipes: {', '.join(sorted(p.name for p in RECIPES_DIR.glob('*.yaml')))})")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except UnicodeDecodeError as exc:
+        line = exc.object[: exc.start].count(b"\n") + 1
+        raise ConfigError(f"{path}:{line}: not UTF-8 text (byte 0x{exc.object[exc.start]:02x}); save the recipe as UTF-8") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f":{mark.line + 1}" if mark else ""
@@ -192,6 +196,7 @@ def load_recipe(path: str | Path, overrides: list[str] | None = None) -> DictCon
 
 def check_values(node: DictConfig, origin: str) -> None:
     """Resolve every interpolation and check every value against the schema's ranges, naming the key."""
+    refuse_env(node, origin)
     try:
         values = OmegaConf.to_container(node, resolve=True)
     except OmegaConfBaseException as exc:

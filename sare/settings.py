@@ -43,7 +43,7 @@ class InferenceSettings:
     split: str = "val"
     root: str | None = None  # evaluate on this Breaking Bad root (e.g. a real-object set); None = data.root
     sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
-    samples: int = bounded(1, ge=1)
+    samples: int = bounded(1, ge=1, le=64)  # each sample is a full sampling run; `sare assemble --samples` has the same bound
     refine: bool = False
     refine_sampler: Any = field(default_factory=lambda: {"name": "refine", "alpha": 0.5})
     verifier: Any = field(default_factory=lambda: {"name": "voxel"})

@@ -300,12 +300,21 @@ def inference_settings(recipe: DictConfig) -> InferenceSettings:
 
 
 def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plugins, progress: bool = True) -> dict[str, Any]:
-    """Evaluate ``checkpoint`` on ``eval.split``; idempotent (``eval_done.json`` marks completion)."""
-    from sare.eval.evaluator import evaluate
-
+    """Evaluate ``checkpoint`` on ``eval.split``; idempotent (``eval_done.json`` marks completion).
+    One process evaluates a point dir at a time (its lock)."""
     registry = plugins.registry
     if eval_done(recipe, out_dir, registry):
         return json.loads((out_dir / "summary.json").read_text())
+    with hold(out_dir, "evaluation"):  # a second run of this point waits, then reuses the result
+        if eval_done(recipe, out_dir, registry):
+            return json.loads((out_dir / "summary.json").read_text())
+        return _evaluate(recipe, out_dir, checkpoint, plugins, progress)
+
+
+def _evaluate(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plugins, progress: bool) -> dict[str, Any]:
+    from sare.eval.evaluator import evaluate
+
+    registry = plugins.registry
     out_dir.mkdir(parents=True, exist_ok=True)
     write_resolved(recipe, out_dir, registry)
     set_threads(recipe.run.threads)
@@ -317,7 +326,7 @@ def eval_stage(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plu
     subset = container(recipe.data.reader).get("subset")
     summary = evaluate(model, dataset, pipeline, out_dir, protocol=settings.protocol, buckets=[tuple(b) for b in settings.buckets],
                        gallery=settings.gallery, batch_size=settings.batch_size, seed=int(recipe.run.seed), device=device, subset=subset,
-                       progress=progress)
+                       progress=progress, progress_seconds=float(recipe.train.progress_seconds))
     _link(checkpoint, out_dir / "model.safetensors")
     atomic_write_text(out_dir / "eval_done.json", json.dumps({"checkpoint": str(checkpoint), "fingerprint": fingerprint(recipe, registry)}) + "\n")
     return summary

@@ -33,6 +33,7 @@ from sare.eval.tables import markdown_table, write_csv
 from sare.inference import Pipeline, infer
 from sare.interfaces import Registrar
 from sare.model.sare_gen import Prediction, SAReGen
+from sare.progress import PROGRESS_SECONDS, track
 from sare.workers import process_pool
 
 
@@ -109,11 +110,13 @@ def evaluate(
     device: torch.device | str = "cpu",
     subset: str | None = None,
     progress: bool = True,
+    progress_seconds: float = PROGRESS_SECONDS,
 ) -> dict[str, Any]:
     """Evaluate every object with ``pipeline`` (:meth:`Pipeline.from_settings`); writes ``results.jsonl``,
     ``metrics.md``, ``metrics.csv``, ``summary.json``, and with ``gallery`` N > 0 the views of the N
     worst objects and ``gallery.md`` (:mod:`sare.eval.gallery`). With ``pipeline.workers`` > 1 the
-    registrar runs a batch's objects in that many processes (same results)."""
+    registrar runs a batch's objects in that many processes (same results).
+    ``progress``: a bar in a terminal, else a line every ``progress_seconds``."""
     device = torch.device(device)
     buckets = [tuple(b) for b in (buckets or [(2, 20), (21, 50)])]
     model = model.to(device).eval()
@@ -124,7 +127,7 @@ def evaluate(
     with _registrar_pool(registrar, pipeline.workers) as executor:
         if executor is not None:
             pipeline = replace(pipeline, executor=executor)
-        for indices in _track(list(_chunks(len(dataset), batch_size)), progress):
+        for indices in track(list(_chunks(len(dataset), batch_size)), "eval", progress, progress_seconds):
             batch_samples = [dataset.get(i) for i in indices]
             batch = collate(batch_samples).to(device)
             fragment_sets = [dataset.reader.read(dataset.items[i]) for i in indices] if registrar is not None else None
@@ -172,12 +175,3 @@ def _registrar_pool(registrar: Registrar | None, workers: int) -> AbstractContex
     if registrar is None or workers < 2:
         return nullcontext()
     return process_pool(workers)
-
-
-def _track(chunks: list[list[int]], enabled: bool) -> Iterator[list[int]]:
-    if not enabled:
-        yield from chunks
-        return
-    from rich.progress import track
-
-    yield from track(chunks, description="eval")
