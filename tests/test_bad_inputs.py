@@ -101,7 +101,7 @@ CASES: list[tuple[str, str]] = [
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --seed -2", "argument --seed: must be >= 0, got -2"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/badjson.safetensors --out {ws}/afile", "--out {ws}/afile is a file"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "badjson.safetensors: 'sare.model' metadata is not valid JSON"),
-    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/nokeys.safetensors --out {ws}/asm", "nokeys.safetensors: 'sare.model' metadata lacks data, sampler, model.encoder"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/nokeys.safetensors --out {ws}/asm", "nokeys.safetensors: 'sare.model' metadata lacks data, model.encoder"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/missing.safetensors --out {ws}/asm", "checkpoint not found: {ws}/missing.safetensors"),
     ("assemble {inst}/piece_1.obj {ws}/junkfrac/piece_0.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "junkfrac/piece_0.obj has no vertices"),
     ("assemble {inst}/piece_0.obj --checkpoint {ws}/badjson.safetensors --out {ws}/asm", "need at least 2 fragment files"),

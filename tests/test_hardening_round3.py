@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+from types import SimpleNamespace
 import time
 from pathlib import Path
 
@@ -25,7 +26,8 @@ from scipy.stats import spearmanr
 
 from sare import stages
 from sare.cli.main import main
-from sare.config import expand, load_recipe
+from sare.config import load_recipe
+from sare.sweep_points import expand
 from sare.data.mesh_io import load_fragment
 from sare.errors import SareError
 from sare.plugins import load_plugins
@@ -254,7 +256,7 @@ def test_a_second_evaluation_of_one_point_waits_and_reuses_the_result(tmp_path, 
         return {"ours": 1}
 
     monkeypatch.setattr("sare.eval.evaluator.evaluate", evaluate)
-    monkeypatch.setattr(stages, "load_checkpoint", lambda *a, **k: (None, {}))
+    monkeypatch.setattr(stages, "load_checkpoint", lambda *a, **k: (SimpleNamespace(surface_head=None), {}))
     monkeypatch.setattr(stages, "make_dataset", lambda *a, **k: None)
     (tmp_path / "model.safetensors").write_bytes(b"weights")
     summary = stages.eval_stage(recipe, point, tmp_path / "model.safetensors", plugins, progress=False)

@@ -15,7 +15,8 @@ SARE = Path(__file__).resolve().parents[1] / "sare"
 FLOORS: tuple[tuple[str, ...], ...] = (
     # ground: plain data and small utilities, no sare import above them
     ("sare", "sare.errors", "sare.paths", "sare.atomic", "sare.locking", "sare.value_ranges", "sare.kinds",
-     "sare.settings", "sare.fragments", "sare.hookspecs", "sare.precision", "sare.workers", "sare.threads"),
+     "sare.settings", "sare.fragments", "sare.hookspecs", "sare.precision", "sare.workers", "sare.threads",
+     "sare.envrefs", "sare.outdir", "sare.progress"),
     # tensors and geometry
     ("sare.batch", "sare.geometry", "sare.ops"),
     # component contracts and their lookup
