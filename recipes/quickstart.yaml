@@ -51,7 +51,7 @@ eval:
   precision: fp32
   sampler: {name: euler, steps: 20, rigid_projection: true}
   # assembly: greedy, regrown from up to 4 other fragments when it mates < 80 % of the fracture surface
-  # (starts: 5, enough: 0.8; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches;
+  # (assembly: {name: greedy, starts: 5, enough: 0.8}; starts: 1 is the plain greedy); `assembly: tree` uses the partner head's per-pair patches;
   # `searches: N` runs N whole searches and keeps the one whose poses mate most (N x the time; README, session 14)
   # a fragment whose crease patches keep < half its predicted fracture band registers on the band (band_fallback: 0.5; session 15)
   # then each free fragment alone, and all of them together, is re-registered against the rest, kept when the

@@ -23,8 +23,12 @@ class UnknownComponentError(SareError, LookupError):
         hint = f" Did you mean '{close[0]}'?" if close else ""
         listing = ", ".join(self.available) or "none"
         super().__init__(
-            f"unknown {kind} '{name}'{where}.{hint} Available {kind}s: {listing} (see `sare plugins`)."
+            f"unknown {kind} '{name}'{where}.{hint} Available {_plural(kind)}: {listing} (see `sare plugins`)."
         )
+
+
+def _plural(kind: str) -> str:
+    return kind[:-1] + "ies" if kind.endswith("y") else kind + "s"
 
 
 class DuplicateComponentError(SareError):

@@ -286,6 +286,22 @@ class Registrar(abc.ABC):
     ) -> Registration: ...
 
 
+class Assembly(abc.ABC):
+    """How a registrar chains pairwise registrations into poses: a nested component of the
+    registrar's node (``registrar: {name: fracture_match, assembly: {name: greedy, ...}}``).
+
+    ``fragments`` and ``context`` are the registrar's own prepared fragments and shared settings,
+    so an assembly is written for the registrar that takes it; ``contact_prob``: (K, K), symmetric;
+    the ``roots`` (anchor and fixed fragments) stay at identity. Returns the world poses (4, 4) of
+    the fragments it placed, the evidence that placed each free one, and every pair's evidence.
+    """
+
+    @abc.abstractmethod
+    def assemble(
+        self, fragments: Sequence[Any], contact_prob: np.ndarray, roots: Sequence[int], context: Any, rng: np.random.Generator
+    ) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence], list[PairEvidence]]: ...
+
+
 class Allocator(abc.ABC):
     """Splits a query budget over fragments: returns K non-negative ints summing to ``budget``."""
 
@@ -358,6 +374,7 @@ INTERFACES: dict[str, type] = {
     "reader": Reader,
     "launcher": Launcher,
     "registrar": Registrar,
+    "assembly": Assembly,
     "logger": Logger,
 }
 

@@ -7,7 +7,10 @@ the class is imported on first :meth:`Registry.build`.
 A component's config schema is its constructor signature: every annotated keyword parameter
 that the caller does not supply at build time is a recipe key. :meth:`Registry.build` validates
 the recipe node against that schema in OmegaConf struct mode, so a typo reports the full key and
-a close match.
+a close match. A parameter annotated ``Annotated[float, Bounds(ge=0, le=1)]`` is checked against
+its bounds. A parameter annotated with a kind's interface (``assembly: Assembly = "greedy"``) is a
+nested component: it takes a node (``{name: ..., **params}`` or a bare name) that is resolved and
+built the same way, recursively.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import dataclasses
 import importlib
 import inspect
 import math
+import sys
 import typing
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -36,6 +40,7 @@ KINDS: tuple[str, ...] = (
     "reader",
     "launcher",
     "registrar",
+    "assembly",
     "logger",
 )
 
@@ -121,7 +126,11 @@ class Registry:
             raise ConfigError(f"'{key}' needs a 'name' naming a registered {kind} (see `sare plugins`).")
         entry = self.get(kind, name, key=f"{key}.name")
         factory = entry.load()
-        return Resolved(entry, factory, validate_params(factory, params, key, exclude=runtime))
+        params = validate_params(factory, params, key, exclude=runtime)
+        for pname, sub in nested_kinds(factory).items():
+            if params.get(pname) is not None:
+                params[pname] = self.resolve(sub, params[pname], f"{key}.{pname}").node
+        return Resolved(entry, factory, params)
 
     def build(self, kind: str, node: Mapping[str, Any] | Any, key: str, **runtime: Any) -> Any:
         """Build the component a recipe node names (see :meth:`resolve`).
@@ -132,8 +141,12 @@ class Registry:
         """
         resolved = self.resolve(kind, node, key, runtime.keys())
         offered = {k: v for k, v in runtime.items() if resolved.accepts(k)}
+        params = dict(resolved.params)
+        for pname, sub in nested_kinds(resolved.factory).items():
+            if params.get(pname) is not None:
+                params[pname] = self.build(sub, params[pname], f"{key}.{pname}")
         try:
-            obj = resolved.factory(**resolved.params, **offered)
+            obj = resolved.factory(**params, **offered)
         except (ValueError, TypeError) as exc:
             raise ConfigError(f"cannot build {kind} '{resolved.entry.name}' at '{key}': {exc}") from exc
         from sare.interfaces import check_interface
@@ -174,11 +187,46 @@ def _to_dict(node: Any, key: str) -> dict[str, Any]:
     raise ConfigError(f"'{key}' must be a mapping with a 'name' key, got {type(node).__name__}.")
 
 
+def _hints(factory: Callable[..., Any]) -> dict[str, Any]:
+    """The factory's parameter annotations, ``Annotated`` metadata kept."""
+    target = factory.__init__ if inspect.isclass(factory) else factory  # type: ignore[misc]
+    return typing.get_type_hints(target, include_extras=True)
+
+
+def _bare(annotation: Any) -> Any:
+    """``X`` of ``Annotated[X, ...]``."""
+    return typing.get_args(annotation)[0] if typing.get_origin(annotation) is typing.Annotated else annotation
+
+
+def _interface_kind(annotation: Any) -> str | None:
+    """The kind whose interface ``annotation`` (or ``X | None``) names, if any."""
+    interfaces = sys.modules.get("sare.interfaces")  # a factory annotated with an interface has imported it
+    if interfaces is None:
+        return None
+    kinds = {base: kind for kind, base in interfaces.INTERFACES.items()}
+    bare = _bare(annotation)
+    return next((kinds[c] for c in (bare, *typing.get_args(bare)) if isinstance(c, type) and c in kinds), None)
+
+
+def nested_kinds(factory: Callable[..., Any]) -> dict[str, str]:
+    """Parameter -> kind, for the factory's parameters that are nested components."""
+    found = {pname: _interface_kind(annotation) for pname, annotation in _hints(factory).items()}
+    return {pname: kind for pname, kind in found.items() if kind is not None}
+
+
+def _constraints(annotation: Any) -> list[Any]:
+    """The value checks in ``Annotated[X, ...]`` metadata (objects with ``problem(value)``)."""
+    if typing.get_origin(annotation) is not typing.Annotated:
+        return []
+    return [m for m in annotation.__metadata__ if callable(getattr(m, "problem", None))]
+
+
 def config_schema(factory: Callable[..., Any], exclude: typing.Iterable[str] = ()) -> type:
-    """A dataclass mirroring the factory's keyword parameters (minus ``exclude``)."""
+    """A dataclass mirroring the factory's keyword parameters (minus ``exclude``); a nested
+    component's field takes any node (the registry resolves it)."""
     excluded = set(exclude)
     target = factory.__init__ if inspect.isclass(factory) else factory  # type: ignore[misc]
-    hints = typing.get_type_hints(target)
+    hints = {p: Any if _interface_kind(a) else _bare(a) for p, a in _hints(factory).items()}
     fields: list[tuple[str, Any, Any]] = []
     for pname, param in inspect.signature(target).parameters.items():
         if pname in ("self",) or pname in excluded:
@@ -223,6 +271,11 @@ def validate_params(
         where = f"{key}.{bad}" if bad else key
         raise ConfigError(f"invalid value at '{where}': {msg}") from None
     assert isinstance(out, dict)
+    for pname, annotation in _hints(factory).items():
+        for constraint in _constraints(annotation) if out.get(pname) is not None else ():
+            problem = constraint.problem(out[pname])
+            if problem:
+                raise ConfigError(f"invalid value at '{key}.{pname}': {problem}, got {out[pname]!r}")
     nan = [n for n, v in out.items() if isinstance(v, float) and math.isnan(v)]
     if nan:  # passes every `x < 0` check a constructor makes, then poisons what it computes
         raise ConfigError(f"invalid value at '{key}.{nan[0]}': NaN is not a number; give a finite value")

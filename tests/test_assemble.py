@@ -107,7 +107,7 @@ def test_assemble_flow_check_follows_the_checkpoint_unless_told(registry, scramb
         "heads": ["fracture", "contact"], "head_layer": 1, "max_parts": 8, "fourier_freqs": 4,
     }
     meta = {"model": model_cfg, "timestep": "uniform", "sampler": {"name": "euler", "steps": 2}, "flow_check": True,
-            "registrar": {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "starts": 1, "contact_threshold": 0.0},
+            "registrar": {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "assembly": {"name": "greedy", "starts": 1}, "contact_threshold": 0.0},
             "data": {"queries": 96, "dense_per_query": 3, "min_dense": 64, "allocator": {"name": "area", "min_per_part": 8},
                      "max_parts": 8, "frac_tau": None, "contact_min_queries": 3, "canonical": "none"}}
     save_weights(tmp_path / "model.safetensors", build_model(model_cfg, registry), meta)

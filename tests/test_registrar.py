@@ -96,12 +96,49 @@ def test_fragment_without_predicted_contact_is_left_unplaced(registry, assembly)
 
 
 def test_an_unknown_assembly_is_refused_with_the_options(registry):
-    with pytest.raises(ConfigError, match="registrar 'fracture_match' at 'test': assembly must be one of tree, greedy, got 'gredy'"):
+    from sare.errors import UnknownComponentError
+
+    with pytest.raises(UnknownComponentError, match=r"unknown assembly 'gredy' at 'test.assembly.name'. Did you mean 'greedy'\? Available assemblies: greedy, tree"):
         registry.build("registrar", {"name": "fracture_match", "assembly": "gredy"}, key="test")
-    with pytest.raises(ConfigError, match="beam must be at least 1, got 0"):
-        registry.build("registrar", {"name": "fracture_match", "beam": 0}, key="test")
-    with pytest.raises(ConfigError, match="starts must be at least 1, got 0"):
-        registry.build("registrar", {"name": "fracture_match", "starts": 0}, key="test")
+    with pytest.raises(ConfigError, match="invalid value at 'test.assembly.beam': must be >= 1, got 0"):
+        registry.build("registrar", {"name": "fracture_match", "assembly": {"name": "greedy", "beam": 0}}, key="test")
+    with pytest.raises(ConfigError, match="invalid value at 'test.assembly.starts': must be >= 1, got 0"):
+        registry.build("registrar", {"name": "fracture_match", "assembly": {"name": "greedy", "starts": 0}}, key="test")
+    with pytest.raises(ConfigError, match=r"unknown key 'test.assembly.starts'.*Valid keys: name, min_coverage"):
+        registry.build("registrar", {"name": "fracture_match", "assembly": {"name": "tree", "starts": 3}}, key="test")
+    with pytest.raises(ConfigError, match=r"unknown key 'test.beam'"):  # a greedy setting belongs in its node
+        registry.build("registrar", {"name": "fracture_match", "beam": 2}, key="test")
+
+
+def test_the_assembly_is_a_nested_node_resolved_with_its_defaults(registry):
+    """``assembly`` takes a bare name or a node; resolution fills the nested defaults in (what
+    ``resolved.yaml`` and the eval fingerprint see), and the build hands the registrar the built
+    assembly with the node's settings."""
+    from sare_registrars.greedy import Greedy
+    from sare_registrars.tree import Tree
+
+    resolved = registry.resolve("registrar", {"name": "fracture_match"}, key="test")
+    assert resolved.params["assembly"] == {"name": "greedy", "min_mated_share": 0.05, "clear_margin": 0.1, "beam": 1, "starts": 5, "enough": 0.8}
+    node = {"name": "fracture_match", "assembly": {"name": "greedy", "starts": 2}}
+    assert registry.resolve("registrar", node, key="test").params["assembly"]["starts"] == 2
+    built = registry.build("registrar", node, key="test")
+    assert isinstance(built.assembly, Greedy) and built.assembly.starts == 2 and built.assembly.beam == 1
+    tree = registry.build("registrar", {"name": "fracture_match", "assembly": "tree"}, key="test")
+    assert isinstance(tree.assembly, Tree) and tree.assembly.min_coverage == 0.3
+
+
+@pytest.mark.parametrize("name", ["greedy", "tree"])
+def test_every_assembly_recovers_a_three_piece_object(registry, name):
+    """The assembly contract: each registered assembly, nested in ``fracture_match`` with ground
+    truth fracture labels and contacts, places every fragment of a 3-piece blob at its true pose."""
+    assert sorted(registry.names("assembly")) == ["greedy", "tree"]
+    _, sample, surfaces, probs = _instance(registry, "blob", 3, 5)
+    reg = registry.build("registrar", {"name": "fracture_match", "assembly": {"name": name}}, key="test").register(
+        surfaces, probs, sample.contact.astype(float), sample.anchor, seed=0)
+    extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
+    for i in range(3):
+        angle, shift = _errors(sample, reg, i)
+        assert reg.placed[i] and angle < 2.0 and shift < 1e-2 * extent, (i, angle, shift)
 
 
 @pytest.mark.parametrize("search", [{"beam": 1}, {"beam": 2}, {"starts": 4, "enough": 1.0}])
@@ -112,7 +149,7 @@ def test_greedy_assembly_needs_no_partner_labels(registry, family, pieces, seed,
     alone, as a beam over partial assemblies, or grown from every fragment in turn (the poses then
     come back in the anchor's frame)."""
     _, sample, surfaces, probs = _instance(registry, family, pieces, seed)
-    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": "greedy", **search}, key="test")
+    registrar = registry.build("registrar", {"name": "fracture_match", "assembly": {"name": "greedy", **search}}, key="test")
     reg = registrar.register(surfaces, probs, sample.contact, sample.anchor, seed=0)
     extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
     for i in range(pieces):
@@ -134,7 +171,7 @@ def test_restarts_keep_the_start_whose_assembly_mates_most(registry):
     frags = [PreparedFragment.build(s.points, s.normals, np.asarray(p), r.fracture_threshold, r.crease_angle, r.min_patch_share)
              for s, p in zip(surfaces, probs)]
     contact, anchor = sample.contact.astype(float), sample.anchor
-    settings = (r.contact_threshold, r.min_mated_share, r.max_penetration, r.clear_margin, 1)
+    settings = (r.contact_threshold, r.assembly.min_mated_share, r.max_penetration, r.assembly.clear_margin, 1)
     poses, placements, value = restarted_assembly(frags, contact, anchor, r.pair, np.random.default_rng(0), *settings, 4, 2.0)
     rng = np.random.default_rng(0)
     runs = {anchor: greedy_assembly(frags, contact, [anchor], r.pair, rng, *settings)}
@@ -193,7 +230,9 @@ def test_searches_keep_the_search_whose_assembly_mates_most(registry):
     from sare_registrars.greedy import mated_share, sample_area
 
     _, sample, surfaces, probs = _instance(registry, "blob", 4, 2)
-    settings = {"name": "fracture_match", "starts": 1, "random_rotations": 8, "region_rotations": 60, "twists": 6}
+    from sare_registrars.assembly import Context
+
+    settings = {"name": "fracture_match", "assembly": {"name": "greedy", "starts": 1}, "random_rotations": 8, "region_rotations": 60, "twists": 6}
     r = registry.build("registrar", {**settings, "searches": 3}, key="test")
     reg = r.register(surfaces, probs, sample.contact, sample.anchor, seed=7)
     frags = _prepared(r, surfaces, probs)
@@ -201,7 +240,8 @@ def test_searches_keep_the_search_whose_assembly_mates_most(registry):
     tol = r.tolerance * max(f.spacing for f in frags)
     contact = 0.5 * (sample.contact + sample.contact.T)
     streams = [np.random.default_rng(7)] + [np.random.default_rng(s) for s in np.random.SeedSequence(7).spawn(2)]
-    found = [r._search(frags, contact, [sample.anchor], None, rng, tol)[0] for rng in streams]
+    context = Context(r.pair, r.contact_threshold, r.max_penetration, tol)
+    found = [r._search(frags, contact, [sample.anchor], context, rng)[0] for rng in streams]
     shares = [mated_share(frags, areas, poses, tol) for poses in found]
     best = found[int(np.argmax(shares))]
     assert sorted(best) == sorted(np.flatnonzero(reg.placed).tolist())
@@ -212,7 +252,7 @@ def test_searches_keep_the_search_whose_assembly_mates_most(registry):
     assert sorted(found[0]) == sorted(np.flatnonzero(one.placed).tolist())
     for f, pose in found[0].items():
         np.testing.assert_array_equal(one.rotations[f], pose[:3, :3])
-    with pytest.raises(ConfigError, match="searches must be at least 1, got 0"):
+    with pytest.raises(ConfigError, match="invalid value at 'test.searches': must be >= 1, got 0"):
         registry.build("registrar", {"name": "fracture_match", "searches": 0}, key="test")
 
 

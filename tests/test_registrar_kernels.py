@@ -119,5 +119,5 @@ def test_band_fallback_keeps_the_band_where_the_crease_split_loses_it():
 
 
 def test_band_fallback_outside_the_unit_interval_is_refused(registry):
-    with pytest.raises(ConfigError, match=r"band_fallback must lie in \[0, 1\], got 1.5"):
+    with pytest.raises(ConfigError, match="invalid value at 'test.band_fallback': must be <= 1, got 1.5"):
         registry.build("registrar", {"name": "fracture_match", "band_fallback": 1.5}, key="test")

@@ -80,7 +80,7 @@ def test_groups_are_connected_and_leave_a_connected_rest(registry):
 def test_regroup_settings_are_checked(registry):
     from sare.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="regroup must be at least 0"):
+    with pytest.raises(ConfigError, match="invalid value at 'test.regroup': must be >= 0, got -1"):
         registry.build("registrar", {"name": "fracture_match", "regroup": -1}, key="test")
-    with pytest.raises(ConfigError, match="regroup_gain must lie in"):
+    with pytest.raises(ConfigError, match="invalid value at 'test.regroup_gain': must be <= 1, got 1.5"):
         registry.build("registrar", {"name": "fracture_match", "regroup_gain": 1.5}, key="test")

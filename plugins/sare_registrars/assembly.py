@@ -1,56 +1,33 @@
-"""Global assembly over the verified contact graph: a maximum-score spanning tree from the fixed
-fragments, then a joint refinement in which every placed fragment is re-fitted against all its
-placed neighbours at once (so loops in the contact graph pull chained errors back)."""
+"""What every assembly shares: the settings it takes from its registrar (:class:`Context`), and
+the steps after it: a joint refinement in which every placed fragment is re-fitted against all
+its placed neighbours at once (so loops in the contact graph pull chained errors back), and each
+placement's final evidence."""
 
 from __future__ import annotations
 
-import heapq
+from dataclasses import dataclass
 
 import numpy as np
 
-from sare.interfaces import PairEvidence
-from sare_registrars.pairwise import FINE_POINTS, PreparedFragment, contact, inside, mating_icp
+from sare_registrars.pairwise import FINE_POINTS, PairSettings, PreparedFragment, contact, inside, mating_icp
 
 #: ICP iterations per fragment and sweep of the joint refinement (it stops early once converged)
 REFINE_ITERATIONS = 30
 
 
-def spanning_tree(k: int, roots: list[int], edges: list[PairEvidence]) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence]]:
-    """World poses (fragment frame -> assembled frame) reachable from ``roots`` (identity) over
-    kept edges, highest score first (Prim); and the tree edge that placed each fragment."""
-    poses = {r: np.eye(4) for r in roots}
-    via: dict[int, PairEvidence] = {}
-    adjacency: dict[int, list[PairEvidence]] = {i: [] for i in range(k)}
-    for e in edges:
-        if e.kept and e.transform is not None:
-            adjacency[e.first].append(e)
-            adjacency[e.second].append(e)
-    heap: list[tuple[float, int, int]] = []
-    counter = 0
+@dataclass(frozen=True)
+class Context:
+    """What an assembly takes from its registrar: the pairwise registration settings, the contact
+    probability below which a pair is not expected to touch, the largest admissible
+    interpenetration, the contact tolerance (absolute), and per fragment (n, K) bool samples that
+    touch each other fragment (from the partner head; None without it)."""
 
-    def push(node: int) -> None:
-        nonlocal counter
-        for e in adjacency[node]:
-            other = e.second if e.first == node else e.first
-            if other not in poses:
-                heapq.heappush(heap, (-e.score, counter, edges.index(e)))
-                counter += 1
+    pair: PairSettings
+    contact_threshold: float
+    max_penetration: float
+    tol: float
+    touching: list[np.ndarray] | None = None
 
-    for r in roots:
-        push(r)
-    while heap:
-        _, _, index = heapq.heappop(heap)
-        e = edges[index]
-        if e.first in poses and e.second in poses:
-            continue
-        assert e.transform is not None
-        if e.first in poses:  # transform maps second's frame into first's
-            new, pose = e.second, poses[e.first] @ e.transform
-        else:
-            new, pose = e.first, poses[e.second] @ np.linalg.inv(e.transform)
-        poses[new], via[new] = pose, e
-        push(new)
-    return poses, via
 
 
 def moved(pose: np.ndarray, frag: PreparedFragment) -> tuple[np.ndarray, np.ndarray]:

@@ -1,4 +1,4 @@
-"""Greedy assembly: fragments join the growing assembly one at a time, each registered against the
+"""``assembly: greedy``: fragments join the growing assembly one at a time, each registered against the
 fracture surface the assembly still leaves exposed.
 
 Pairwise registration must know which part of a fragment's fracture region mates with which
@@ -11,13 +11,17 @@ little of its fracture surface is grown again from other fragments (:func:`resta
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from functools import partial
+from typing import Annotated
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sare_registrars.assembly import moved, touching
+from sare.bounds import Bounds
+from sare.interfaces import Assembly, PairEvidence
+from sare_registrars.assembly import Context, moved, touching
 from sare_registrars.pairwise import (
     FAR,
     MAX_PATCHES,
@@ -32,6 +36,52 @@ from sare_registrars.pairwise import (
     register_pair,
     same_pose,
 )
+
+
+class Greedy(Assembly):
+    """``min_mated_share``: the smallest share of a fragment's fracture area that must mate for it
+    to be placed; ``clear_margin``: a candidate whose score leads a clearly different pose by less
+    than this waits (its rank is scaled down); ``beam``: partial assemblies kept per round (1: plain
+    greedy); ``starts`` (lone anchor only): while the assembly mates less than ``enough`` of all
+    fracture area, it is grown again from up to ``starts`` - 1 other fragments and the one that
+    mates most is kept (1: the anchor only)."""
+
+    def __init__(
+        self,
+        min_mated_share: Annotated[float, Bounds(ge=0, le=1)] = 0.05,
+        clear_margin: Annotated[float, Bounds(gt=0)] = 0.1,
+        beam: Annotated[int, Bounds(ge=1)] = 1,
+        starts: Annotated[int, Bounds(ge=1)] = 5,
+        enough: Annotated[float, Bounds(ge=0, le=1)] = 0.8,
+    ):
+        self.min_mated_share, self.clear_margin, self.beam, self.starts, self.enough = min_mated_share, clear_margin, beam, starts, enough
+
+    def assemble(self, fragments: Sequence[PreparedFragment], contact_prob: np.ndarray, roots: Sequence[int], context: Context,
+                 rng: np.random.Generator) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence], list[PairEvidence]]:
+        """Poses from :func:`greedy_assembly` (or :func:`restarted_assembly`); each free
+        fragment's evidence as an edge from the placed fragment it mates most with."""
+        frags, roots = list(fragments), list(roots)
+        settings = (context.pair, rng, context.contact_threshold, self.min_mated_share, context.max_penetration, self.clear_margin, self.beam)
+        if len(roots) == 1 and self.starts > 1:
+            poses, placements, _ = restarted_assembly(frags, contact_prob, roots[0], *settings, self.starts, self.enough)
+        else:
+            poses, placements, _ = greedy_assembly(frags, contact_prob, roots, *settings)
+        via, edges = {}, []
+        for p in placements:
+            h, kept = p.hypothesis, p.fragment in poses
+            reason = "registered" if kept else "penetrates" if h.penetration > context.max_penetration else "low coverage"
+            relative = np.linalg.inv(poses[p.parent]) @ p.pose if kept else None
+            edge = PairEvidence(p.parent, p.fragment, kept, reason, h.fit, h.rmse, h.penetration, h.coverage,
+                                float(contact_prob[p.parent, p.fragment]), h.score, h.margin, relative)
+            edges.append(edge)
+            if kept:
+                via[p.fragment] = edge
+        tried = {p.fragment for p in placements}
+        for f in range(len(frags)):
+            if f not in poses and f not in tried:  # never in predicted contact with the assembly
+                partner = max(poses, key=lambda o: contact_prob[f, o])
+                edges.append(PairEvidence(partner, f, False, "no predicted contact", contact_prob=float(contact_prob[f, partner])))
+        return poses, via, edges
 
 
 @dataclass
