@@ -11,6 +11,7 @@ from sare.data.preprocess import pose_object, sample_object
 from sare.errors import ConfigError
 from sare.inference import Pipeline, infer
 from sare.interfaces import SurfacePoints
+from sare.plugins import load_plugins
 from sare.registration import densify, input_frame_surfaces, oracle_probability
 from tests.conftest import fractured, tiny_model
 
@@ -35,7 +36,8 @@ def _errors(sample, reg, i: int) -> tuple[float, float]:
     return float(angle), float(np.linalg.norm(reg.translations[i] - gt[:3, 3]))
 
 
-ASSEMBLIES = ["tree", "greedy"]
+#: every registered assembly (kind ``assembly``) meets the same registration tests
+ASSEMBLIES = load_plugins().registry.names("assembly")
 
 
 @pytest.mark.parametrize("assembly", ASSEMBLIES)
@@ -125,20 +127,6 @@ def test_the_assembly_is_a_nested_node_resolved_with_its_defaults(registry):
     assert isinstance(built.assembly, Greedy) and built.assembly.starts == 2 and built.assembly.beam == 1
     tree = registry.build("registrar", {"name": "fracture_match", "assembly": "tree"}, key="test")
     assert isinstance(tree.assembly, Tree) and tree.assembly.min_coverage == 0.3
-
-
-@pytest.mark.parametrize("name", ["greedy", "tree"])
-def test_every_assembly_recovers_a_three_piece_object(registry, name):
-    """The assembly contract: each registered assembly, nested in ``fracture_match`` with ground
-    truth fracture labels and contacts, places every fragment of a 3-piece blob at its true pose."""
-    assert sorted(registry.names("assembly")) == ["greedy", "tree"]
-    _, sample, surfaces, probs = _instance(registry, "blob", 3, 5)
-    reg = registry.build("registrar", {"name": "fracture_match", "assembly": {"name": name}}, key="test").register(
-        surfaces, probs, sample.contact.astype(float), sample.anchor, seed=0)
-    extent = float(np.ptp(np.concatenate([s.points for s in surfaces]), axis=0).max())
-    for i in range(3):
-        angle, shift = _errors(sample, reg, i)
-        assert reg.placed[i] and angle < 2.0 and shift < 1e-2 * extent, (i, angle, shift)
 
 
 @pytest.mark.parametrize("search", [{"beam": 1}, {"beam": 2}, {"starts": 4, "enough": 1.0}])
