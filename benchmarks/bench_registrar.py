@@ -3,8 +3,9 @@
     python benchmarks/bench_registrar.py [--pieces 2,5,10,15,20] [--objects 3] [--work bench_registrar_data]
         [--set key=value ...] [--json FILE]
 
-For each K, ``sare data generate --pieces K-K`` writes ``--objects`` procedural objects (all
-held out, one fracture each; resumed when ``--work`` already holds them), and the
+For each K, ``sare data generate --pieces K-K`` writes ``--objects`` procedural objects (one
+fracture each, both splits used: no model reads them; resumed when ``--work`` already holds
+them), and the
 ``fracture_match`` registrar (recipe defaults, ``--set`` overrides a key, YAML values:
 ``--set assembly='{name: greedy, starts: 1}'``) assembles each one in this process with
 ground-truth structure labels: the fracture samples and the contacts the heads would predict if
@@ -47,7 +48,7 @@ POINTS, EXTRA, BAND = 3000, 2000, 0.03
 def generate(root: Path, pieces: int, objects: int, seed: int) -> None:
     """Held-out objects broken into exactly ``pieces`` pieces (the CLI resumes a partial folder)."""
     cmd = [sys.executable, "-m", "sare.cli.main", "data", "generate", "--out", str(root), "--objects", str(objects),
-           "--pieces", f"{pieces}-{pieces}", "--fractures", "1", "--seed", str(seed), "--val-fraction", "1", "--quiet"]
+           "--pieces", f"{pieces}-{pieces}", "--fractures", "1", "--seed", str(seed), "--quiet"]
     subprocess.run(cmd, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
 
 
@@ -67,20 +68,27 @@ def exponent(ks: list[int], seconds: list[float]) -> float:
 
 
 def run_k(registry, root: Path, pieces: int, node: dict) -> list[dict]:
-    reader = registry.build("reader", {"name": "breaking_bad", "root": str(root), "split": "val", "subset": "everyday",
+    registrar = registry.build("registrar", node, key="registrar")
+    rows = []
+    for split in ("train", "val"):  # no model reads these objects: both splits are held out from it
+        rows.extend(_run_split(registry, registrar, root, split, pieces, len(rows)))
+    return rows
+
+
+def _run_split(registry, registrar, root: Path, split: str, pieces: int, offset: int) -> list[dict]:
+    reader = registry.build("reader", {"name": "breaking_bad", "root": str(root), "split": split, "subset": "everyday",
                                        "min_parts": 2, "max_parts": pieces}, key="reader")
     alloc = registry.build("allocator", {"name": "area", "min_per_part": 16}, key="allocator")
     ds = FragmentDataset(reader, alloc, PrepConfig(queries=16 * pieces, max_parts=pieces), train=False, global_rotation=False, part_rotation=True)
-    registrar = registry.build("registrar", node, key="registrar")
     rows = []
     for index in range(len(ds)):
         s = ds.get(index)
         fs = reader.read(ds.items[index])
-        rng = object_rng(0, REGISTRATION_STREAM, index)
+        rng = object_rng(0, REGISTRATION_STREAM, offset + index)
         surfaces = input_frame_surfaces(fs, s, POINTS, rng)
         surfaces, probs = densify(fs, s, surfaces, oracle_probability(s, surfaces, BAND), EXTRA, rng)
         start = time.process_time()
-        reg = registrar.register(surfaces, probs, s.contact.astype(float), s.anchor, seed=index)
+        reg = registrar.register(surfaces, probs, s.contact.astype(float), s.anchor, seed=offset + index)
         seconds = time.process_time() - start
         pa = float(score_sample(s, reg.rotations, reg.translations, "garf")[0]["PA"])
         rows.append({"K": pieces, "object": ds.items[index], "seconds": seconds, "PA": pa})

@@ -100,9 +100,8 @@ class Placement:
 
 
 def sample_area(frag: PreparedFragment) -> np.ndarray:
-    """(n,) area per sample: a disc holding the 6 nearest samples, split among them."""
-    ring, _ = frag.tree.query(frag.points, k=min(7, len(frag.points)))
-    return np.pi * ring[:, -1] ** 2 / max(1, ring.shape[1] - 1)
+    """(n,) area per sample (:attr:`PreparedFragment.area`, computed once per fragment)."""
+    return frag.area
 
 
 def mated_share(frags: list[PreparedFragment], areas: list[np.ndarray], poses: dict[int, np.ndarray], tol: float) -> float:

@@ -68,6 +68,12 @@ class PreparedFragment:
         """The samples' bounding box (lowest, highest corner)."""
         return self.points.min(0), self.points.max(0)
 
+    @cached_property
+    def area(self) -> np.ndarray:
+        """(n,) area per sample: a disc holding the 6 nearest samples, split among them."""
+        ring, _ = self.tree.query(self.points, k=min(7, len(self.points)))
+        return np.pi * ring[:, -1] ** 2 / max(1, ring.shape[1] - 1)
+
     @classmethod
     def build(
         cls, points: np.ndarray, normals: np.ndarray, prob: np.ndarray, threshold: float, crease_deg: float, min_share: float,
