@@ -54,6 +54,7 @@ KINDS: tuple[Kind, ...] = (
     Kind("reader", "Reader", (Slot("data.reader", runtime=("root", "split")),)),
     Kind("launcher", "Launcher", (Slot("run.launcher", runtime=("jobs", "out")),)),
     Kind("registrar", "Registrar", (Slot("eval.registrar", used=lambda r: r.eval.registrar is not None),)),
+    Kind("assembly", "Assembly"),  # nested in a registrar's node (eval.registrar.assembly), no slot of its own
     Kind("logger", "Logger", (Slot("train.loggers", many=True),)),
 )
 

@@ -114,7 +114,8 @@ def test_assemble_flow_check_follows_the_run_unless_told(registry, scrambled, tm
     point = tmp_path / "point"
     point.mkdir()
     save_weights(point / "model.safetensors", build_model(model_cfg, registry), meta)
-    registrar = {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "starts": 1, "contact_threshold": 0.0}
+    registrar = {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "assembly": {"name": "greedy", "starts": 1},
+                 "contact_threshold": 0.0}
     ev = {"sampler": {"name": "euler", "steps": 2}, "flow_check": True, "registrar": registrar}
     (point / "resolved.yaml").write_text(yaml.safe_dump({"recipe": {"eval": ev}}))
     reports = {}
