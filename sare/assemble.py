@@ -87,6 +87,9 @@ def assemble(
     settings, flags = lay_over(settings, refine=refine, samples=samples, steps=steps, registrar=registrar, no_registrar=no_registrar,
                                flow_check=flow_check)
     checkpoint = checkpoint if checkpoint is not None else run_checkpoint(run)
+    if run is None and (checkpoint.parent / "resolved.yaml").is_file():
+        warnings.warn(f"{checkpoint}: assembling with the recipe defaults; --run {checkpoint.parent} uses the settings it was evaluated with",
+                      stacklevel=2)
     paths = piece_paths(inputs)
     fragments = [load_fragment(p, name=p.name) for p in paths]
     names = [f.name for f in fragments]

@@ -4,6 +4,7 @@ eval settings shares one training, and each point's fragments are assembled as i
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -90,7 +91,8 @@ def test_assemble_run_uses_each_sweep_points_eval_settings(swept, tmp_path, monk
 
     # a checkpoint alone runs with the recipe defaults, and says so
     out = tmp_path / "alone"
-    assert main(["assemble", str(inst), "--checkpoint", str(registered / "model.safetensors"), "--out", str(out), "--steps", "2"]) == 0
+    with pytest.warns(UserWarning, match=re.escape(f"recipe defaults; --run {registered} uses the settings it was evaluated with")):
+        assert main(["assemble", str(inst), "--checkpoint", str(registered / "model.safetensors"), "--out", str(out), "--steps", "2"]) == 0
     alone = json.loads((out / "report.json").read_text())
     assert alone["registrar"] is None and alone["settings"]["sampler"] == {"name": "euler", "steps": 2}
     assert alone["settings_from"] == {"source": "recipe defaults (sare.settings.InferenceSettings)", "flags": ["--steps"]}
