@@ -4,9 +4,9 @@ Destruction" (ACM TOG), the simulation Breaking Bad was made with.
 Recipe, per object (cached: every fracture of the same mesh reuses it, as the paper precomputes
 its modes once and breaks in real time):
 
-1. **Tetrahedralise** the watertight mesh with TetGen (pip ``tetgen``; the input triangles are
-   kept, Steiner points are added on and inside them, so the tets tile the mesh exactly and their
-   volumes add up to its volume).
+1. **Tetrahedralise** the watertight mesh with TetGen (pip ``tetgen``; the input surface is kept
+   exactly, Steiner points are added inside, so the tets tile the mesh and their volumes add up
+   to its volume; :func:`tetrahedralise`).
 2. **Fracture modes**: the lowest generalised eigenvectors ``L φ = λ M φ`` of a discontinuity
    energy on the dual graph of the tets (one value per tet; ``L`` penalises the jump across each
    shared face by its area over the distance of the tet centroids, ``M`` = tet volumes), solved with
@@ -77,18 +77,26 @@ class TetModel:
 def tetrahedralise(mesh: trimesh.Trimesh, edge: float, max_tets: int) -> tuple[np.ndarray, np.ndarray]:
     """TetGen tets of ``mesh``: nodes (n, 3), tets (t, 4) positively oriented.
 
-    Target edge ``edge`` (as a regular tet's volume bound), coarser when that would exceed
-    ``max_tets``; no quality refinement (it explodes in thin walls), no facet merging (``M``: the
-    surface is kept exactly).
+    The surface is first split (exactly, edge midpoints) to edges <= 2 ``edge`` and then kept
+    as it is (``Y``: no Steiner points on it, so the tets' volumes add up to the mesh's);
+    inside, tets are bounded by a regular tet of edge ``edge`` (coarser when that would exceed
+    about ``max_tets``) at radius-edge ratio 2 (``q2``; tighter ratios explode in thin walls). If
+    TetGen cannot keep the surface, it may refine it (then the surface moves by rounding only).
     """
     import tetgen
 
     max_volume = max(edge**3 / (6 * np.sqrt(2)), float(mesh.volume) / max_tets)
-    gen = tetgen.TetGen(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
-    try:
-        nodes, tets = gen.tetrahedralize(switches=f"pMQa{max_volume:.6e}")[:2]
-    except RuntimeError as exc:
-        raise FractureError(f"TetGen cannot tetrahedralise the mesh ({exc}); it may self-intersect: repair or remesh it") from None
+    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=2 * edge)
+    last: Exception | None = None
+    for switches in (f"pq2YMQa{max_volume:.6e}", f"pq2MQa{max_volume:.6e}"):
+        gen = tetgen.TetGen(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32))
+        try:
+            nodes, tets = gen.tetrahedralize(switches=switches)[:2]
+            break
+        except RuntimeError as exc:
+            last = exc
+    else:
+        raise FractureError(f"TetGen cannot tetrahedralise the mesh ({last}); it may self-intersect: repair or remesh it")
     nodes, tets = np.asarray(nodes, dtype=np.float64), np.asarray(tets, dtype=np.int64)
     p = nodes[tets]
     signed = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
