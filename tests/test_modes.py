@@ -66,10 +66,10 @@ def test_pieces_are_watertight_and_share_their_fracture_faces_exactly(broken):
 
 def test_volumes_add_up_and_respect_the_volume_constraint(blob, broken):
     volumes = np.array([p.volume for p in broken])
-    assert volumes.sum() == pytest.approx(blob.volume, rel=1e-9)
+    assert volumes.sum() == pytest.approx(blob.volume, rel=1e-6)
     assert volumes.min() >= (1 / 50) * blob.volume / len(broken) * (1 - 1e-9)
     outer = sum(float(p.area_faces[p.face_attributes["neighbour"] == -1].sum()) for p in broken)
-    assert outer == pytest.approx(blob.area, rel=1e-9)  # the outer surface is the object's own
+    assert outer == pytest.approx(blob.area, rel=1e-6)  # the outer surface is the object's own
 
 
 @pytest.mark.parametrize("k", [2, 3, 8])

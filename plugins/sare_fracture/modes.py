@@ -4,18 +4,22 @@ Destruction" (ACM TOG), the simulation Breaking Bad was made with.
 Recipe, per object (cached: every fracture of the same mesh reuses it, as the paper precomputes
 its modes once and breaks in real time):
 
-1. **Tetrahedralise** the watertight mesh with TetGen (pip ``tetgen``; the input surface is kept
-   exactly, Steiner points are added inside, so the tets tile the mesh and their volumes add up
-   to its volume; :func:`tetrahedralise`).
+1. **Tetrahedralise a cage**, as the paper does: Delaunay tets (scipy/Qhull) of a jittered lattice
+   filling a box around the mesh (:func:`cage_tets`); the object occupies the tets its surface
+   crosses and those inside. Measured alternative: TetGen (pip ``tetgen``) tets conforming to the
+   surface tiled the 18 families (one needed a fallback), but on revolved meshes every cut then
+   followed the surface's meridian edges and came out as a flat plane; a cage independent of the
+   surface mesh cuts it anywhere.
 2. **Fracture modes**: the lowest generalised eigenvectors ``L φ = λ M φ`` of a discontinuity
-   energy on the dual graph of the tets (one value per tet; ``L`` penalises the jump across each
-   shared face by its area over the distance of the tet centroids, ``M`` = tet volumes), solved with
-   ``scipy.sparse.linalg.eigsh`` in shift-invert mode. The paper's modes minimise an L1 (sparse)
-   jump energy with a sequence of convex problems, which makes them piecewise constant: breaks.
-   Here that energy is approached by iteratively reweighted least squares (``sharpen`` rounds:
-   each face's weight is divided by the current jump of the modes there), which concentrates the
-   jumps on a few cut surfaces without a convex solver. Departure: scalar (per-tet) modes, not the
-   paper's 3D per-tet displacements, so the impact's direction only moves where its load acts.
+   energy on the dual graph of the object's tets (one value per tet; ``L`` penalises the jump
+   across each shared face by its area over the distance of the tet centroids, ``M`` = tet
+   volumes), solved with ``scipy.sparse.linalg.eigsh`` in shift-invert mode. The paper's modes
+   minimise an L1 (sparse) jump energy with a sequence of convex problems, which makes them
+   piecewise constant: breaks. Here that energy is approached by iteratively reweighted least
+   squares (``sharpen`` rounds: each face's weight is divided by the current jump of the modes
+   there), which concentrates the jumps on a few cut surfaces without a convex solver.
+   Departure: scalar (per-tet) modes, not the paper's 3D per-tet displacements, so the impact's
+   direction only moves where its load acts.
 3. **Impact**: a random point on the surface, a random direction into the object and a load that
    falls off with distance from a point ``impact_radius`` deep along it; its modal static response
    ``u = Σ φ_i (φ_iᵀ M g) / λ_i`` is the displacement the impact causes.
@@ -24,10 +28,9 @@ its modes once and breaks in real time):
    than ``min_volume_ratio * V / K`` first (Breaking Bad's volume constraint), until K remain. A cut
    therefore follows tet facets (jagged at the tet scale) along the highest strain, and the small
    pieces near the impact survive as debris when their boundary strains most.
-5. **Extract** each piece's closed surface: its tets' faces whose other side is not in the piece.
-   A fracture face is a tet face between two pieces, used by both (reversed), so neighbours share
-   their fracture faces exactly (same vertex coordinates). Tets are moved between pieces until
-   every piece is one edge-manifold, watertight component.
+5. **Cut the surface** along the tet pieces, as the paper cuts its fine mesh: piece i = mesh ∩
+   (union of its tets), by manifold3d (:func:`cut`). Neighbours are cut by the same tet faces, so
+   their fracture surfaces mate exactly; the outer surface is the mesh's own; volumes add up.
 
 A draw that fails a constraint is redrawn from the next seed sub-stream. Each returned piece
 carries ``face_attributes["neighbour"]``: -1 on the original surface, j on faces shared with
@@ -45,15 +48,17 @@ import scipy.sparse as sp
 import trimesh
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import eigsh
+from scipy.spatial import Delaunay
+
+from manifold3d import Manifold, Mesh64, OpType
+from sare.data.shapes import trimesh_to_manifold
 
 from sare.interfaces import Fracturer
 
-from .voronoi import FractureError, _Rejected
+from .voronoi import VOLUME_RTOL, FractureError, _inside, _Rejected, _to_trimesh
 
 #: a tet's four faces, outward for a positively oriented tet (a, b, c, d)
 _TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
-#: rounds of moving tets between pieces to make every piece edge-manifold and connected
-_REPAIR_ROUNDS = 30
 
 
 @dataclass
@@ -68,60 +73,41 @@ class TetModel:
     pair_faces: np.ndarray  # (e, 3) that face, outward from pairs[:, 0]
     pair_area: np.ndarray  # (e,)
     pair_dist: np.ndarray  # (e,) centroid distance
-    outer_tet: np.ndarray  # (b,) tet of each boundary face
-    outer_faces: np.ndarray  # (b, 3) outward
     eigenvalues: np.ndarray  # (m,)
-    modes: np.ndarray  # (t, m), M-orthonormal
+    modes: np.ndarray  # (c, m) on the cage tets, M-orthonormal
+    cage: np.ndarray  # (t,) bool: tets the object occupies (its surface crosses them, or they lie inside)
 
 
-def tetrahedralise(mesh: trimesh.Trimesh, edge: float, max_tets: int) -> tuple[np.ndarray, np.ndarray]:
-    """TetGen tets of ``mesh``: nodes (n, 3), tets (t, 4) positively oriented.
-
-    The surface is first split (exactly, edge midpoints) to edges <= 2 ``edge`` and then kept
-    as it is (``Y``: no Steiner points on it, so the tets' volumes add up to the mesh's);
-    inside, tets are bounded by a regular tet of edge ``edge`` (coarser when that would exceed
-    about ``max_tets``) at radius-edge ratio 2 (``q2``; tighter ratios explode in thin walls). If
-    TetGen cannot keep the surface, it may refine it (then the surface moves by rounding only).
-    """
-    import tetgen
-
-    max_volume = max(edge**3 / (6 * np.sqrt(2)), float(mesh.volume) / max_tets)
-    vertices, faces = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=2 * edge)
-    last: Exception | None = None
-    for switches in (f"pq2YMQa{max_volume:.6e}", f"pq2MQa{max_volume:.6e}"):
-        gen = tetgen.TetGen(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int32))
-        try:
-            nodes, tets = gen.tetrahedralize(switches=switches)[:2]
-            break
-        except RuntimeError as exc:
-            last = exc
-    else:
-        raise FractureError(f"TetGen cannot tetrahedralise the mesh ({last}); it may self-intersect: repair or remesh it")
-    nodes, tets = np.asarray(nodes, dtype=np.float64), np.asarray(tets, dtype=np.int64)
+def cage_tets(mesh: trimesh.Trimesh, edge: float, max_tets: int) -> tuple[np.ndarray, np.ndarray, Delaunay]:
+    """Delaunay tets (scipy/Qhull) of a jittered lattice filling a box around ``mesh``: nodes
+    (n, 3), tets (t, 4) positively oriented. Spacing ``edge``, coarser when the box would need
+    more than about ``max_tets`` tets. The lattice is jittered from a fixed stream, so the cage
+    is unstructured (no preferred cut planes) and the same for every fracture of a mesh."""
+    lo, hi = mesh.bounds
+    size = hi - lo
+    spacing = max(edge, float((np.prod(size + 3 * edge) * 6.5 / max_tets) ** (1 / 3)))
+    lo, hi = lo - 1.5 * spacing, hi + 1.5 * spacing
+    axes = [np.linspace(lo[d], hi[d], max(3, int(np.ceil((hi[d] - lo[d]) / spacing)) + 1)) for d in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    steps = np.array([ax[1] - ax[0] for ax in axes])
+    grid += np.random.default_rng(0).uniform(-0.35, 0.35, size=grid.shape) * steps  # no flat tets, no preferred planes
+    tri = Delaunay(grid)
+    nodes, tets = tri.points.astype(np.float64), tri.simplices.astype(np.int64)
     p = nodes[tets]
     signed = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0]))
     tets[signed < 0] = tets[signed < 0][:, [0, 2, 1, 3]]
-    keep = np.abs(signed) > 0
-    if len(tets) == 0 or not keep.any():
-        raise FractureError("TetGen returned no tetrahedra for this mesh; repair or remesh it")
-    return nodes, tets[keep]
+    return nodes, tets, tri
 
 
-def _faces(nodes: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Interior face pairs (tet a, tet b, face outward from a) and boundary faces of the tets."""
+def _faces(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tets sharing a face (a, b) and that face, outward from a."""
     faces = tets[:, _TET_FACES].reshape(-1, 3)
     owner = np.repeat(np.arange(len(tets)), 4)
-    key = np.sort(faces, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    _, inverse, counts = np.unique(np.sort(faces, axis=1), axis=0, return_inverse=True, return_counts=True)
     inverse = inverse.ravel()
-    if counts.max() > 2:
-        raise FractureError("the tet mesh is not a manifold (a face in more than two tets); repair the input mesh")
     order = np.argsort(inverse, kind="stable")
-    shared = counts[inverse[order]] == 2
-    first = order[shared][0::2]
-    second = order[shared][1::2]
-    single = order[~shared]
-    return np.column_stack([owner[first], owner[second]]), faces[first], owner[single], faces[single]
+    shared = order[counts[inverse[order]] == 2]
+    return np.column_stack([owner[shared[0::2]], owner[shared[1::2]]]), faces[shared[0::2]]
 
 
 def _modes(model_graph: tuple[np.ndarray, ...], volumes: np.ndarray, count: int, sharpen: int) -> tuple[np.ndarray, np.ndarray]:
@@ -146,25 +132,63 @@ def _modes(model_graph: tuple[np.ndarray, ...], volumes: np.ndarray, count: int,
     return np.maximum(vals, 1e-12), vecs
 
 
+def _restrict(model: TetModel, keep: np.ndarray) -> TetModel:
+    """The sub-model of the tets ``keep`` (bool) with their mutual faces (modes left empty)."""
+    index = np.full(len(keep), -1)
+    index[keep] = np.arange(int(keep.sum()))
+    both = keep[model.pairs[:, 0]] & keep[model.pairs[:, 1]]
+    return TetModel(model.nodes, model.tets[keep], model.volumes[keep], model.centroids[keep], index[model.pairs[both]],
+                    model.pair_faces[both], model.pair_area[both], model.pair_dist[both], np.zeros(0), np.zeros((int(keep.sum()), 0)), keep)
+
+
 def build_model(mesh: trimesh.Trimesh, edge: float, max_tets: int, modes: int, sharpen: int) -> TetModel:
-    """Tetrahedralise ``mesh`` and compute its fracture modes (see the module docstring)."""
-    nodes, tets = tetrahedralise(mesh, edge, max_tets)
+    """The cage tets around ``mesh``, which of them the object occupies, and their fracture modes."""
+    nodes, tets, tri_index = cage_tets(mesh, edge, max_tets)
     p = nodes[tets]
     volumes = np.einsum("ij,ij->i", p[:, 1] - p[:, 0], np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])) / 6
     centroids = p.mean(axis=1)
-    pairs, pair_faces, outer_tet, outer_faces = _faces(nodes, tets)
-    if len(tets) < 3:
-        raise FractureError(f"the mesh gives only {len(tets)} tetrahedra; it is too simple to fracture")
-    graph = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(tets), len(tets)))
-    parts = connected_components(graph, directed=False)[0]
-    if parts != 1:
-        raise FractureError(f"the mesh has {parts} separate parts; fracture each part on its own")
+    pairs, pair_faces = _faces(tets)
     tri = nodes[pair_faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = np.maximum(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1), 1e-30)
     dist = np.maximum(np.linalg.norm(centroids[pairs[:, 0]] - centroids[pairs[:, 1]], axis=1), 1e-12)
-    area = np.maximum(area, 1e-30)
-    vals, vecs = _modes((pairs, area, dist), volumes, modes, sharpen)
-    return TetModel(nodes, tets, volumes, centroids, pairs, pair_faces, area, dist, outer_tet, outer_faces, vals, vecs)
+    t = len(tets)
+    # the object's tets: those its surface passes through, and the regions between them that lie inside
+    band = np.zeros(t, dtype=bool)
+    found = tri_index.find_simplex(_surface_samples(mesh, edge))
+    band[found[found >= 0]] = True
+    rest = ~band[pairs[:, 0]] & ~band[pairs[:, 1]]
+    _, region = connected_components(sp.coo_matrix((np.ones(int(rest.sum())), (pairs[rest, 0], pairs[rest, 1])), shape=(t, t)), directed=False)
+    first = np.unique(region[~band], return_index=True)[1]
+    reps = np.flatnonzero(~band)[first]
+    inside_regions = region[reps][_inside(centroids[reps], mesh)]
+    cage = band | (np.isin(region, inside_regions) & ~band)
+    model = TetModel(nodes, tets, volumes, centroids, pairs, pair_faces, area, dist, np.zeros(0), np.zeros((t, 0)), cage)
+    sub = _restrict(model, cage)
+    _, group = connected_components(sp.coo_matrix((np.ones(len(sub.pairs)), (sub.pairs[:, 0], sub.pairs[:, 1])), shape=(len(sub.tets),) * 2), directed=False)
+    weight = np.bincount(group, weights=sub.volumes)
+    if np.sort(weight)[-2:-1].sum() > 0.05 * weight.max():
+        raise FractureError(f"the mesh occupies {len(weight)} separate groups of cage tetrahedra (separate parts?); fracture each part on its own or lower tet_edge")
+    # slivers the surface only grazes can hang on by an edge: the modes live on the main group,
+    # the rest is labelled with its neighbours (:func:`spread`)
+    model.cage = cage = np.isin(np.arange(t), np.flatnonzero(cage)[group == np.argmax(weight)])
+    sub = _restrict(model, cage)
+    if len(sub.tets) < 3:
+        raise FractureError(f"the mesh occupies only {len(sub.tets)} cage tetrahedra; lower tet_edge")
+    model.eigenvalues, model.modes = _modes((sub.pairs, sub.pair_area, sub.pair_dist), sub.volumes, modes, sharpen)
+    return model
+
+
+def _surface_samples(mesh: trimesh.Trimesh, edge: float) -> np.ndarray:
+    """Points on the surface, dense enough (spacing well under ``edge``) to touch every tet it crosses."""
+    rng = np.random.default_rng(0)
+    count = int(min(400000, max(5000, 60 * mesh.area / edge**2)))
+    tris = mesh.triangles
+    pick = rng.choice(len(tris), size=count, p=mesh.area_faces / mesh.area_faces.sum())
+    u, v = rng.random(count), rng.random(count)
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tris[pick]
+    return np.vstack([mesh.vertices, t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])])
 
 
 def impact_response(model: TetModel, mesh: trimesh.Trimesh, radius: float, rng: np.random.Generator) -> np.ndarray:
@@ -247,98 +271,74 @@ def segment(model: TetModel, displacement: np.ndarray, k: int, min_volume: float
     return np.unique(root, return_inverse=True)[1].ravel()
 
 
-def _edge_incidence(tets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Edge id of each tet's six edges (t, 6) and the edges' node pairs."""
-    local = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
-    edges = np.sort(tets[:, local], axis=2).reshape(-1, 2)
-    uniq, inverse = np.unique(edges, axis=0, return_inverse=True)
-    return inverse.reshape(len(tets), 6), uniq
-
-
-def _surface(model: TetModel, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Every piece's boundary faces: (owner piece, face nodes outward, neighbour piece or -1)."""
+def spread(model: TetModel, cage_labels: np.ndarray) -> np.ndarray:
+    """Labels of all tets: the cage's, grown outwards face by face (outside the object they only
+    close the cells)."""
+    labels = np.full(len(model.tets), -1)
+    labels[model.cage] = cage_labels
     a, b = model.pairs[:, 0], model.pairs[:, 1]
-    cut = labels[a] != labels[b]
-    la, lb = labels[a[cut]], labels[b[cut]]
-    faces = model.pair_faces[cut]
-    owner = np.concatenate([labels[model.outer_tet], la, lb])
-    nodes = np.vstack([model.outer_faces, faces, faces[:, ::-1]])
-    other = np.concatenate([np.full(len(model.outer_tet), -1), lb, la])
-    return owner, nodes, other
+    while (labels < 0).any():
+        grow = (labels[a] < 0) & (labels[b] >= 0)
+        labels[a[grow]] = labels[b[grow]]
+        grow = (labels[b] < 0) & (labels[a] >= 0)
+        labels[b[grow]] = labels[a[grow]]
+    return labels
 
 
-def _bad_edges(owner: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(piece, node pair) of edges used by more than two of that piece's boundary faces."""
-    edges = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1), axis=2).reshape(-1, 2)
-    rows = np.column_stack([np.repeat(owner, 3), edges])
-    uniq, counts = np.unique(rows, axis=0, return_counts=True)
-    bad = uniq[counts > 2]
-    return bad[:, 0], bad[:, 1:]
-
-
-def repair(model: TetModel, labels: np.ndarray, k: int) -> np.ndarray:
-    """Move tets between pieces until each piece is one connected, edge-manifold solid."""
-    labels = labels.copy()
-    t = len(model.tets)
+def smooth(model: TetModel, labels: np.ndarray, rounds: int = 2) -> np.ndarray:
+    """Each tet takes the label most of its face neighbours and itself carry (``rounds`` times):
+    lone tets and one-tet spikes, which touch their piece by an edge or a vertex only and pinch
+    its surface, join their surroundings."""
     a, b = model.pairs[:, 0], model.pairs[:, 1]
-    tet_edges, edge_nodes = _edge_incidence(model.tets)
-    edge_index = {tuple(e): n for n, e in enumerate(edge_nodes.tolist())}
-    by_edge = sp.csr_matrix((np.ones(6 * t), (tet_edges.ravel(), np.repeat(np.arange(t), 6))), shape=(len(edge_nodes), t))
-    adjacency = sp.coo_matrix((np.ones(2 * len(a)), (np.concatenate([a, b]), np.concatenate([b, a]))), shape=(t, t)).tocsr()
-
-    def move(tet: int) -> None:
-        near = labels[adjacency.indices[adjacency.indptr[tet] : adjacency.indptr[tet + 1]]]
-        near = near[near != labels[tet]]
-        if len(near):
-            labels[tet] = np.bincount(near).argmax()
-
-    for _ in range(_REPAIR_ROUNDS):
-        changed = False
-        # connectivity: every piece one face-connected component (others join a neighbour)
-        same = labels[a] == labels[b]
-        graph = sp.coo_matrix((np.ones(int(same.sum())), (a[same], b[same])), shape=(t, t))
-        _, comp = connected_components(graph, directed=False)
-        size = np.bincount(comp, weights=model.volumes)
-        comp_label = np.zeros(len(size), dtype=np.int64)
-        comp_label[comp] = labels
-        order = np.argsort(-size, kind="stable")
-        best = order[np.unique(comp_label[order], return_index=True)[1]]  # the largest part of each piece
-        stray = ~np.isin(comp, best)
-        if stray.any():
-            for tet in np.flatnonzero(stray):
-                move(int(tet))
-            changed = True
-            continue
-        owner, faces, _ = _surface(model, labels)
-        bad_piece, bad_edge = _bad_edges(owner, faces)
-        for piece, (u, v) in zip(bad_piece.tolist(), bad_edge.tolist(), strict=True):
-            around = by_edge.indices[by_edge.indptr[edge_index[(u, v)]] : by_edge.indptr[edge_index[(u, v)] + 1]]
-            mine = around[labels[around] == piece]
-            if len(mine) > 1:  # two or more fans of the piece meet at the edge: keep the largest
-                sub = np.isin(a, mine) & np.isin(b, mine)
-                fans = connected_components(sp.coo_matrix((np.ones(int(sub.sum())), (np.searchsorted(mine, a[sub]), np.searchsorted(mine, b[sub]))), shape=(len(mine), len(mine))), directed=False)[1]
-                keep = np.argmax(np.bincount(fans, weights=model.volumes[mine]))
-                for tet in mine[fans != keep]:
-                    move(int(tet))
-            else:  # one tet touching other pieces' fans: move it
-                move(int(mine[0]))
-            changed = True
-        if not changed:
-            return labels
-    raise _Rejected("pieces could not be made manifold")
+    t, k = len(labels), int(labels.max()) + 1
+    for _ in range(rounds):
+        votes = np.zeros((t, k))
+        np.add.at(votes, (a, labels[b]), 1.0)
+        np.add.at(votes, (b, labels[a]), 1.0)
+        votes[np.arange(t), labels] += 1.5  # ties keep the tet's own label
+        labels = votes.argmax(axis=1)
+    return labels
 
 
-def extract(model: TetModel, labels: np.ndarray, k: int) -> list[trimesh.Trimesh]:
-    """Each piece's closed surface, fracture faces labelled with the neighbouring piece."""
-    owner, faces, other = _surface(model, labels)
+def cut(mesh: trimesh.Trimesh, model: TetModel, labels: np.ndarray, k: int) -> list[trimesh.Trimesh]:
+    """Each piece = mesh ∩ its cell, the union (manifold3d) of its tets within two face rings of
+    the object; a tet face carries the label across it, so a piece's fracture faces know their
+    neighbour. Both sides of a fracture are cut by the same tet faces: they mate exactly, and the
+    outer surface is the mesh's own."""
+    a, b = model.pairs[:, 0], model.pairs[:, 1]
+    near = model.cage.copy()
+    for _ in range(2):
+        near[a[near[b]]] = True
+        near[b[near[a]]] = True
+    across = np.full((len(model.tets), 4), k, dtype=np.int64)  # label beyond each face (k: outside)
+    slot = _face_slots(model)
+    across[a, slot[:, 0]] = np.where(near[b], labels[b], k)
+    across[b, slot[:, 1]] = np.where(near[a], labels[a], k)
+    solid = trimesh_to_manifold(mesh, face_id=np.full(len(mesh.faces), k + 1))
+    local = np.ascontiguousarray(_TET_FACES, dtype=np.uint64)
     pieces = []
     for i in range(k):
-        mine = owner == i
-        used, local = np.unique(faces[mine], return_inverse=True)
-        piece = trimesh.Trimesh(vertices=model.nodes[used], faces=local.reshape(-1, 3), process=False)
-        piece.face_attributes["neighbour"] = other[mine]
-        pieces.append(piece)
+        tets = np.flatnonzero(near & (labels == i))
+        cells = [Manifold(Mesh64(vert_properties=np.ascontiguousarray(model.nodes[model.tets[t]]), tri_verts=local,
+                                 face_id=np.ascontiguousarray(across[t], dtype=np.uint64))) for t in tets]
+        part = solid ^ Manifold.batch_boolean(cells, OpType.Add)
+        if part.is_empty():
+            raise _Rejected(f"piece {i} is empty")
+        if len(part.decompose()) != 1:
+            raise _Rejected("a piece is disconnected")
+        pieces.append(_to_trimesh(part, outer=k + 1))
     return pieces
+
+
+def _face_slots(model: TetModel) -> np.ndarray:
+    """For each face pair, which of its four faces (0-3, opposite that vertex) it is in each tet."""
+    out = np.empty((len(model.pairs), 2), dtype=np.int64)
+    for side in range(2):
+        tets = model.tets[model.pairs[:, side]]
+        # the face misses exactly one of the tet's vertices: the one not in the shared face
+        missing = ~(tets[:, :, None] == model.pair_faces[:, None, :]).any(axis=2)
+        out[:, side] = np.argmax(missing, axis=1)
+    return out
 
 
 class ModesFracturer(Fracturer):
@@ -382,22 +382,27 @@ class ModesFracturer(Fracturer):
         _check(mesh, num_pieces, self.max_pieces)
         k = int(num_pieces)
         model = self.model(mesh)
-        if len(model.tets) < 4 * k:
-            raise FractureError(f"{len(model.tets)} tetrahedra are too few for {k} pieces; lower tet_edge or use fewer pieces")
-        total = float(model.volumes.sum())
+        cage = _restrict(model, model.cage)
+        cage.eigenvalues, cage.modes = model.eigenvalues, model.modes
+        if len(cage.tets) < 4 * k:
+            raise FractureError(f"the mesh occupies {len(cage.tets)} cage tetrahedra, too few for {k} pieces; lower tet_edge or use fewer pieces")
+        total = float(mesh.volume)
         min_volume = self.min_volume_ratio * total / k
         reasons: list[str] = []
         for attempt in range(self.max_tries):
             rng = np.random.default_rng([int(seed), attempt])
             try:
-                labels = segment(model, impact_response(model, mesh, self.impact_radius, rng), k, min_volume)
-                labels = repair(model, labels, k)
-                volumes = np.bincount(labels, weights=model.volumes, minlength=k)
-                if (volumes < min_volume).any() or len(np.unique(labels)) != k:
+                labels = segment(cage, impact_response(cage, mesh, self.impact_radius, rng), k, self.min_volume_ratio * float(cage.volumes.sum()) / k)
+                labels = smooth(model, spread(model, labels))
+                pieces = cut(mesh, model, labels, k)
+                volumes = np.array([p.volume for p in pieces])
+                if abs(volumes.sum() - total) > VOLUME_RTOL * total:
+                    raise _Rejected(f"piece volumes sum to {volumes.sum():.9g}, not {total:.9g}")
+                if volumes.min() < min_volume:
                     raise _Rejected("a piece is below the volume constraint")
-                pieces = extract(model, labels, k)
-                if not all(p.is_watertight and p.is_winding_consistent for p in pieces):
-                    raise _Rejected("a piece is not watertight")
+                # as a file holds it: vertices at one position are one vertex (a pinch would open it)
+                if not all(trimesh.Trimesh(p.vertices, p.faces).is_watertight for p in pieces):
+                    raise _Rejected("a piece is pinched (not watertight once its vertices merge)")
                 return pieces
             except _Rejected as exc:
                 reasons.append(str(exc))
