@@ -25,8 +25,13 @@ def blob():
 
 
 @pytest.fixture(scope="module")
-def broken(blob):
-    return _fracturer().fracture(blob, 5, seed=11)
+def fracturer():
+    return _fracturer()  # one instance: its modes are computed once for the blob
+
+
+@pytest.fixture(scope="module")
+def broken(fracturer, blob):
+    return fracturer.fracture(blob, 5, seed=11)
 
 
 def _triangles(piece, faces):
@@ -73,28 +78,28 @@ def test_volumes_add_up_and_respect_the_volume_constraint(blob, broken):
 
 
 @pytest.mark.parametrize("k", [2, 3, 8])
-def test_k_follows_the_settings(blob, k):
-    pieces = _fracturer().fracture(blob, k, seed=k)
+def test_k_follows_the_settings(fracturer, blob, k):
+    pieces = fracturer.fracture(blob, k, seed=k)
     assert len(pieces) == k and all(p.is_watertight for p in pieces)
 
 
-def test_same_seed_gives_the_same_pieces_and_another_seed_others(blob, broken):
+def test_same_seed_gives_the_same_pieces_and_another_seed_others(fracturer, blob, broken):
     again = _fracturer().fracture(blob, 5, seed=11)  # a fresh instance: no cached modes
     for a, b in zip(broken, again, strict=True):
         assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
-    other = _fracturer().fracture(blob, 5, seed=12)
+    other = fracturer.fracture(blob, 5, seed=12)
     assert any(len(a.faces) != len(b.faces) or not np.array_equal(a.vertices, b.vertices) for a, b in zip(broken, other, strict=True))
 
 
-def test_bad_settings_and_inputs_get_one_line_errors(blob):
+def test_bad_settings_and_inputs_get_one_line_errors(fracturer, blob):
     from sare.errors import SareError
 
     with pytest.raises(SareError, match="max_pieces"):
-        _fracturer().fracture(blob, 21, seed=0)
+        fracturer.fracture(blob, 21, seed=0)
     open_mesh = blob.copy()
     open_mesh.update_faces(np.arange(len(open_mesh.faces) - 1))
     with pytest.raises(SareError, match="not watertight"):
-        _fracturer().fracture(open_mesh, 3, seed=0)
+        fracturer.fracture(open_mesh, 3, seed=0)
 
 
 def test_cli_generates_a_tiny_modes_set(tmp_path):
