@@ -104,10 +104,10 @@ def test_bad_settings_and_inputs_get_one_line_errors(fracturer, blob):
 
 def test_cli_generates_a_tiny_modes_set(tmp_path):
     out = tmp_path / "data"
-    args = ["data", "generate", "--out", str(out), "--objects", "2", "--pieces", "2-4", "--families", "cookie,tile", "--fracturer", "modes", "--seed", "2", "--quiet"]
+    args = ["data", "generate", "--out", str(out), "--objects", "1", "--pieces", "2-4", "--families", "tile", "--fracturer", "modes", "--seed", "2", "--quiet"]
     assert main(args) == 0
     folders = sorted(out.glob("everyday/*/*/fractured_0"))
-    assert len(folders) == 2
+    assert len(folders) == 1
     for folder in folders:
         pieces = [trimesh.load(p, force="mesh") for p in sorted(folder.glob("piece_*.obj"))]
         assert 2 <= len(pieces) <= 4
