@@ -37,6 +37,16 @@ def _ply_normals(cloud: trimesh.PointCloud) -> np.ndarray | None:
     return np.column_stack([np.asarray(raw[k], dtype=np.float64).reshape(-1) for k in ("nx", "ny", "nz")])
 
 
+def _distinct_points(points: np.ndarray, normals: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+    """A point cloud without repeated points, in file order. Clouds resampled with replacement
+    repeat points (RPF's ModelNet fractures: 2500 points, about 600-1200 distinct); a repeat adds
+    nothing but zero neighbour distances, which degenerate normal estimates and local descriptors."""
+    if len(points) == 0:
+        return points, normals
+    keep = np.sort(np.unique(points, axis=0, return_index=True)[1])
+    return points[keep], None if normals is None else normals[keep]
+
+
 def _load(path: Path) -> Any:
     """``trimesh.load``, with OBJ text decoded here: trimesh guesses a non-UTF-8 file's encoding
     with ``charset_normalizer`` when that happens to be installed and fails when it is not. Only
@@ -70,6 +80,7 @@ def load_fragment(path: str | os.PathLike[str], name: str | None = None) -> Frag
     elif isinstance(loaded, (trimesh.Trimesh, trimesh.PointCloud)):
         vertices, faces = np.asarray(loaded.vertices, dtype=np.float64), None
         normals = _ply_normals(loaded) if isinstance(loaded, trimesh.PointCloud) else None
+        vertices, normals = _distinct_points(vertices, normals)
     else:
         raise MeshFileError(f"cannot read fragment {path}: not a mesh or point cloud ({type(loaded).__name__})")
     if len(vertices) == 0:

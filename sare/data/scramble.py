@@ -1,6 +1,7 @@
 """Scramble a fracture: every piece under a random rigid pose, with the ground truth to undo it.
 
-Piece ``i`` (natural order) becomes ``out/piece_<i>.obj`` = ``R_i (p - c_i)`` (random rotation,
+Piece ``i`` (natural order) becomes ``out/piece_<i>.obj`` (``.ply`` for a point cloud with normals,
+which OBJ cannot hold) = ``R_i (p - c_i)`` (random rotation,
 centroid ``c_i`` moved to the origin); ``out/gt_poses.json`` stores ``T_i = [R_i^T | c_i]``, which
 maps the scrambled piece back into the assembled frame (``p = R_i^T p' + c_i``). With
 ``rotate=False`` every ``R_i`` is the identity: pieces keep their orientation and are only moved.
@@ -73,7 +74,7 @@ def _write_instance(files: list[Path], src: Path, out: Path, seed: int, rotate: 
         centre = frag.vertices.mean(axis=0)
         moved = (frag.vertices - centre) @ rot.T
         normals = None if frag.normals is None else frag.normals @ rot.T
-        name = f"piece_{i}.obj"
+        name = f"piece_{i}.obj" if frag.normals is None else f"piece_{i}.ply"  # OBJ would drop a point cloud's normals
         save_mesh(Fragment(name=name, vertices=moved, faces=frag.faces, normals=normals), out / name)
         transform = np.eye(4)
         transform[:3, :3], transform[:3, 3] = rot.T, centre
