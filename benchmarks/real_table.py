@@ -2,11 +2,12 @@
 checkpoint the way ``sare assemble`` does, scored with the GARF protocol as ``sare score`` does.
 
     python benchmarks/real_table.py --checkpoint runs/quickstart/default/model.safetensors \\
-        [--data ../shared/data/real/rpf_demo] [--scrambles 5] [--work runs/real_table] \\
-        [--labels predicted,oracle_fracture,oracle] [--md docs/results/real/README.md] [--json FILE]
+        [--data ../shared/data/real/rpf_demo] [--split FILE] [--only NAME] [--scrambles 5] \\
+        [--work runs/real_table] [--labels predicted,oracle_fracture,oracle] [--json FILE]
 
 A case is every folder under ``--data`` that holds piece files (OBJ/PLY/STL meshes or point
-clouds). Scramble ``s`` of a case is ``sare data scramble CASE --seed s`` (every piece, the anchor
+clouds); ``--split`` keeps the fractures of the objects a ``data_split`` file lists (a generated
+held-out set), ``--only`` the cases whose name contains a string. Scramble ``s`` of a case is ``sare data scramble CASE --seed s`` (every piece, the anchor
 too, under a random rotation and translation). ``--labels predicted`` (the default) assembles with
 :func:`sare.assemble.assemble` itself; the other values of ``eval.registrar_labels`` (``oracle``:
 ground-truth per-pair patches and contacts, ``oracle_fracture``: ground-truth fracture samples and
@@ -202,7 +203,7 @@ def markdown(doc: dict[str, Any]) -> str:
 def build(args: argparse.Namespace) -> dict[str, Any]:
     registry = load_plugins().registry
     root = args.data.resolve()
-    cases = find_cases(root, args.split)
+    cases = [c for c in find_cases(root, args.split) if args.only in case_name(root, c)]
     if not cases:
         sys.exit(f"real_table.py: no piece files under --data {root}")
     labels_list = [s for s in args.labels.split(",") if s]
@@ -256,6 +257,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, required=True, help="model.safetensors")
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder of real fractures (default: ../shared/data/real/rpf_demo)")
     parser.add_argument("--split", type=Path, default=None, help="only the objects a data_split file lists (generated held-out sets)")
+    parser.add_argument("--only", default="", help="only the cases whose name contains this (to run cases in parallel processes)")
     parser.add_argument("--scrambles", type=int, default=5, help="scrambles per case (seeds 0..N-1, default 5)")
     parser.add_argument("--work", type=Path, default=Path("runs/real_table"), help="instances and per-assembly results (reused)")
     parser.add_argument("--labels", default="predicted", help=f"comma-separated registrar labels, of {', '.join(LABELS)}")

@@ -86,7 +86,7 @@ def test_registrar_is_invariant_to_a_global_rotation():
     from sare.registration import ORACLE_BAND, fracture_of, input_frame_surfaces, oracle_partner
 
     registry = load_plugins().registry
-    fs = fractured(registry, "blob", 2, seed=2, fracturer="voronoi")
+    fs = fractured(registry, "blob", 2, seed=2, fracturer="rough")
     alloc = registry.build("allocator", {"name": "area", "min_per_part": 8}, key="test")
     sample = pose_object(sample_object(fs, alloc, 96, np.random.default_rng(0), 3), np.random.default_rng(1))
     surfaces = input_frame_surfaces(fs, sample, 1500, np.random.default_rng(2))
