@@ -1,7 +1,7 @@
 """Do a checkpoint's structure heads transfer to real fractures? (issue 33: why real cases fail)
 
     python benchmarks/real_diagnosis.py --checkpoint runs/quickstart/default/model.safetensors \\
-        [--data ../shared/data/real/rpf_demo] [--split FILE] [--scrambles 5] [--work runs/real_table] [--json FILE]
+        [--data ../shared/data/real/rpf_demo] [--split FILE] [--only NAME] [--scrambles 5] [--work runs/real_table] [--json FILE]
 
 On the scrambled instances of ``benchmarks/real_table.py`` (the same folders, the same model
 inputs as ``sare assemble``), per case, averaged over scrambles:
@@ -89,6 +89,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     parser.add_argument("--split", type=Path, default=None, help="only the objects a data_split file lists")
+    parser.add_argument("--only", default="", help="only the cases whose name contains this")
     parser.add_argument("--scrambles", type=int, default=5)
     parser.add_argument("--work", type=Path, default=Path("runs/real_table"))
     parser.add_argument("--json", type=Path, default=None)
@@ -96,7 +97,7 @@ def main() -> None:
     registry = load_plugins().registry
     model, meta = load_checkpoint(args.checkpoint, registry)
     root = args.data.resolve()
-    cases = find_cases(root, args.split)
+    cases = [c for c in find_cases(root, args.split) if args.only in case_name(root, c)]
     if not cases:
         sys.exit(f"real_diagnosis.py: no piece files under --data {root}")
     table: dict[str, dict[str, float]] = {}

@@ -29,12 +29,14 @@ import subprocess
 import sys
 import time
 import warnings
+from unittest import mock
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+import sare.assemble as assemble_module
 from sare.assemble import assembly_pipeline, assemble, fragment_confidence, piece_paths
 from sare.cli.score_cmd import score_instance
 from sare.data.fragments import FragmentSet
@@ -137,7 +139,8 @@ def run_one(instance: Path, out: Path, checkpoint: Path, registry: Registry, lab
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         if labels == "predicted":
-            result = assemble([str(instance)], checkpoint, out, registry, seed=0)
+            with mock.patch.object(assemble_module, "write_views"), mock.patch.object(assemble_module, "write_merged_ply"):
+                result = assemble([str(instance)], checkpoint, out, registry, seed=0)  # the pictures are not needed here
             poses, confidence, anchor = result.poses, result.report["confidence"], result.anchor
         else:
             assert loaded is not None
@@ -192,7 +195,7 @@ def markdown(doc: dict[str, Any]) -> str:
                   "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for case, s in table["cases"].items():
             lines.append(f"| {case} | {doc['K'][case]} | {_cells(s)} |")
-        lines.append(f"| **all cases** | – | {_cells(table['all'])} |")
+        lines.append(f"| **all cases** | – | {_cells(table['all'])} |")  # n: the scrambles done
         base = doc["leave_in_place"]["all"]
         lines.append(f"| leave in place (all cases) | – | {100 * base['PA']:.1f} [{100 * base['PA_lo']:.1f}, {100 * base['PA_hi']:.1f}] | "
                      f"{base['RMSE_R']:.1f} | {base['RMSE_T']:.3f} | – | – | {base['all_right']}/{base['n']} |")
@@ -232,10 +235,14 @@ def build(args: argparse.Namespace) -> dict[str, Any]:
             work = args.work / name.replace("/", "__")
             rows = []
             for inst in instances[name]:
+                if args.cached and not (work / labels / inst.name / "result.json").is_file():
+                    continue
                 row = run_one(inst, work / labels / inst.name, args.checkpoint, registry, labels, loaded)
                 rows.append(row)
                 print(f"{labels} {name} {inst.name}: PA {row['PA']:.3f} RMSE(R) {row['RMSE_R']:.1f} conf {row['confidence']:.2f} "
                       f"{row['seconds']:.1f} s", flush=True)
+            if not rows:
+                continue
             table["cases"][name] = summarise(rows)
             doc["rows"][f"{labels}/{name}"] = rows
             pooled += rows
@@ -262,6 +269,7 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=Path("runs/real_table"), help="instances and per-assembly results (reused)")
     parser.add_argument("--labels", default="predicted", help=f"comma-separated registrar labels, of {', '.join(LABELS)}")
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers as JSON here")
+    parser.add_argument("--cached", action="store_true", help="tabulate only the assemblies already done under --work (n per case as found)")
     args = parser.parse_args()
     if args.scrambles < 1:
         sys.exit("real_table.py: --scrambles must be at least 1")
