@@ -191,14 +191,14 @@ def markdown(doc: dict[str, Any]) -> str:
              "confidence = mean over the free pieces (report.json); seconds = one assembly on this machine.", ""]
     for labels, table in doc["tables"].items():
         lines += [f"Registrar labels: `{labels}`", "",
-                  "| case | K | PA (%) [95 % CI] | RMSE(R) (°) | RMSE(T) | confidence | s / assembly | all pieces right |",
-                  "|---|---:|---:|---:|---:|---:|---:|---:|"]
+                  "| case | K | PA (%) [95 % CI] | RMSE(R) (°) | RMSE(T) | confidence | s / assembly | all pieces right | PA left in place (%) |",
+                  "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
         for case, s in table["cases"].items():
-            lines.append(f"| {case} | {doc['K'][case]} | {_cells(s)} |")
-        lines.append(f"| **all cases** | – | {_cells(table['all'])} |")  # n: the scrambles done
+            lines.append(f"| {case} | {doc['K'][case]} | {_cells(s)} | {100 * doc['leave_in_place']['cases'][case]['PA']:.1f} |")
+        lines.append(f"| **all cases** | – | {_cells(table['all'])} | – |")  # n: the scrambles done
         base = doc["leave_in_place"]["all"]
         lines.append(f"| leave in place (all cases) | – | {100 * base['PA']:.1f} [{100 * base['PA_lo']:.1f}, {100 * base['PA_hi']:.1f}] | "
-                     f"{base['RMSE_R']:.1f} | {base['RMSE_T']:.3f} | – | – | {base['all_right']}/{base['n']} |")
+                     f"{base['RMSE_R']:.1f} | {base['RMSE_T']:.3f} | – | – | {base['all_right']}/{base['n']} | – |")
         lines.append("")
     return "\n".join(lines)
 
@@ -246,8 +246,9 @@ def build(args: argparse.Namespace) -> dict[str, Any]:
             table["cases"][name] = summarise(rows)
             doc["rows"][f"{labels}/{name}"] = rows
             pooled += rows
-        table["all"] = summarise(pooled)
-        doc["tables"][labels] = table
+        if pooled:
+            table["all"] = summarise(pooled)
+            doc["tables"][labels] = table
     return doc
 
 
