@@ -102,8 +102,8 @@ def test_scramble_reads_ascii_ply_pieces(tmp_path):
         ascii_ply(src / f"piece_{i}.ply", c, np.tile([0.0, 0.0, 1.0], (30, 1)))
     poses = scramble_fracture(src, tmp_path / "out", seed=0)
     for i, c in enumerate(clouds):
-        moved = load_fragment(tmp_path / "out" / f"piece_{i}.obj").vertices
-        T = poses[f"piece_{i}.obj"]
+        moved = load_fragment(tmp_path / "out" / f"piece_{i}.ply").vertices  # .ply: the clouds' normals travel with them
+        T = poses[f"piece_{i}.ply"]
         assert np.allclose(moved @ T[:3, :3].T + T[:3, 3], c.astype(np.float32), atol=1e-6)
 
 
