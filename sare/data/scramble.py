@@ -1,6 +1,7 @@
 """Scramble a fracture: every piece under a random rigid pose, with the ground truth to undo it.
 
-Piece ``i`` (natural order) becomes ``out/piece_<i>.obj`` = ``R_i (p - b_i) + u_i``: a random
+Piece ``i`` (natural order) becomes ``out/piece_<i>.obj`` (``.ply`` for a point cloud with normals,
+which OBJ cannot hold) = ``R_i (p - b_i) + u_i``: a random
 rotation about its bounding-box centre ``b_i``, then a random offset ``u_i`` (each coordinate
 uniform within one fracture extent), so the file's origin says nothing about where the fracture
 surface lies (a vertex mean would: fracture faces hold most vertices). Vertex and face order are
@@ -92,7 +93,7 @@ def _write_instance(files: list[Path], out: Path, seed: int, rotate: bool) -> di
         offset = rng.uniform(-extent, extent, size=3)
         vertices, faces, normals = shuffled(frag.vertices, frag.faces, frag.normals, rng)
         moved = (vertices - centre) @ rot.T + offset
-        name = f"piece_{i}.obj"
+        name = f"piece_{i}.obj" if frag.is_mesh or frag.normals is None else f"piece_{i}.ply"  # OBJ would drop a point cloud's normals
         save_mesh(Fragment(name=name, vertices=moved, faces=faces, normals=None if normals is None else normals @ rot.T), out / name)
         transform = np.eye(4)
         transform[:3, :3], transform[:3, 3] = rot.T, centre - rot.T @ offset
