@@ -39,7 +39,7 @@ for path in (ROOT, ROOT / "plugins"):
 from sare.data.dataset import FragmentDataset, PrepConfig, object_rng  # noqa: E402
 from sare.eval.evaluator import score_sample  # noqa: E402
 from sare.plugins import load_plugins  # noqa: E402
-from sare.registration import REGISTRATION_STREAM, densify, input_frame_surfaces, oracle_probability  # noqa: E402
+from sare.registrar_inputs import REGISTRATION_STREAM, densify, input_frame_surfaces, oracle_probability  # noqa: E402
 
 #: samples per fragment, and extra samples on its fracture faces (as `benchmarks/registrar_calibration.py`)
 POINTS, EXTRA, BAND = 3000, 2000, 0.03

@@ -30,13 +30,13 @@ import numpy as np
 
 from real_table import DEFAULT_DATA, case_name, checkpoint_pipeline, find_cases, instance_sample, scrambled
 from sare.data.dataset import object_rng
-from sare.data.preprocess import collate
+from sare.data.sample import collate
 from sare.eval.metrics import auroc, f1_score
 from sare.inference import infer
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
 from sare.plugins import load_plugins
-from sare.registration import ORACLE_BAND, REGISTRATION_STREAM, input_frame_surfaces, oracle_probability
+from sare.registrar_inputs import ORACLE_BAND, REGISTRATION_STREAM, input_frame_surfaces, oracle_probability
 
 #: the registrar's defaults the heads' outputs are thresholded at (fracture_match)
 FRACTURE_THRESHOLD, CONTACT_THRESHOLD = 0.5, 0.3
@@ -44,7 +44,7 @@ FRACTURE_THRESHOLD, CONTACT_THRESHOLD = 0.5, 0.3
 
 def diagnose(instance: Path, model: Any, meta: dict[str, Any], registry: Any, seed: int = 0) -> dict[str, float]:
     sample, fs = instance_sample(instance, meta, registry, seed)
-    pipeline = checkpoint_pipeline(model, meta, registry, registrar=False)
+    pipeline = checkpoint_pipeline(model, None, registry, registrar=False)
     outcome = infer(model, collate([sample]), [sample], pipeline, seed=seed, indices=[0], fragment_sets=[fs])[0][0]
     out: dict[str, float] = {}
     if pipeline.surface_head is not None:

@@ -35,11 +35,11 @@ from scipy.spatial import cKDTree
 from real_table import case_name, find_cases, scrambled, summarise
 from sare.assemble import assemble, piece_paths
 from sare.cli.score_cmd import score_instance
-from sare.data.fragments import Fragment
+from sare.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.poses import read_poses, write_poses
 from sare.data.scramble import GT_FILE
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 from sare.plugins import load_plugins
 
 NOISE, FRACTURE_BAND, ERODE = 0.002, 0.005, 0.003
@@ -121,7 +121,8 @@ def run_variant(instance: Path, name: str, out: Path, checkpoint: Path, points: 
     start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        assemble([str(pieces)], checkpoint, out / "assembly", load_plugins().registry, seed=0)
+        run = checkpoint.parent if (checkpoint.parent / "resolved.yaml").is_file() else None  # a point folder: its eval settings
+        assemble([str(pieces)], checkpoint, out / "assembly", load_plugins().registry, seed=0, run=run, force=True)
     seconds = time.perf_counter() - start
     s = score_instance(pieces, out / "assembly" / "poses.json", pieces / GT_FILE, "garf", 5000, 0)
     row = {"PA": s["PA"], "RMSE_R": s["RMSE_R"], "RMSE_T": s["RMSE_T"], "seconds": seconds}

@@ -1,7 +1,7 @@
 """The real dev table (issue 33 item 4): every real fracture scrambled several times, assembled by a
 checkpoint the way ``sare assemble`` does, scored with the GARF protocol as ``sare score`` does.
 
-    python benchmarks/real_table.py --checkpoint runs/quickstart/default/model.safetensors \\
+    python benchmarks/real_table.py --run runs/quickstart/default \\
         [--data ../shared/data/real/rpf_demo] [--split FILE] [--only NAME] [--scrambles 5] \\
         [--work runs/real_table] [--labels predicted,oracle_fracture,oracle] [--json FILE]
 
@@ -37,16 +37,17 @@ from typing import Any
 import numpy as np
 
 import sare.assemble as assemble_module
-from sare.assemble import assembly_pipeline, assemble, fragment_confidence, piece_paths
+from sare.assemble import assemble, fragment_confidence, piece_paths, run_settings
 from sare.cli.score_cmd import score_instance
-from sare.data.fragments import FragmentSet
+from sare.fragments import FragmentSet
 from sare.data.mesh_io import SUFFIXES, load_fragment
 from sare.data.poses import read_poses, write_poses
-from sare.data.preprocess import Sample, collate, fragment_area, own_frame_poses, pose_object, sample_object
+from sare.data.preprocess import fragment_area, pose_object, sample_object
+from sare.data.sample import Sample, collate, own_frame_poses
 from sare.data.scramble import GT_FILE, scramble_fracture
 from sare.eval.intervals import bootstrap_ci
 from sare.inference import LABELS, Pipeline, infer
-from sare.io import atomic_write_text
+from sare.atomic import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
 from sare.plugins import load_plugins
 from sare.registry import Registry
@@ -109,28 +110,27 @@ def instance_sample(instance: Path, meta: dict[str, Any], registry: Registry, se
     return replace(sample, gt_rel=gt_rel), FragmentSet(instance.name, fragments, poses=None)
 
 
-def checkpoint_pipeline(model: Any, meta: dict[str, Any], registry: Registry, labels: str = "predicted", registrar: bool = True) -> Pipeline:
-    """The pipeline ``sare assemble`` runs by default (the checkpoint's registrar, surface head
-    and flow check), with the registrar told ``labels``."""
-    surface = model.surface_head if meta.get("surface_head", True) else None
-    pipeline = assembly_pipeline(meta, registry, refine=False, samples=1, steps=None, registrar=meta.get("registrar") if registrar else None,
-                                 surface_head=surface, flow_check=bool(meta.get("flow_check", False)) and registrar)
-    return replace(pipeline, labels=labels)
+def checkpoint_pipeline(model: Any, run: Path | None, registry: Registry, labels: str = "predicted", registrar: bool = True) -> Pipeline:
+    """The pipeline ``sare assemble --run RUN`` runs (the point's eval settings: registrar, surface
+    head, flow check), with the registrar told ``labels``; ``registrar=False``: the flow alone."""
+    settings, _ = run_settings(run)
+    settings = replace(settings, registrar_labels=labels) if registrar else replace(settings, registrar=None, flow_check=False)
+    return Pipeline.from_settings(settings, registry, model)
 
 
-def labelled_assembly(instance: Path, model: Any, meta: dict[str, Any], registry: Registry, labels: str, seed: int = 0
+def labelled_assembly(instance: Path, model: Any, meta: dict[str, Any], run: Path | None, registry: Registry, labels: str, seed: int = 0
                       ) -> tuple[dict[str, np.ndarray], dict[str, float]]:
     """``sare assemble``'s path with the registrar told ``labels`` (ground truth from the
     instance's ``gt_poses.json``): the poses in the files' frames and the confidence per piece."""
     sample, fs = instance_sample(instance, meta, registry, seed)
-    pipeline = checkpoint_pipeline(model, meta, registry, labels)
+    pipeline = checkpoint_pipeline(model, run, registry, labels)
     outcome = infer(model, collate([sample]), [sample], pipeline, seed=seed, indices=[0], fragment_sets=[fs])[0][0]
     own = own_frame_poses(sample, outcome.rotations, outcome.translations)
     return {sample.names[i]: own[i] for i in range(len(sample.names))}, fragment_confidence(sample, outcome)
 
 
-def run_one(instance: Path, out: Path, checkpoint: Path, registry: Registry, labels: str, loaded: tuple[Any, dict[str, Any]] | None
-            ) -> dict[str, Any]:
+def run_one(instance: Path, out: Path, checkpoint: Path, run: Path | None, registry: Registry, labels: str,
+            loaded: tuple[Any, dict[str, Any]] | None) -> dict[str, Any]:
     """Assemble and score one scrambled instance (cached in ``out/result.json``)."""
     done = out / "result.json"
     if done.is_file():
@@ -140,11 +140,11 @@ def run_one(instance: Path, out: Path, checkpoint: Path, registry: Registry, lab
         warnings.simplefilter("ignore")
         if labels == "predicted":
             with mock.patch.object(assemble_module, "write_views"), mock.patch.object(assemble_module, "write_merged_ply"):
-                result = assemble([str(instance)], checkpoint, out, registry, seed=0)  # the pictures are not needed here
+                result = assemble([str(instance)], checkpoint, out, registry, seed=0, run=run, force=True)  # the pictures are not needed here
             poses, confidence, anchor = result.poses, result.report["confidence"], result.anchor
         else:
             assert loaded is not None
-            poses, confidence = labelled_assembly(instance, *loaded, registry, labels)
+            poses, confidence = labelled_assembly(instance, *loaded, run, registry, labels)
             anchor = max(confidence, key=lambda n: (confidence[n], n))  # the anchor's confidence is 1
             out.mkdir(parents=True, exist_ok=True)
             write_poses(out / "poses.json", poses)
@@ -237,7 +237,7 @@ def build(args: argparse.Namespace) -> dict[str, Any]:
             for inst in instances[name]:
                 if args.cached and not (work / labels / inst.name / "result.json").is_file():
                     continue
-                row = run_one(inst, work / labels / inst.name, args.checkpoint, registry, labels, loaded)
+                row = run_one(inst, work / labels / inst.name, args.checkpoint, args.run, registry, labels, loaded)
                 rows.append(row)
                 print(f"{labels} {name} {inst.name}: PA {row['PA']:.3f} RMSE(R) {row['RMSE_R']:.1f} conf {row['confidence']:.2f} "
                       f"{row['seconds']:.1f} s", flush=True)
@@ -262,7 +262,8 @@ def commit() -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", type=Path, required=True, help="model.safetensors")
+    parser.add_argument("--run", type=Path, default=None, help="a point folder of `sare run`: its checkpoint and eval settings (as `sare assemble --run`)")
+    parser.add_argument("--checkpoint", type=Path, default=None, help="model.safetensors (default: the --run folder's)")
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder of real fractures (default: ../shared/data/real/rpf_demo)")
     parser.add_argument("--split", type=Path, default=None, help="only the objects a data_split file lists (generated held-out sets)")
     parser.add_argument("--only", default="", help="only the cases whose name contains this (to run cases in parallel processes)")
@@ -274,6 +275,10 @@ def main() -> None:
     args = parser.parse_args()
     if args.scrambles < 1:
         sys.exit("real_table.py: --scrambles must be at least 1")
+    if args.checkpoint is None:
+        if args.run is None:
+            sys.exit("real_table.py: give --run POINT_DIR (or --checkpoint with the recipe defaults)")
+        args.checkpoint = args.run / "model.safetensors"
     if not args.checkpoint.is_file():
         sys.exit(f"real_table.py: --checkpoint {args.checkpoint}: no such file")
     doc = build(args)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sare.data.fragments import Fragment
+from sare.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
 from sare.interfaces import SurfacePoints
 
@@ -83,7 +83,7 @@ def test_registrar_is_invariant_to_a_global_rotation():
 
     from sare.data.preprocess import pose_object, sample_object
     from sare.plugins import load_plugins
-    from sare.registration import ORACLE_BAND, fracture_of, input_frame_surfaces, oracle_partner
+    from sare.registrar_inputs import ORACLE_BAND, fracture_of, input_frame_surfaces, oracle_partner
 
     registry = load_plugins().registry
     fs = fractured(registry, "blob", 2, seed=2, fracturer="rough")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sare.data.fragments import Fragment
+from sare.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.scramble import scramble_fracture
 
