@@ -15,7 +15,8 @@ from sare.errors import ConfigError
 from sare.settings import InferenceSettings
 
 ROOT = Path(__file__).resolve().parents[1]
-REGISTRAR = {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "starts": 1, "contact_threshold": 0.0}
+REGISTRAR = {"name": "fracture_match", "random_rotations": 8, "twists": 4, "region_rotations": 32, "assembly": {"name": "greedy", "starts": 1},
+             "contact_threshold": 0.0}
 
 
 @pytest.fixture(scope="module")

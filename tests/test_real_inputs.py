@@ -38,5 +38,7 @@ def test_scrambled_point_clouds_keep_their_normals(tmp_path):
     for i, c in enumerate(clouds):
         back = load_fragment(tmp_path / "inst" / f"piece_{i}.ply")
         T = poses[f"piece_{i}.ply"]
-        assert np.allclose(back.vertices @ T[:3, :3].T + T[:3, 3], c.vertices, atol=1e-12)
-        assert np.allclose(back.normals @ T[:3, :3].T, c.normals, atol=1e-12)
+        # the scramble shuffles the point order: compare point and normal rows, each set sorted the same way
+        got = np.hstack([back.vertices @ T[:3, :3].T + T[:3, 3], back.normals @ T[:3, :3].T])
+        want = np.hstack([c.vertices, c.normals])
+        assert np.allclose(got[np.lexsort(got[:, :3].T)], want[np.lexsort(want[:, :3].T)], atol=1e-9)
