@@ -37,6 +37,7 @@ from scipy.stats import wasserstein_distance  # noqa: E402
 
 from sare.data.shapes import make_shape  # noqa: E402
 from sare.plugins import load_plugins  # noqa: E402
+from sare_fracture.roughness import _sample  # noqa: E402  (area-uniform samples of chosen faces, as the fracturers' roughness check draws them)
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "rpf_demo" / "everyday"
 REAL_FAMILY = {"BeerBottle": "bottle", "Bowl": "bowl"}
@@ -72,17 +73,6 @@ def label_fracture_faces(pieces: list[trimesh.Trimesh], touch: float = TOUCH) ->
                 closer = (d < touch) & (d < best)
                 best[closer], label[closer] = d[closer], j
         p.face_attributes["neighbour"] = label
-
-
-def _sample(piece: trimesh.Trimesh, faces: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
-    tris = piece.vertices[piece.faces[faces]]
-    area = trimesh.triangles.area(tris)
-    pick = rng.choice(len(tris), size=count, p=area / area.sum())
-    u, v = rng.random(count), rng.random(count)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tris[pick]
-    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
 
 
 def roughness(pieces: list[trimesh.Trimesh], radius: float, rng: np.random.Generator, density: float = 40000.0, centres: int = 32, min_points: int = 20) -> list[float]:
