@@ -32,12 +32,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
+from sare_fracture.roughness import _sample  # noqa: E402  (area-uniform samples of chosen faces, as the fracturers' roughness check draws them)
 from scipy.spatial import cKDTree  # noqa: E402
 from scipy.stats import wasserstein_distance  # noqa: E402
 
 from sare.data.shapes import make_shape  # noqa: E402
 from sare.plugins import load_plugins  # noqa: E402
-from sare_fracture.roughness import _sample  # noqa: E402  (area-uniform samples of chosen faces, as the fracturers' roughness check draws them)
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "rpf_demo" / "everyday"
 REAL_FAMILY = {"BeerBottle": "bottle", "Bowl": "bowl"}

@@ -27,13 +27,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
 from real_table import DEFAULT_DATA, case_name, checkpoint_pipeline, find_cases, instance_sample, scrambled
+
+from sare.atomic import atomic_write_text
 from sare.data.dataset import object_rng
 from sare.data.sample import collate
 from sare.eval.metrics import auroc, f1_score
 from sare.inference import infer
-from sare.atomic import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
 from sare.plugins import load_plugins
 from sare.registrar_inputs import ORACLE_BAND, REGISTRATION_STREAM, input_frame_surfaces, oracle_probability

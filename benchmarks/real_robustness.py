@@ -25,21 +25,22 @@ import argparse
 import json
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import trimesh
+from real_table import case_name, find_cases, scrambled, summarise
 from scipy.spatial import cKDTree
 
-from real_table import case_name, find_cases, scrambled, summarise
 from sare.assemble import assemble, piece_paths
+from sare.atomic import atomic_write_text
 from sare.cli.score_cmd import score_instance
-from sare.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.poses import read_poses, write_poses
 from sare.data.scramble import GT_FILE
-from sare.atomic import atomic_write_text
+from sare.fragments import Fragment
 from sare.plugins import load_plugins
 
 NOISE, FRACTURE_BAND, ERODE = 0.002, 0.005, 0.003

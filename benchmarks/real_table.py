@@ -29,25 +29,25 @@ import subprocess
 import sys
 import time
 import warnings
-from unittest import mock
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import numpy as np
 
 import sare.assemble as assemble_module
 from sare.assemble import assemble, fragment_confidence, piece_paths, run_settings
+from sare.atomic import atomic_write_text
 from sare.cli.score_cmd import score_instance
-from sare.fragments import FragmentSet
 from sare.data.mesh_io import SUFFIXES, load_fragment
 from sare.data.poses import read_poses, write_poses
 from sare.data.preprocess import fragment_area, pose_object, sample_object
 from sare.data.sample import Sample, collate, own_frame_poses
 from sare.data.scramble import GT_FILE, scramble_fracture
 from sare.eval.intervals import bootstrap_ci
+from sare.fragments import FragmentSet
 from sare.inference import LABELS, Pipeline, infer
-from sare.atomic import atomic_write_text
 from sare.model.checkpoint import load_checkpoint
 from sare.plugins import load_plugins
 from sare.registry import Registry

@@ -27,9 +27,9 @@ from sare.errors import SareError
 from sare.fragments import FragmentSet
 from sare.inference import Outcome, Pipeline, infer
 from sare.model.checkpoint import load_checkpoint
-from sare.recipe_slots import node_name, plain
 from sare.outdir import check_fresh, check_utf8, staged_dir
 from sare.progress import PROGRESS_SECONDS, Stage, heartbeat
+from sare.recipe_slots import node_name, plain
 from sare.registry import Registry
 from sare.settings import InferenceSettings
 from sare.viz import query_views, write_views

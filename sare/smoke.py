@@ -16,8 +16,8 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from sare.registry import Registry
 from sare.recipe_slots import BY_KEY
+from sare.registry import Registry
 
 #: the recipe keys the profile sets (stated in the README)
 SETTINGS: dict[str, Any] = {

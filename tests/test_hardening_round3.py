@@ -15,9 +15,9 @@ import signal
 import subprocess
 import sys
 import textwrap
-from types import SimpleNamespace
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -27,10 +27,10 @@ from scipy.stats import spearmanr
 from sare import stages
 from sare.cli.main import main
 from sare.config import load_recipe
-from sare.sweep_points import expand
 from sare.data.mesh_io import load_fragment
 from sare.errors import SareError
 from sare.plugins import load_plugins
+from sare.sweep_points import expand
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICKSTART = ROOT / "recipes" / "quickstart.yaml"

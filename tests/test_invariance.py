@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from sare.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
+from sare.fragments import Fragment
 from sare.interfaces import SurfacePoints
 
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from sare.fragments import Fragment
 from sare.data.mesh_io import load_fragment, save_mesh
 from sare.data.scramble import scramble_fracture
+from sare.fragments import Fragment
 
 
 def _cloud(rng: np.random.Generator, n: int = 300) -> Fragment:

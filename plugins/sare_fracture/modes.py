@@ -46,13 +46,12 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 import trimesh
+from manifold3d import Manifold, Mesh64, OpType
 from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import eigsh
 from scipy.spatial import Delaunay
 
-from manifold3d import Manifold, Mesh64, OpType
 from sare.data.shapes import trimesh_to_manifold
-
 from sare.interfaces import Fracturer
 
 from .voronoi import VOLUME_RTOL, FractureError, _inside, _Rejected, _to_trimesh

@@ -33,8 +33,8 @@ from typing import Annotated
 
 import numpy as np
 
-from sare.value_ranges import Bounds
 from sare.interfaces import Assembly, PairEvidence, Registrar, Registration, SurfacePoints
+from sare.value_ranges import Bounds
 from sare_registrars.assembly import Context, joint_refine, placement_evidence
 from sare_registrars.greedy import mated_share, sample_area
 from sare_registrars.pairwise import PairSettings, PreparedFragment

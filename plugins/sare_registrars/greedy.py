@@ -19,8 +19,8 @@ from typing import Annotated
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sare.value_ranges import Bounds
 from sare.interfaces import Assembly, PairEvidence
+from sare.value_ranges import Bounds
 from sare_registrars.assembly import Context, moved, touching
 from sare_registrars.pairwise import (
     FAR,

@@ -15,8 +15,8 @@ from typing import Annotated
 
 import numpy as np
 
-from sare.value_ranges import Bounds
 from sare.interfaces import Assembly, PairEvidence
+from sare.value_ranges import Bounds
 from sare_registrars.assembly import Context
 from sare_registrars.pairwise import PreparedFragment, register_pair
 

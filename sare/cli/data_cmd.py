@@ -16,8 +16,8 @@ from sare.cli.argtypes import fraction, non_negative_float, positive_int, seed
 from sare.data.shapes import ALL_FAMILIES, FAMILIES
 from sare.errors import SareError
 from sare.paths import check_out_dir, check_out_file
-from sare.value_ranges import folder_name_problem, parse_pieces
 from sare.progress import PROGRESS_SECONDS
+from sare.value_ranges import folder_name_problem, parse_pieces
 
 
 def _pieces(text: str) -> tuple[int, int]:

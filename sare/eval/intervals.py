@@ -16,7 +16,6 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from scipy.stats import bootstrap
 
-
 _FRACTURE = re.compile(r"[/\\]fractured?_\d+$")
 
 

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from sare.batch import QueryBatch
-from sare.fragments import Fragment, FragmentSet
 from sare.data.preprocess import pose_object, sample_object
 from sare.data.sample import Sample, collate
+from sare.fragments import Fragment, FragmentSet
 from sare.plugins import load_plugins
 from sare.registry import Registry
 

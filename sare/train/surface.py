@@ -21,9 +21,9 @@ from pathlib import Path
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
+from sare.atomic import TMP_SUFFIX
 from sare.data.dataset import FragmentDataset, object_rng
 from sare.interfaces import SurfaceHead, SurfacePoints
-from sare.atomic import TMP_SUFFIX
 from sare.registrar_inputs import ORACLE_BAND, input_frame_surfaces, oracle_probability
 
 #: ``object_rng`` stream of the surface head's training samples
