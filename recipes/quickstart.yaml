@@ -37,7 +37,7 @@ model:
   # training split before the flow trains, ~1 min): the per-query head's masks are 3-5x too wide on thin shells
   surface_head: {name: descriptor_mlp}
   head_layer: 2
-  max_parts: 8
+  max_parts: 20           # fragment-embedding slots, each trained (train.slots: drawn), so K up to 20 assembles on this checkpoint
   fourier_freqs: 6
   prediction: x0           # the network outputs the clean assembly; the velocity follows from it
 train:

@@ -123,7 +123,8 @@ def _assemble(inputs: list[str], checkpoint: Path, out: Path, registry: Registry
     model, meta = load_checkpoint(checkpoint, registry)
     d = meta["data"]
     if len(fragments) > int(meta["model"]["max_parts"]):
-        raise SareError(f"{len(fragments)} fragments, but the checkpoint supports at most {meta['model']['max_parts']} (model.max_parts)")
+        raise SareError(f"{len(fragments)} fragments, but {checkpoint} supports at most {meta['model']['max_parts']} (model.max_parts): "
+                        f"use a checkpoint trained with model.max_parts >= {len(fragments)} (the quickstart's takes 20), or assemble fewer pieces at a time")
     # the test-time budget and allocator, as the evaluation had them (None: the training's)
     allocator = registry.build("allocator", settings.allocator if settings.allocator is not None else d["allocator"], key="data.allocator")
     queries = int(settings.queries or d["queries"])

@@ -17,6 +17,8 @@ offset_obj           (B,)        query offsets per object
 offset_part          (P,)        query offsets per fragment
 part_obj             (P,)        object index of each fragment
 part_local           (P,)        index of the fragment inside its object (0..K_b-1)
+part_slot            (P,)        the fragment embedding it gets (default ``part_local``; training
+                                 draws distinct slots out of all the model's, so every one is trained)
 anchor               (P,)        bool, the anchor fragment (largest query count) of each object
 known                (P,)        bool, known-fragment indicator s_i (anchor, pinned, verified)
 hard                 (P,)        bool, fragments hard-clamped at their supplied pose during sampling
@@ -63,6 +65,12 @@ class QueryBatch:
     dense_coord: Tensor
     dense_normal: Tensor
     offset_dense: Tensor
+    part_slot: Tensor | None = None
+
+    @property
+    def slots(self) -> Tensor:
+        """(P,) each fragment's embedding slot: ``part_slot``, or its index in its object."""
+        return self.part_local if self.part_slot is None else self.part_slot
 
     @classmethod
     def single_object(
@@ -98,7 +106,7 @@ class QueryBatch:
         return self.coord_in.device
 
     def to(self, device: torch.device | str) -> QueryBatch:
-        return replace(self, **{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+        return replace(self, **{f.name: getattr(self, f.name).to(device) for f in fields(self) if getattr(self, f.name) is not None})
 
     def query_obj(self) -> Tensor:
         """(N,) object index of each query."""

@@ -85,6 +85,10 @@ class InferenceSettings:
         return dataclasses.asdict(self)
 
 
+#: values of ``train.slots``
+SLOT_ORDERS = ("drawn", "ordered")
+
+
 @dataclass
 class TrainSettings:
     epochs: int = bounded(200, ge=1)
@@ -99,6 +103,10 @@ class TrainSettings:
     weight_decay: float = 1e-6
     grad_clip: float = bounded(1.0, gt=0)
     timestep: str = "uniform"  # uniform | u_shaped (RPF)
+    # drawn: each object's fragments take distinct embedding slots drawn anew each step out of
+    # model.max_parts, so every slot trains and one checkpoint takes any K up to max_parts;
+    # ordered: fragment i always takes slot i (the paper's e_part(i)), slots >= the training K stay untrained
+    slots: str = "drawn"
     log_every: int = bounded(10, ge=1)
     checkpoint_every: int = bounded(200, ge=1)
     val_every: int | None = bounded(None, ge=1)  # evaluate the first val_objects of val_split every this many steps; None: never
@@ -111,6 +119,8 @@ class TrainSettings:
 
     def __post_init__(self) -> None:  # the recipe schema's ranges also hold for settings built in Python
         check_bounds(vars(self), TrainSettings, "TrainSettings", "train.")
+        if self.slots not in SLOT_ORDERS:
+            raise ConfigError(f"train.slots: '{self.slots}' is not one of {', '.join(SLOT_ORDERS)}")
 
 
 #: ``train`` keys that do not change the trained weights (left out of the checkpoint's key)

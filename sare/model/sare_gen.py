@@ -4,7 +4,7 @@ sampling and pose recovery. Components come in already built (see :mod:`sare.mod
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import Tensor, nn
@@ -70,7 +70,14 @@ class SAReGen(nn.Module):
             raise ValueError(f"an object has {int(batch.num_parts.max())} fragments; this model supports at most {self.max_parts}")
         z = self.encoder(batch)
         c = self.phi(torch.cat([z, self.fourier(batch.coord_in), self.fourier(batch.normal_in)], -1))
-        return c + self.part_embed(batch.part_local[batch.part]) + self.known_embed(batch.known[batch.part].long())
+        return c + self.part_embed(batch.slots[batch.part]) + self.known_embed(batch.known[batch.part].long())
+
+    def draw_slots(self, batch: QueryBatch, generators: list[torch.Generator]) -> QueryBatch:
+        """``batch`` with each object's fragments given distinct embedding slots drawn out of all
+        ``max_parts`` (one generator per object): training on K <= 5 then trains every slot, so
+        the same checkpoint takes any K up to ``max_parts`` (fragment order carries no meaning)."""
+        slots = [torch.randperm(self.max_parts, generator=g)[: int(k)] for g, k in zip(generators, batch.num_parts.tolist())]
+        return replace(batch, part_slot=torch.cat(slots).to(batch.device))
 
     def _layers(self) -> tuple[int, ...]:
         return (self.head_layer,) if len(self.heads) else ()

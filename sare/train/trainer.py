@@ -51,14 +51,17 @@ def learning_rate(step: int, total: int, s: TrainSettings) -> float:
     return s.min_lr + 0.5 * (s.lr - s.min_lr) * (1 + math.cos(math.pi * min(1.0, progress)))
 
 
-def step_noise(batch_counts: list[int], indices: list[int], seed: int, step: int, model: SAReGen) -> tuple[torch.Tensor, torch.Tensor]:
-    """Noise (N, 3) and time-steps (B,) for the objects of one step, each from its own seed."""
-    noise, ts = [], []
+def step_noise(batch_counts: list[int], indices: list[int], seed: int, step: int, model: SAReGen
+               ) -> tuple[torch.Tensor, torch.Tensor, list[torch.Generator]]:
+    """Noise (N, 3) and time-steps (B,) for the objects of one step, each from its own seed, and
+    each object's generator afterwards (its fragment slots are drawn from it next)."""
+    noise, ts, gens = [], [], []
     for count, index in zip(batch_counts, indices):
         g = torch.Generator().manual_seed(int(object_rng(seed, TRAIN_NOISE_STREAM, step, index).integers(2**62)))
         ts.append(model.sample_t(1, g, torch.device("cpu")))
         noise.append(torch.randn(count, 3, generator=g))
-    return torch.cat(noise), torch.cat(ts)
+        gens.append(g)
+    return torch.cat(noise), torch.cat(ts), gens
 
 
 def _dist() -> tuple[int, int]:
@@ -131,7 +134,9 @@ class Trainer:
             chunk = indices[i * size : (i + 1) * size]
             samples = [self.dataset.get(j, epoch) for j in chunk]
             batch = collate(samples).to(self.device)
-            noise, t = step_noise([int(s.counts.sum()) for s in samples], chunk, self.seed, step, self.model)
+            noise, t, gens = step_noise([int(s.counts.sum()) for s in samples], chunk, self.seed, step, self.model)
+            if self.settings.slots == "drawn":
+                batch = self.model.draw_slots(batch, gens)
             sync = self.net.no_sync() if self.world > 1 and i < parts - 1 else nullcontext()  # DDP: all-reduce on the last one
             with sync:
                 with autocast(self.settings.precision, self.device):
