@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from sare.data.preprocess import pose_object, sample_object
+from sare.data.preprocess import LABEL_SEED, RPF_POINTS, evaluation_points, pose_object, sample_object
 from sare.data.sample import collate
 from sare.registrar_inputs import densify, fracture_of, input_frame_surfaces, oracle_partner
 from tests.conftest import RecordingRegistrar, fractured, tiny_model
@@ -22,18 +22,27 @@ def _sample(registry, family: str, pieces: int, seed: int, shuffle: bool = True)
 
 
 def test_partner_labels_name_the_nearest_touching_fragment_in_sample_order(registry):
-    _, obj, sample = _sample(registry, "blob", 4, 2)
+    fs, obj, sample = _sample(registry, "blob", 4, 2)
     assert (sample.partner >= 0).sum() > 0
     np.testing.assert_array_equal(sample.partner >= 0, sample.frac_label > 0)
     own = np.repeat(np.arange(len(sample.counts)), sample.counts)
     assert not np.any(sample.partner == own)
-    dense_end = np.cumsum(sample.dense_counts)
-    trees = [cKDTree(sample.dense_coord[a:e] @ sample.gt_rel[i][:3, :3].T + sample.gt_rel[i][:3, 3])
-             for i, (a, e) in enumerate(zip(dense_end - sample.dense_counts, dense_end))]
-    # in the assembled frame the named partner is the closest other fragment's surface
-    for q in np.flatnonzero(sample.partner >= 0):
-        dist = [tree.query(sample.coord_gt[q])[0] if j != own[q] else np.inf for j, tree in enumerate(trees)]
-        assert sample.partner[q] == int(np.argmin(dist))
+    # in the assembled frame the named partner is the closest other fragment's surface (its dense
+    # samples and RPF-density samples, what the labels are measured against; the fixture's poses are identity)
+    extra = evaluation_points(fs.fragments, obj.areas, RPF_POINTS, LABEL_SEED)
+    trees = [cKDTree(np.concatenate([d, e])) for d, e in zip(obj.dense, extra)]
+    for i, (dense, idx, partner) in enumerate(zip(obj.dense, obj.query_idx, obj.partner)):
+        for q in np.flatnonzero(partner >= 0):
+            dist = [tree.query(dense[idx[q]])[0] if j != i else np.inf for j, tree in enumerate(trees)]
+            assert partner[q] == int(np.argmin(dist))
+    # the sample (fragments shuffled) names the same partners, in its own order
+    order = [obj.names.index(n) for n in sample.names]
+    assert order != sorted(order)
+    starts = np.cumsum([0, *sample.counts[:-1]])
+    for s_idx, o_idx in enumerate(order):
+        got = sample.partner[starts[s_idx] : starts[s_idx] + sample.counts[s_idx]]
+        named = [sample.names[p] if p >= 0 else None for p in got]
+        assert sorted(map(str, named)) == sorted(str(obj.names[p]) if p >= 0 else "None" for p in obj.partner[o_idx])
     batch = collate([sample])
     np.testing.assert_array_equal(batch.partner.numpy(), sample.partner)
 

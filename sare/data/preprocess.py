@@ -163,6 +163,10 @@ def _sample_surface(frag: Fragment, count: int, rng: np.random.Generator) -> tup
 
 #: RPF's fracture threshold for point-cloud objects, in its normalised units (max |coordinate| = 1)
 RPF_POINT_CLOUD_TAU = 0.05
+#: RPF's points per object, the N of its fracture threshold
+RPF_POINTS = 5000
+#: seed of the RPF-density surface samples the labels are measured against
+LABEL_SEED = 5003
 #: RPF / GARF: each fragment's minimum share of the evaluation points
 EVAL_MIN_PER_PART = 20
 
@@ -195,13 +199,13 @@ def evaluation_points(fragments: list[Fragment], areas: np.ndarray, total: int, 
 
 
 def fracture_tau(fragments: list[Fragment], areas: np.ndarray, assembled: list[np.ndarray]) -> float:
-    """RPF's fracture/contact distance ``sqrt(2 A / N + 1e-4)`` (A the total area, N the dense
-    sample count, about √2 sample spacings), for meshes and point clouds alike (a point cloud's
-    area from :func:`fragment_area`, never its point count). An object with a point-cloud
-    fragment also gets at least RPF's point-cloud threshold, 0.05 in its normalised units
-    (0.05 · max |coordinate| of the centred assembly); RPF uses that constant alone because it
-    always samples 5000 points per object, where the two agree."""
-    tau = float(np.sqrt(2 * areas.sum() / sum(len(a) for a in assembled) + 1e-4))
+    """RPF's fracture/contact distance ``sqrt(2 A / N + 1e-4)`` with A the total area and N RPF's
+    5000 points per object (about √2 spacings of those points), whatever the model samples, so
+    the labels do not change with the query or dense-sample budget; for meshes and point clouds
+    alike (a point cloud's area from :func:`fragment_area`, never its point count). An object with
+    a point-cloud fragment also gets at least RPF's point-cloud threshold, 0.05 in its normalised
+    units (0.05 · max |coordinate| of the centred assembly), as RPF does."""
+    tau = float(np.sqrt(2 * areas.sum() / RPF_POINTS + 1e-4))
     if all(f.is_mesh for f in fragments):
         return tau
     pts = np.concatenate(assembled)
@@ -267,7 +271,10 @@ def sample_object(
     partner = [np.full(len(q), -1, np.int64) for q in qidx]
     contact = np.zeros((k, k), np.float32)
     if fs.poses is not None:
-        labels, partner, contact = _structure_labels(fs.poses, dense, qidx, tau, contact_min_queries)
+        # each fragment's surface at RPF's density at least, so the labels do not thin out with the budget
+        extra = evaluation_points(fs.fragments, areas, RPF_POINTS, LABEL_SEED)
+        reference = [np.concatenate([d, e]) for d, e in zip(dense, extra)]
+        labels, partner, contact = _structure_labels(fs.poses, dense, qidx, tau, contact_min_queries, reference)
     evaluation = evaluation_points(fs.fragments, areas, eval_points, eval_seed) if eval_points > 0 else None
     return ObjectSamples(fs.name, [f.name for f in fs.fragments], dense, dense_n, qidx, areas, fs.poses, labels, contact, anchor, tau, evaluation,
                          partner)
@@ -278,16 +285,16 @@ def _transform(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 def _structure_labels(
-    poses: np.ndarray, dense: list[np.ndarray], qidx: list[np.ndarray], tau: float, min_queries: int
+    poses: np.ndarray, dense: list[np.ndarray], qidx: list[np.ndarray], tau: float, min_queries: int, reference: list[np.ndarray]
 ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    """Fracture label: a query lies within ``tau`` of another fragment in the assembled frame.
-    Partner: the nearest such fragment (-1 for none). Contact: at least ``min_queries`` queries of
-    either fragment are within ``tau`` of the other."""
+    """Fracture label: a query lies within ``tau`` of another fragment (its ``reference``
+    samples) in the assembled frame. Partner: the nearest such fragment (-1 for none). Contact:
+    at least ``min_queries`` queries of either fragment are within ``tau`` of the other."""
     from scipy.spatial import cKDTree
 
     k = len(dense)
     assembled = [_transform(poses[i], dense[i]) for i in range(k)]
-    trees = [cKDTree(a) for a in assembled]
+    trees = [cKDTree(_transform(poses[j], reference[j])) for j in range(k)]
     near = np.zeros((k, k), np.int64)
     labels, partners = [], []
     for i in range(k):
