@@ -24,8 +24,8 @@ data:
   max_eval_objects: 40
   canonical: none
   part_rotation: true      # the paper's task: every free fragment arrives randomly rotated
-  random_rotation: true    # training augmentation: turn the whole object about its vertical axis
-  random_rotation_axis: z
+  random_rotation: true    # training augmentation: turn the whole object by a random rotation,
+  random_rotation_axis: null   # any axis: the anchor arrives in every orientation, as scrambled pieces do
 model:
   encoder: {name: shapevae, width: 64, heads: 4, num_layers: 1, embed_dim: 32, num_freqs: 6, frozen: false, checkpoint: null}
   backbone: {name: dit, width: 96, num_layers: 4, heads: 4, ff_mult: 2, time_dim: 64, fourier_freqs: 6}

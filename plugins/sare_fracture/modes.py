@@ -54,7 +54,11 @@ from scipy.spatial import Delaunay
 from sare.data.shapes import trimesh_to_manifold
 from sare.interfaces import Fracturer
 
-from .voronoi import VOLUME_RTOL, FractureError, _inside, _Rejected, _to_trimesh
+from .voronoi import FractureError, _inside, _Rejected, _to_trimesh
+
+#: the pieces' volumes must sum to the whole's within this share: the mesh booleans of thin walls
+#: (a wine glass's stem) lose up to ~1e-5 to rounding, where a lost or doubled region is >= 1e-2
+VOLUME_RTOL = 1e-4
 
 #: a tet's four faces, outward for a positively oriented tet (a, b, c, d)
 _TET_FACES = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]])
