@@ -24,6 +24,7 @@ model:
     embed_dim: 64
     frozen: true
     checkpoint: weights/hunyuan3d-vae-v2-0-withencoder/model.fp16.safetensors
+    frame: box             # each fragment in its own [-1, 1] box, as Hunyuan3D-2 trained (object-normalised coordinates are off its range)
   backbone: {name: dit, width: 512, num_layers: 6, heads: 8, ff_mult: 4}
   heads:
     - {name: fracture, weight: 0.01}

@@ -24,6 +24,11 @@ from sare.model.weights import read_state_dict
 from sare_shapevae.blocks import ResidualCrossAttentionBlock, Transformer
 
 POINT_FEATS = 4  # unit normal + sharp-edge flag (0 for uniform surface samples)
+#: values of ``frame``: coordinates as the batch gives them (object-normalised, times
+#: ``input_scale``), or each fragment in its own box as Hunyuan3D-2 trained on shapes
+FRAMES = ("object", "box")
+#: Hunyuan3D-2's training normalisation: bbox-centred, longest side 2 * 0.9999
+BOX_HALF_SIDE = 0.9999
 
 
 class _Body(nn.Module):
@@ -57,10 +62,14 @@ class ShapeVAEEncoder(Encoder):
         frozen: bool = True,
         checkpoint: str | None = None,
         input_scale: float = 1.0,
+        frame: str = "object",
     ):
         super().__init__()
         if width % heads:
             raise ValueError(f"width {width} is not divisible by heads {heads}")
+        if frame not in FRAMES:
+            raise ValueError(f"frame must be one of {', '.join(FRAMES)}, got '{frame}'")
+        self.frame = frame
         self.encoder = _Body(width, heads, num_layers, num_freqs, qkv_bias, qk_norm)
         self.pre_kl = nn.Linear(width, 2 * embed_dim)
         self.latent_dim = embed_dim
@@ -89,12 +98,27 @@ class ShapeVAEEncoder(Encoder):
                 raise ConfigError(f"{path}: '{key}' has shape {tuple(value.shape)}, the config expects {tuple(own[key].shape)}")
         self.load_state_dict({k: v.float() for k, v in wanted.items()}, strict=True)
 
+    def _frame(self, batch: QueryBatch, dpad: Padding) -> tuple[Tensor, Tensor]:
+        """(query, dense) coordinates the encoder sees. ``box``: each fragment's dense samples
+        centred on their bounding box and scaled to Hunyuan3D-2's longest side, the queries with
+        the same map (the fragment's size still reaches the model through φ's γ(q_in))."""
+        if self.frame == "object":
+            return batch.coord_in * self.input_scale, batch.dense_coord * self.input_scale
+        pts, mask = dpad.pad(batch.dense_coord), dpad.mask[..., None]
+        low = torch.where(mask, pts, pts.new_tensor(float("inf"))).amin(1)
+        high = torch.where(mask, pts, pts.new_tensor(float("-inf"))).amax(1)
+        centre, half = (low + high) / 2, ((high - low).amax(-1, keepdim=True) / 2).clamp_min(1e-9)
+        dense_part = torch.repeat_interleave(torch.arange(len(low), device=pts.device), dpad.mask.sum(1))
+        to_box = lambda x, part: (x - centre[part]) / half[part] * BOX_HALF_SIDE  # noqa: E731
+        return to_box(batch.coord_in, batch.part), to_box(batch.dense_coord, dense_part)
+
     def forward(self, batch: QueryBatch) -> Tensor:
         enc = self.encoder
         qpad = Padding.from_offsets(batch.offset_part)
         dpad = Padding.from_offsets(batch.offset_dense)
-        queries = qpad.pad(enc.embed(batch.coord_in * self.input_scale, batch.normal_in))
-        data = dpad.pad(enc.embed(batch.dense_coord * self.input_scale, batch.dense_normal))
+        coord, dense = self._frame(batch, dpad)
+        queries = qpad.pad(enc.embed(coord, batch.normal_in))
+        data = dpad.pad(enc.embed(dense, batch.dense_normal))
         cross_mask = dpad.mask[:, None, None, :]  # (P, 1, 1, S): a fragment sees only its own samples
         h = enc.cross_attn(queries, data, cross_mask)
         h = enc.ln_post(enc.self_attn(h, qpad.attention_mask()))
