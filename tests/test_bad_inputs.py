@@ -110,7 +110,11 @@ CASES: list[tuple[str, str]] = [
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {latinout}", "--out {ws}/asm\\xe9 is not valid UTF-8"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/nonempty", "--out {ws}/nonempty is not empty"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/wide.safetensors --out {ws}/asm",
-     "wide.safetensors: weights do not match the architecture in its metadata (38 shapes differ, 0 tensors missing, 0 unexpected; 'encoder.encoder.input_proj.weight' is [32, 31] in the file, [200000, 31] in the metadata)"),
+     "wide.safetensors: metadata key 'model.encoder.width' is 200000, larger than any dimension of the file's tensors under 'encoder.' (128)"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/deep.safetensors --out {ws}/asm",
+     "deep.safetensors: metadata key 'model.backbone.num_layers' is 1000, but the file holds at most 3 stacked layers under 'backbone.'"),
+    ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/parts.safetensors --out {ws}/asm",
+     "parts.safetensors: metadata key 'model.max_parts' is 1000000000000, larger than any dimension of the file's tensors (256)"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --samples 1000000000", "argument --samples: must be <= 64, got 1000000000"),
     ("assemble {inst}/piece_0.obj {inst}/piece_1.obj --checkpoint {ws}/c.safetensors --out {ws}/asm --steps 99999999", "argument --steps: must be <= 1000, got 99999999"),
 ]
@@ -162,7 +166,11 @@ def workspace(tmp_path_factory) -> dict[str, str]:
             "max_parts": 8, "fourier_freqs": 4}
     data = {"queries": 96, "dense_per_query": 3, "min_dense": 64, "allocator": {"name": "area", "min_per_part": 8}, "frac_tau": None}
     wide = {**tiny, "encoder": {**tiny["encoder"], "width": 200000}}  # crafted: a 160 GB model over a small file's tensors
-    save_weights(ws / "wide.safetensors", build_model(tiny, load_plugins().registry), {"model": wide, "data": data, "sampler": {"name": "euler"}})
+    deep = {**tiny, "backbone": {**tiny["backbone"], "num_layers": 1000}}  # crafted: a long build even on the meta device
+    parts = {**tiny, "max_parts": 10**12}
+    weights = build_model(tiny, load_plugins().registry)
+    for name, model in (("wide", wide), ("deep", deep), ("parts", parts)):
+        save_weights(ws / f"{name}.safetensors", weights, {"model": model, "data": data, "sampler": {"name": "euler"}})
     return {"ws": str(ws), "frac": str(frac), "inst": str(inst), "Q": str(ROOT / "recipes" / "quickstart.yaml"),
             "latin": str(latin), "latinout": os.fsdecode(os.fsencode(ws) + b"/asm\xe9")}
 

@@ -16,6 +16,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -266,28 +267,103 @@ def test_a_second_evaluation_of_one_point_waits_and_reuses_the_result(tmp_path, 
 
 
 # -- 5. checkpoint metadata bounded by the tensors present -----------------------------------
-@pytest.mark.parametrize("edit, message", [
-    (("backbone", "width", 200000), r"shapes differ.*is \[32, \d+\] in the file, \[200000, \d+\] in the metadata"),
-    (("encoder", "width", 200000), r"shapes differ.*in the metadata"),
-    (("heads", None, ["fracture", "contact", "partner"]), r"tensors missing"),
-])
-def test_crafted_checkpoint_sizes_are_one_line_without_building_them(world, tmp_path, edit, message):
+class TookTooLong(Exception):
+    pass
+
+
+@contextmanager
+def time_limit(seconds: float):
+    """Fail instead of waiting out a build that scales with a crafted layer count."""
+    def expire(*_):
+        raise TookTooLong(f"still running after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def crafted_copy(source: Path, out: Path, section: str | None, key: str, value) -> Path:
+    """``source``'s tensors under metadata with one model setting replaced."""
     from safetensors import safe_open
     from safetensors.torch import load_file, save_file
 
+    with safe_open(str(source), framework="pt") as fh:
+        meta = json.loads(fh.metadata()["sare.model"])
+    (meta["model"][section] if section else meta["model"])[key] = value
+    save_file(load_file(str(source)), str(out), metadata={"sare.model": json.dumps(meta)})
+    return out
+
+
+BOUND = "crafted.safetensors: metadata key '{}' is {}, "
+
+
+@pytest.mark.parametrize("section, key, value, message", [
+    ("backbone", "width", 200000, BOUND.format("model.backbone.width", 200000) + r"larger than any dimension of the file's tensors under 'backbone.' \(128\)"),
+    ("encoder", "width", 2**40, BOUND.format("model.encoder.width", 2**40) + "larger than any dimension"),  # a storage overflow while built
+    ("backbone", "heads", 10**6, BOUND.format("model.backbone.heads", 10**6) + "larger than any dimension"),
+    (None, "max_parts", 10**12, BOUND.format("model.max_parts", 10**12) + r"larger than any dimension of the file's tensors \(\d+\)"),
+    ("backbone", "num_layers", 100000, BOUND.format("model.backbone.num_layers", 100000) + r"but the file holds at most \d stacked layers under 'backbone.'"),
+    ("encoder", "num_layers", 100000, BOUND.format("model.encoder.num_layers", 100000) + r"but the file holds at most \d stacked layers under 'encoder.'"),
+    ("backbone", "width", 64, r"weights do not match the architecture in its metadata.*shapes differ.*\[32, \d+\] in the file, \[64, \d+\] in the metadata"),
+    (None, "heads", ["fracture", "contact", "partner"], r"weights do not match the architecture in its metadata.*tensors missing"),
+])
+def test_crafted_checkpoint_sizes_are_one_line_without_building_them(world, tmp_path, section, key, value, message):
     from sare.model.checkpoint import load_checkpoint
 
-    with safe_open(str(world["ckpt"]), framework="pt") as fh:
-        meta = json.loads(fh.metadata()["sare.model"])
-    section, key, value = edit
-    if key is None:
-        meta["model"][section] = value
-    else:
-        meta["model"][section][key] = value
-    crafted = tmp_path / "crafted.safetensors"
-    save_file(load_file(str(world["ckpt"])), str(crafted), metadata={"sare.model": json.dumps(meta)})
-    with pytest.raises(SareError, match=f"crafted.safetensors: weights do not match the architecture in its metadata.*{message}"):
+    crafted = crafted_copy(world["ckpt"], tmp_path / "crafted.safetensors", section, key, value)
+    with time_limit(20), pytest.raises(SareError, match=message):
         load_checkpoint(crafted, load_plugins().registry)
+
+
+def test_a_plugin_layer_count_no_table_names_stops_the_build_early(tmp_path):
+    """A plugin's own count key (``blocks``) is bounded too: the build stops once it registers
+    far more tensors than the file holds."""
+    from sare.model.build import build_model
+    from sare.model.checkpoint import load_checkpoint, save_weights
+
+    (tmp_path / "plug").mkdir()
+    (tmp_path / "plug" / "blocks_encoder.py").write_text(textwrap.dedent("""
+        from torch import nn
+        from sare.hookspecs import hookimpl
+        from sare.interfaces import Encoder
+
+        class BlocksEncoder(Encoder):
+            def __init__(self, blocks: int = 2):
+                super().__init__()
+                self.latent_dim = 8
+                self.stack = nn.ModuleList(nn.Linear(8, 8) for _ in range(blocks))
+
+            def forward(self, batch):
+                raise NotImplementedError
+
+        @hookimpl
+        def register_components(register):
+            register("encoder", "blocks_encoder", BlocksEncoder, "a stack of linear layers")
+        """))
+    registry = load_plugins(tmp_path / "plug").registry
+    model = {**MODEL, "encoder": {"name": "blocks_encoder", "blocks": 2}}
+    save_weights(tmp_path / "plain.safetensors", build_model(model, registry), {**META, "model": model})
+    assert load_checkpoint(tmp_path / "plain.safetensors", registry)[0].encoder.stack[1].out_features == 8
+    crafted = crafted_copy(tmp_path / "plain.safetensors", tmp_path / "crafted.safetensors", "encoder", "blocks", 10**6)
+    with time_limit(20), pytest.raises(SareError, match=r"crafted.safetensors: the model in its metadata registers more than \d+ tensors, "
+                                                         r"the file holds \d+ \(its largest setting: 'model.encoder.blocks' = 1000000\)"):
+        load_checkpoint(crafted, registry)
+
+
+@pytest.mark.parametrize("names, widest", [
+    (["a.layers.0.w", "a.layers.1.w", "a.layers.1.b", "a.final.0.w", "a.final.3.w"], 2),
+    (["enc.enc0.block0.w", "enc.enc1.block0.w", "enc.enc1.block1.w", "enc.enc1.block2.w", "enc.enc1.block3.w"], 4),
+    (["mlp.0.weight", "mlp.2.weight", "mlp.4.weight", "norm.weight"], 3),
+    (["layers0"], 0),  # a tensor's own name is no child
+])
+def test_widest_stack_counts_indexed_siblings(names, widest):
+    from sare.model.meta_bounds import widest_stack
+
+    assert widest_stack(names) == widest
 
 
 # -- 6. unbounded or unchecked values ---------------------------------------------------------

@@ -18,6 +18,7 @@ from sare import __version__
 from sare.atomic import write_atomically
 from sare.errors import SareError
 from sare.model.build import build_model
+from sare.model.meta_bounds import BudgetExceeded, check_bounds, largest_setting, tensor_budget
 from sare.registry import Registry
 
 META_KEY = "sare.model"
@@ -83,13 +84,26 @@ def _parse_meta(path: Path, text: str) -> dict[str, Any]:
 
 def check_shapes(path: Path, state: dict[str, torch.Tensor], meta: dict[str, Any], registry: Registry) -> None:
     """The architecture the metadata describes must hold exactly the tensors the file holds, shape
-    for shape: checked on a model built on the ``meta`` device (no memory), so crafted sizes
-    (``width: 200000``) are a one-line error instead of a 160 GB allocation."""
+    for shape. Its layer counts and sizes are first bounded by the file's tensors
+    (:mod:`sare.model.meta_bounds`), then it is built on the ``meta`` device (no memory) under a
+    tensor budget, so crafted values (``width: 200000``, ``num_layers: 100000``) are a one-line
+    error instead of a 160 GB allocation or an hour-long build."""
+    check_bounds(path, state, meta["model"])
+    limit = 2 * len(state) + 64  # a build's own tensors, non-persistent buffers included, with room to spare
     try:
-        with torch.device("meta"):
+        with torch.device("meta"), tensor_budget(limit):
             skeleton = build_model(meta["model"], registry, timestep=meta.get("timestep", "uniform"))
+    except BudgetExceeded:
+        largest = largest_setting(meta["model"])
+        hint = f" (its largest setting: '{largest[0]}' = {largest[1]})" if largest else ""
+        raise SareError(f"{path}: the model in its metadata registers more than {limit} tensors, the file holds {len(state)}"
+                        f"{hint}; was the metadata edited?") from None
     except SareError as exc:
         raise SareError(f"{path}: the model in its metadata cannot be built ({exc})") from None
+    except (RuntimeError, ValueError, TypeError, OverflowError, MemoryError) as exc:  # e.g. a size whose storage overflows
+        first = (str(exc).splitlines() or [""])[0]
+        raise SareError(f"{path}: the model in its metadata cannot be built ({type(exc).__name__}: {first}); "
+                        "was the metadata edited?") from None
     expected = {k: tuple(v.shape) for k, v in skeleton.state_dict().items()}
     found = {k: tuple(v.shape) for k, v in state.items()}
     missing, extra = sorted(set(expected) - set(found)), sorted(set(found) - set(expected))
