@@ -52,7 +52,7 @@ KINDS: tuple[Kind, ...] = (
     Kind("allocator", "Allocator", (Slot("data.allocator", cheap=True), Slot("eval.allocator", cheap=True, used=lambda r: r.eval.allocator is not None))),
     Kind("fracturer", "Fracturer", (Slot("data.generate.fracturer", used=lambda r: r.data.generate is not None),)),
     Kind("reader", "Reader", (Slot("data.reader", runtime=("root", "split")),)),
-    Kind("launcher", "Launcher", (Slot("run.launcher", runtime=("jobs", "out")),)),
+    Kind("launcher", "Launcher", (Slot("run.launcher", runtime=("jobs", "out", "progress_seconds")),)),
     Kind("registrar", "Registrar", (Slot("eval.registrar", used=lambda r: r.eval.registrar is not None),)),
     Kind("assembly", "Assembly"),  # nested in a registrar's node (eval.registrar.assembly), no slot of its own
     Kind("logger", "Logger", (Slot("train.loggers", many=True),)),

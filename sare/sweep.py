@@ -230,7 +230,8 @@ def write_sweep_json(p: Plan, axes: dict[str, list[Any]]) -> None:
 
 # -- running ---------------------------------------------------------------------------------
 def _launcher(recipe: DictConfig, registry: Registry, jobs: int) -> Any:
-    return registry.build("launcher", recipe.run.launcher, key="run.launcher", jobs=jobs, out=str(recipe.run.out))
+    return registry.build("launcher", recipe.run.launcher, key="run.launcher", jobs=jobs, out=str(recipe.run.out),
+                          progress_seconds=float(recipe.train.progress_seconds))
 
 
 def run_data(p: Plan, plugins: Plugins) -> None:

@@ -501,6 +501,57 @@ def test_progress_lines_every_few_seconds(capsys, monkeypatch):
     assert lines == ["eval 3/5  0.075/s  elapsed 0:00:40  ETA 0:00:27", "eval 5/5  0.0714/s  elapsed 0:01:10  ETA 0:00:00"]
 
 
+class ScriptedJob:
+    """A submitit job whose state follows a timeline on a fake clock: queued, running from
+    ``start``, finished at ``end`` (failed or not)."""
+
+    def __init__(self, now, start: float, end: float, fails: bool = False):
+        self.now, self.start, self.end, self.fails = now, start, end, fails
+
+    def done(self) -> bool:
+        return self.now() >= self.end
+
+    @property
+    def state(self) -> str:
+        return "RUNNING" if self.now() >= self.start else "PENDING"
+
+    def exception(self):
+        return RuntimeError("job died") if self.fails else None
+
+
+def test_waiting_on_submitit_jobs_prints_their_counts_every_progress_seconds(monkeypatch, capsys):
+    from sare_launchers.watch import wait_for
+
+    clock = [0.0]
+    monkeypatch.setattr("sare_launchers.watch.time.monotonic", lambda: clock[0])
+    now = lambda: clock[0]  # noqa: E731
+    jobs = [ScriptedJob(now, 0, 50), ScriptedJob(now, 10, 70, fails=True), ScriptedJob(now, 45, 95)]
+    counts = wait_for(jobs, seconds=30, sleep=lambda s: clock.__setitem__(0, clock[0] + s))
+    assert capsys.readouterr().out.splitlines() == [
+        "submitit jobs: 0/3 done, 0 failed, 2 running, 1 waiting  elapsed 0:00:30",
+        "submitit jobs: 1/3 done, 0 failed, 2 running, 0 waiting  elapsed 0:01:00",
+        "submitit jobs: 1/3 done, 1 failed, 1 running, 0 waiting  elapsed 0:01:30",
+        "submitit jobs: 2/3 done, 1 failed, 0 running, 0 waiting  elapsed 0:01:35",
+    ]
+    assert (counts.done, counts.failed) == (2, 1)
+
+
+def test_a_submitit_sweep_prints_progress_at_the_recipes_pace(tmp_path, capsys):
+    """Real jobs through submitit's local executor: lines while they run, at
+    ``train.progress_seconds``, which the sweep hands the launcher."""
+    import functools
+
+    from sare.sweep import _launcher
+
+    pytest.importorskip("submitit")
+    recipe = load_recipe(QUICKSTART, [f"run.out={tmp_path}", "run.launcher={name: submitit, cluster: local}", "train.progress_seconds=0.5"])
+    launcher = _launcher(recipe, load_plugins().registry, 2)
+    assert launcher.launch([functools.partial(time.sleep, 2), functools.partial(sum, [1, 2])]) == [None, 3]
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("submitit jobs: ")]
+    assert re.fullmatch(r"submitit jobs: 0/2 done, 0 failed, [12] running, [01] waiting  elapsed 0:00:0\d", lines[0]), lines
+    assert lines[-1].startswith("submitit jobs: 2/2 done, 0 failed, 0 running, 0 waiting  elapsed") and len(lines) >= 3, lines
+
+
 # -- 11. a scrambled instance leaves no trace of the assembled frame -------------------------
 @pytest.mark.parametrize("rotate", [True, False])
 def test_scramble_shuffles_vertex_and_face_order_and_moves_pieces_anywhere(world, tmp_path, rotate):
