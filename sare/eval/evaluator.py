@@ -20,6 +20,7 @@ from sare.atomic import atomic_write_text
 from sare.batch import QueryBatch
 from sare.data.dataset import FragmentDataset
 from sare.data.sample import Sample, collate, own_frame_poses
+from sare.eval.calibration import free_fragments
 from sare.eval.metrics import (
     VARIANT,
     aggregate,
@@ -40,21 +41,12 @@ from sare.workers import process_pool
 def registration_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """How the registrar did over the free fragments: share placed, PA of placed and unplaced
     ones, and how well its per-fragment confidence separates right from wrong poses (AUROC)."""
-    conf, correct, placed = [], [], []
-    for r in rows:
-        reg = r.get("registration") or {"placed": [], "confidence": []}
-        for i, ok in enumerate(r["part_correct"]):
-            if i == r["anchor"]:
-                continue
-            is_placed = i in reg["placed"]
-            conf.append(reg["confidence"][i] if is_placed else 0.0)
-            correct.append(bool(ok))
-            placed.append(is_placed)
-    conf_a, correct_a, placed_a = np.array(conf), np.array(correct), np.array(placed)
+    free = free_fragments(rows)
+    conf_a, correct_a, placed_a = free.confidence, free.correct, free.placed
     both = 0 < correct_a.sum() < len(correct_a)
     return {
-        "fragments": len(conf),
-        "placed_share": float(placed_a.mean()) if len(conf) else 0.0,
+        "fragments": len(conf_a),
+        "placed_share": float(placed_a.mean()) if len(conf_a) else 0.0,
         "PA_placed": float(correct_a[placed_a].mean()) if placed_a.any() else None,
         "PA_unplaced": float(correct_a[~placed_a].mean()) if (~placed_a).any() else None,
         "confidence_auroc": auroc(conf_a, correct_a.astype(float)) if both else None,
