@@ -92,7 +92,7 @@ def _checkpoint(registry, path: Path, max_parts: int) -> None:
     save_weights(path, model, meta)
 
 
-@pytest.mark.parametrize("pieces", [12])
+@pytest.mark.parametrize("pieces", [20])
 def test_assemble_takes_more_pieces_than_training_saw_and_refuses_beyond_max_parts(registry, tmp_path, pieces, capsys):
     from sare.cli.main import main
 
@@ -110,7 +110,7 @@ def test_assemble_takes_more_pieces_than_training_saw_and_refuses_beyond_max_par
                  "--out", str(tmp_path / "out2")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1
-    assert f"{pieces} fragments, but" in err[0] and "supports at most 8 (model.max_parts)" in err[0] and "max_parts >= 12" in err[0]
+    assert f"{pieces} fragments, but" in err[0] and "supports at most 8 (model.max_parts)" in err[0] and f"max_parts >= {pieces}" in err[0]
     assert not (tmp_path / "out2").exists()
 
 
