@@ -9,8 +9,8 @@ them), and the
 ``fracture_match`` registrar (recipe defaults, ``--set`` overrides a key, YAML values:
 ``--set assembly='{name: greedy, starts: 1}'``) assembles each one in this process with
 ground-truth structure labels: the fracture samples and the contacts the heads would predict if
-they were perfect. The model is left out because the quickstart checkpoint supports at most
-8 fragments (``model.max_parts``); these are the registrar's own time and its upper-bound PA.
+they were perfect. The model is left out, so these are the registrar's own time and its
+upper-bound PA (the quickstart checkpoint takes K up to 20 itself: ``tests/test_part_slots.py``).
 
 Time is this process's CPU time (``time.process_time``; the registrar is single-threaded numpy),
 so a machine shared with other jobs slows the wall clock but not the figure. The table gives per
