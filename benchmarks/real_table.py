@@ -3,7 +3,7 @@ checkpoint the way ``sare assemble`` does, scored with the GARF protocol as ``sa
 
     python benchmarks/real_table.py --run runs/quickstart/default \\
         [--data ../shared/data/real/rpf_demo] [--split FILE] [--only NAME] [--scrambles 5] \\
-        [--work runs/real_table] [--labels predicted,oracle_fracture,oracle] [--json FILE]
+        [--work runs/real_table] [--labels predicted,oracle_fracture,oracle] [--facet-prior] [--json FILE]
 
 A case is every folder under ``--data`` that holds piece files (OBJ/PLY/STL meshes or point
 clouds); ``--split`` keeps the fractures of the objects a ``data_split`` file lists (a generated
@@ -130,7 +130,7 @@ def labelled_assembly(instance: Path, model: Any, meta: dict[str, Any], run: Pat
 
 
 def run_one(instance: Path, out: Path, checkpoint: Path, run: Path | None, registry: Registry, labels: str,
-            loaded: tuple[Any, dict[str, Any]] | None) -> dict[str, Any]:
+            loaded: tuple[Any, dict[str, Any]] | None, facet_prior: bool | None = None) -> dict[str, Any]:
     """Assemble and score one scrambled instance (cached in ``out/result.json``)."""
     done = out / "result.json"
     if done.is_file():
@@ -140,7 +140,8 @@ def run_one(instance: Path, out: Path, checkpoint: Path, run: Path | None, regis
         warnings.simplefilter("ignore")
         if labels == "predicted":
             with mock.patch.object(assemble_module, "write_views"), mock.patch.object(assemble_module, "write_merged_ply"):
-                result = assemble([str(instance)], checkpoint, out, registry, seed=0, run=run, force=True)  # the pictures are not needed here
+                result = assemble([str(instance)], checkpoint, out, registry, seed=0, run=run, force=True,  # the pictures are not needed here
+                                  facet_prior=facet_prior)
             poses, confidence, anchor = result.poses, result.report["confidence"], result.anchor
         else:
             assert loaded is not None
@@ -213,9 +214,11 @@ def build(args: argparse.Namespace) -> dict[str, Any]:
     bad = [s for s in labels_list if s not in LABELS]
     if bad:
         sys.exit(f"real_table.py: --labels {','.join(bad)}: not among {', '.join(LABELS)}")
+    if args.facet_prior and labels_list != ["predicted"]:
+        sys.exit("real_table.py: --facet-prior goes with --labels predicted (sare assemble's path) only")
     loaded = load_checkpoint(args.checkpoint, registry) if any(s != "predicted" for s in labels_list) else None
     names = {case: case_name(root, case) for case in cases}
-    doc: dict[str, Any] = {"checkpoint": str(args.checkpoint), "data": str(root), "scrambles": args.scrambles, "K": {}, "tables": {},
+    doc: dict[str, Any] = {"checkpoint": str(args.checkpoint), "data": str(root), "scrambles": args.scrambles, "facet_prior": args.facet_prior, "K": {}, "tables": {},
                            "leave_in_place": {"cases": {}}, "rows": {}}
     base_rows: list[dict[str, Any]] = []
     instances: dict[str, list[Path]] = {}
@@ -235,9 +238,10 @@ def build(args: argparse.Namespace) -> dict[str, Any]:
             work = args.work / name.replace("/", "__")
             rows = []
             for inst in instances[name]:
-                if args.cached and not (work / labels / inst.name / "result.json").is_file():
+                folder = work / (f"{labels}_facet" if args.facet_prior else labels) / inst.name
+                if args.cached and not (folder / "result.json").is_file():
                     continue
-                row = run_one(inst, work / labels / inst.name, args.checkpoint, args.run, registry, labels, loaded)
+                row = run_one(inst, folder, args.checkpoint, args.run, registry, labels, loaded, args.facet_prior or None)
                 rows.append(row)
                 print(f"{labels} {name} {inst.name}: PA {row['PA']:.3f} RMSE(R) {row['RMSE_R']:.1f} conf {row['confidence']:.2f} "
                       f"{row['seconds']:.1f} s", flush=True)
@@ -271,6 +275,7 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=Path("runs/real_table"), help="instances and per-assembly results (reused)")
     parser.add_argument("--labels", default="predicted", help=f"comma-separated registrar labels, of {', '.join(LABELS)}")
     parser.add_argument("--json", type=Path, default=None, help="also write the numbers as JSON here")
+    parser.add_argument("--facet-prior", action="store_true", help="`sare assemble --facet-prior` (labels predicted only)")
     parser.add_argument("--cached", action="store_true", help="tabulate only the assemblies already done under --work (n per case as found)")
     args = parser.parse_args()
     if args.scrambles < 1:

@@ -79,6 +79,7 @@ def assemble(
     registrar: str | None = None,
     no_registrar: bool = False,
     flow_check: bool | None = None,
+    facet_prior: bool | None = None,
     run: Path | None = None,
     force: bool = False,
     progress_seconds: float = PROGRESS_SECONDS,
@@ -96,7 +97,7 @@ def assemble(
     is refused unless ``force`` replaces it. A line every ``progress_seconds`` says what runs."""
     settings, source = run_settings(run)
     settings, flags = lay_over(settings, refine=refine, samples=samples, steps=steps, registrar=registrar, no_registrar=no_registrar,
-                               flow_check=flow_check)
+                               flow_check=flow_check, facet_prior=facet_prior)
     checkpoint = checkpoint if checkpoint is not None else run_checkpoint(run)
     if run is None and (checkpoint.parent / "resolved.yaml").is_file():
         warnings.warn(f"{checkpoint}: assembling with the recipe defaults; --run {checkpoint.parent} uses the settings it was evaluated with",
@@ -207,14 +208,16 @@ def run_checkpoint(run: Path | None) -> Path:
 
 
 def lay_over(settings: InferenceSettings, *, refine: bool | None = None, samples: int | None = None, steps: int | None = None,
-             registrar: str | None = None, no_registrar: bool = False, flow_check: bool | None = None) -> tuple[InferenceSettings, list[str]]:
+             registrar: str | None = None, no_registrar: bool = False, flow_check: bool | None = None, facet_prior: bool | None = None
+             ) -> tuple[InferenceSettings, list[str]]:
     """``settings`` with the command line's flags over them (None: not given), and the flags that
     were: ``--steps`` sets the sampler's steps, ``--registrar`` names a registrar by the recipe's
-    rule (another name replaces the node, the same name keeps its parameters)."""
+    rule (another name replaces the node, the same name keeps its parameters), ``--facet-prior``
+    switches ``eval.facet_prior`` on at its defaults (or at the settings' own values, when they have some)."""
     changes: dict[str, Any] = {}
     flags: list[str] = []
     given = {"--refine": refine, "--samples": samples, "--steps": steps, "--registrar": registrar, "--no-registrar": no_registrar or None,
-             "--flow-check": flow_check}
+             "--flow-check": flow_check, "--facet-prior": facet_prior}
     for flag, value in given.items():
         if value is None:
             continue
@@ -223,6 +226,8 @@ def lay_over(settings: InferenceSettings, *, refine: bool | None = None, samples
             changes["sampler"] = {**plain(settings.sampler), "steps": steps}
         elif flag == "--no-registrar":
             changes["registrar"] = None
+        elif flag == "--facet-prior":
+            changes["facet_prior"] = (settings.facet_prior or True) if value else None
         elif flag == "--registrar":
             changes["registrar"] = {"name": registrar} if replaces(settings.registrar, {"name": registrar}) else settings.registrar
         else:

@@ -43,6 +43,7 @@ from sare.registrar_inputs import (
     ProbabilityField,
     constant_probability,
     densify,
+    facet_field,
     fracture_of,
     input_frame_surfaces,
     nearest_field,
@@ -53,7 +54,7 @@ from sare.registrar_inputs import (
     with_fracture,
 )
 from sare.registry import Registry
-from sare.settings import LABELS, InferenceSettings, missing_structure
+from sare.settings import LABELS, FacetPrior, InferenceSettings, missing_structure
 
 #: the labels under which a surface head, when there is one, says where the fracture surfaces are
 SURFACE_LABELS = ("predicted", "predicted_fracture")
@@ -115,6 +116,7 @@ class Pipeline:
     executor: Executor | None = None  # the worker processes the registrar runs objects in; None = here
     surface_head: SurfaceHead | None = None  # fracture probabilities on the dense samples (the model's, eval.surface_head)
     flow_check: bool = False  # the flow checks the registrar's assembly and scales each fragment's confidence (eval.flow_check)
+    facet_prior: FacetPrior | None = None  # fracture probability from the meshes' facet roughness (eval.facet_prior)
 
     def __post_init__(self) -> None:
         if self.labels not in LABELS:
@@ -143,7 +145,7 @@ class Pipeline:
         registrar = registry.build("registrar", settings.registrar, key="eval.registrar") if settings.registrar is not None else None
         return cls(sampler, settings.samples, refiner, registrar, settings.registrar_labels, precision=settings.precision,
                    structure_time=settings.structure_time, surface_head=model.surface_head if settings.surface_head else None,
-                   flow_check=settings.flow_check, workers=settings.workers)
+                   flow_check=settings.flow_check, workers=settings.workers, facet_prior=FacetPrior.from_node(settings.facet_prior))
 
 
 @dataclass
@@ -230,6 +232,9 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     partner, field_, contact = _labels(pipeline.labels, sample, surfaces, outcome)
     if fs is not None and pipeline.surface_head is not None and pipeline.labels in SURFACE_LABELS:
         field_ = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
+        partner = None if partner is None else with_fracture(pooled_query(sample, outcome.partner_prob, POOL), field_)
+    if fs is not None and pipeline.facet_prior is not None and pipeline.labels in SURFACE_LABELS:
+        field_ = facet_field(fs, sample, pipeline.facet_prior, field_)
         partner = None if partner is None else with_fracture(pooled_query(sample, outcome.partner_prob, POOL), field_)
     if fs is not None:
         surfaces, probs = densify(fs, sample, surfaces, field_, pipeline.extra, rng)

@@ -17,7 +17,9 @@ from scipy.spatial import cKDTree
 from sare.data.preprocess import estimate_normals
 from sare.data.sample import Sample
 from sare.fragments import Fragment, FragmentSet
+from sare.geometry.facets import facet_roughness
 from sare.interfaces import SurfacePoints
+from sare.settings import FacetPrior
 
 #: ``field(fragment, points (n, 3) in its input frame) -> (n,)`` fracture probabilities
 ProbabilityField = Callable[[int, np.ndarray], np.ndarray]
@@ -81,6 +83,29 @@ def densify(
         out.append(surf)
         probs.append(prob)
     return out, probs
+
+
+def facet_field(fs: FragmentSet, sample: Sample, prior: FacetPrior, heads: ProbabilityField) -> ProbabilityField:
+    """``heads`` with ``prior`` laid over it on mesh pieces: a point takes the facet-roughness
+    probability of its nearest face (its centre in the input frame), alone (``replace``) or the
+    larger of it and the heads' (``max``); point-cloud pieces keep the heads' probability."""
+    by_name = {f.name: f for f in fs.fragments}
+    faces: dict[int, tuple[cKDTree, np.ndarray]] = {}
+    for i, name in enumerate(sample.names):
+        frag = by_name[name]
+        if frag.is_mesh:
+            centres = (frag.vertices[frag.faces].mean(1) - sample.input_center[i]) @ sample.input_rot[i].T / sample.scale
+            rough = facet_roughness(frag.vertices, frag.faces, prior.rings)
+            faces[i] = (cKDTree(centres), 1.0 / (1.0 + np.exp(-(rough - prior.threshold_deg) / prior.width_deg)))
+
+    def field(i: int, points: np.ndarray) -> np.ndarray:
+        if i not in faces:
+            return heads(i, points)
+        tree, prob = faces[i]
+        mine = prob[tree.query(points)[1]]
+        return mine if prior.combine == "replace" else np.maximum(mine, heads(i, points))
+
+    return field
 
 
 def split_queries(sample: Sample, values: np.ndarray) -> list[np.ndarray]:

@@ -63,6 +63,9 @@ class InferenceSettings:
     points: int = bounded(5000, ge=1)  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
     workers: int = bounded(1, ge=1)  # processes the registrar runs a batch's objects in; the results do not depend on it
     surface_head: bool = True  # the registrar reads the model's surface head (when it has one) for fracture probabilities; false: the query head's field
+    # fracture probability from the meshes' facet roughness (FacetPrior's keys), for pieces broken
+    # like Breaking Bad's, along a tetrahedral mesh; None: the heads alone
+    facet_prior: Any = None
 
     def __post_init__(self) -> None:  # the recipe schema's ranges also hold for settings built in Python
         check_bounds(vars(self), InferenceSettings, "InferenceSettings", "eval.")
@@ -83,6 +86,43 @@ class InferenceSettings:
     def to_dict(self) -> dict[str, Any]:
         """Plain data (for ``report.json``)."""
         return dataclasses.asdict(self)
+
+
+#: how a facet prior meets the heads' fracture probability: it replaces it on mesh pieces, or the larger of the two counts
+FACET_COMBINE = ("replace", "max")
+
+
+@dataclass(frozen=True)
+class FacetPrior:
+    """``eval.facet_prior``: a mesh sample is fracture surface with probability
+    sigmoid((roughness - threshold_deg) / width_deg), roughness being
+    :func:`sare.geometry.facets.facet_roughness` of its face over ``rings`` rings; point-cloud
+    pieces keep the heads' probability."""
+
+    threshold_deg: float = bounded(22.0, gt=0, le=180)
+    width_deg: float = bounded(3.0, gt=0)
+    rings: int = bounded(2, ge=0, le=10)
+    combine: str = "replace"
+
+    def __post_init__(self) -> None:
+        check_bounds(vars(self), FacetPrior, "FacetPrior", "eval.facet_prior.")
+        if self.combine not in FACET_COMBINE:
+            raise ConfigError(f"eval.facet_prior.combine: '{self.combine}' is not one of {', '.join(FACET_COMBINE)}")
+
+    @classmethod
+    def from_node(cls, node: Any) -> FacetPrior | None:
+        """From a recipe node: None, ``true`` (the defaults) or a mapping of the fields."""
+        if node is None or node is False:
+            return None
+        if node is True:
+            return cls()
+        if not isinstance(node, Mapping):
+            raise ConfigError(f"eval.facet_prior must be null, true or a mapping of {', '.join(f.name for f in dataclasses.fields(cls))}, got {node!r}")
+        known = [f.name for f in dataclasses.fields(cls)]
+        for key in node:
+            if key not in known:
+                raise ConfigError(f"unknown key 'eval.facet_prior.{key}'.{close_match(str(key), known)} Valid keys: {', '.join(known)}.")
+        return cls(**dict(node))
 
 
 #: values of ``train.slots``

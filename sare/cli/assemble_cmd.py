@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     result = assemble(args.pieces, Path(args.checkpoint) if args.checkpoint else None, Path(args.out), args.plugins.registry,
                       refine=args.refine, samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
                       gt=Path(args.gt) if args.gt else None, registrar=args.registrar, no_registrar=args.no_registrar,
-                      flow_check=args.flow_check, run=Path(args.run) if args.run else None, force=args.force,
+                      flow_check=args.flow_check, facet_prior=args.facet_prior, run=Path(args.run) if args.run else None, force=args.force,
                       progress_seconds=args.progress_seconds)
     print(f"anchor: {result.anchor}; wrote {args.out}/: {', '.join(p.name for p in result.files)}")
     return 0
@@ -48,6 +48,9 @@ def add_parser(subparsers: Any) -> None:
     which = p.add_mutually_exclusive_group()
     which.add_argument("--registrar", default=None, help="registrar to use (default: the settings' eval.registrar; see `sare plugins`)")
     which.add_argument("--no-registrar", action="store_true", help="poses from the flow alone")
+    p.add_argument("--facet-prior", action=argparse.BooleanOptionalAction, default=None,
+                   help="fracture surfaces from how sharply the meshes' faces turn, for pieces broken along a tetrahedral mesh "
+                        "(Breaking Bad): eval.facet_prior at its defaults (default: the settings')")
     p.add_argument("--flow-check", action=argparse.BooleanOptionalAction, default=None,
                    help="the flow checks the registrar's assembly, scaling each fragment's confidence (default: the settings' eval.flow_check)")
     p.set_defaults(func=run)
