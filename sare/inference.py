@@ -230,11 +230,11 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     rng = object_rng(seed, REGISTRATION_STREAM, index)
     surfaces = input_frame_surfaces(fs, sample, pipeline.points, rng) if fs is not None else model_surfaces(sample)
     partner, field_, contact = _labels(pipeline.labels, sample, surfaces, outcome)
-    if fs is not None and pipeline.surface_head is not None and pipeline.labels in SURFACE_LABELS:
-        field_ = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
-        partner = None if partner is None else with_fracture(pooled_query(sample, outcome.partner_prob, POOL), field_)
-    if fs is not None and pipeline.facet_prior is not None and pipeline.labels in SURFACE_LABELS:
-        field_ = facet_field(fs, sample, pipeline.facet_prior, field_)
+    if fs is not None and pipeline.labels in SURFACE_LABELS and (pipeline.surface_head is not None or pipeline.facet_prior is not None):
+        if pipeline.surface_head is not None:
+            field_ = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
+        if pipeline.facet_prior is not None:
+            field_ = facet_field(fs, sample, pipeline.facet_prior, field_)
         partner = None if partner is None else with_fracture(pooled_query(sample, outcome.partner_prob, POOL), field_)
     if fs is not None:
         surfaces, probs = densify(fs, sample, surfaces, field_, pipeline.extra, rng)
