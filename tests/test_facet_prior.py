@@ -112,3 +112,15 @@ def test_facet_prior_settings_build_the_pipeline(registry):
     assert on.facet_prior == FacetPrior(threshold_deg=20.0)
     assert Pipeline.from_settings(InferenceSettings(facet_prior=True), registry, model).facet_prior == FacetPrior()
     assert Pipeline.from_settings(InferenceSettings(), registry, model).facet_prior is None
+
+
+def test_assemble_flag_switches_the_prior_and_keeps_a_runs_own_values():
+    from sare.assemble import lay_over
+
+    on, flags = lay_over(InferenceSettings(), facet_prior=True)
+    assert FacetPrior.from_node(on.facet_prior) == FacetPrior() and flags == ["--facet-prior"]
+    own = InferenceSettings(facet_prior={"threshold_deg": 30.0})
+    assert FacetPrior.from_node(lay_over(own, facet_prior=True)[0].facet_prior) == FacetPrior(threshold_deg=30.0)
+    off, flags = lay_over(own, facet_prior=False)
+    assert off.facet_prior is None and flags == ["--no-facet-prior"]
+    assert lay_over(own)[0].facet_prior == {"threshold_deg": 30.0}
