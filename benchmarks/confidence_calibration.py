@@ -147,7 +147,8 @@ def diagram(summary: dict[str, Any], path: Path, title: str) -> None:
     top.plot([0, 1], [0, 1], color="0.6", linestyle="--", label="calibrated")
     x = np.array([b.mean_confidence for b in full])
     share = np.array([b.share for b in full])
-    err = np.array([[b.share - b.share_lo for b in full], [b.share_hi - b.share for b in full]])
+    # clipped at 0: at a share of exactly 0 or 1 the bound can round a hair past it
+    err = np.clip(np.array([[b.share - b.share_lo for b in full], [b.share_hi - b.share for b in full]]), 0.0, None)
     top.errorbar(x, share, yerr=err, fmt="o", capsize=3, label="share right (Wilson 95 %)")
     for b in full:
         top.annotate(f"n={b.n}", (b.mean_confidence, b.share), textcoords="offset points", xytext=(5, -12), fontsize=7)

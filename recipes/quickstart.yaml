@@ -57,9 +57,9 @@ eval:
   # then each free fragment alone, and all of them together, is re-registered against the rest, kept when the
   # assembly mates > 5 points more of its fracture area (regroup: 1 pass, regroup_gain: 0.05; regroup: 0 is off)
   registrar: {name: fracture_match}
-  # the flow checks the registrar's assembly: a fragment the denoiser pulls away loses confidence
-  # (report.json), even where its subassembly mates well; poses unchanged
-  flow_check: true
+  # off: this flow places no rotated fragment (flow alone 31.4 % = left in place), so its check
+  # sinks right poses: confidence AUROC 0.725 with it, 0.880 without, same poses (36 held-out, 2026-12-22)
+  flow_check: false
   structure_time: 1.0      # read the heads on the noise (shape only): the sampled assembly's rotations are wrong at this scale
   batch_size: 8
   workers: 2               # the registrar registers a batch's objects in two processes, one core each (same results)
