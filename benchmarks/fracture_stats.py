@@ -32,6 +32,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
+from render_fractures import save_figure  # noqa: E402
 from sare_fracture.roughness import _sample  # noqa: E402  (area-uniform samples of chosen faces, as the fracturers' roughness check draws them)
 from scipy.spatial import cKDTree  # noqa: E402
 from scipy.stats import wasserstein_distance  # noqa: E402
@@ -154,10 +155,7 @@ def picture(out: Path, real: list[tuple[str, list[trimesh.Trimesh]]], generated:
         view, light = facing(piece)
         draw(fig.add_subplot(2, 2, 3 + col, projection="3d"), [piece], 0.0, f"{name}: a piece, its fracture surface head-on", view, light)
     fig.suptitle("Real Breaking Bad fracture (left) beside a sare `modes` fracture (right); fracture faces lighter")
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    print(f"wrote {out}")
+    save_figure(fig, out)
 
 
 def main() -> None:

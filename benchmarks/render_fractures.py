@@ -79,7 +79,7 @@ def fractures_figure(out: Path, pieces: int, seed: int) -> None:
     view, _ = facing(piece)
     draw(fig.add_subplot(2, 3, 6, projection="3d"), [piece], 0.0, "blob piece: its fracture surfaces", view)
     fig.suptitle("sare voronoi fracturer (defaults): exploded pieces, fracture faces lighter")
-    _save(fig, out)
+    save_figure(fig, out)
 
 
 def surfaces_figure(out: Path, seed: int) -> None:
@@ -95,7 +95,7 @@ def surfaces_figure(out: Path, seed: int) -> None:
             title = f"{name}: {family} piece\nRMS {1e3 * small:.2f} / {1e3 * large:.2f} (x1e-3) at r = {RADII[0]} / {RADII[1]}"
             draw(fig.add_subplot(3, 3, 3 * row + col + 1, projection="3d"), [biggest], 0.0, title, view, light)
     fig.suptitle("Fracture surfaces seen head-on under a grazing light (object bounding box = 1)")
-    _save(fig, out)
+    save_figure(fig, out)
 
 
 def shapes_figure(out: Path, seed: int) -> None:
@@ -107,7 +107,7 @@ def shapes_figure(out: Path, seed: int) -> None:
         mark = "" if family in FAMILIES else " (new)"
         draw(fig.add_subplot(rows, cols, n + 1, projection="3d"), [mesh], 0.0, f"{family} / {category(family)}{mark}")
     fig.suptitle(f"sare's {len(ALL_FAMILIES)} shape families (seed {seed}); classic = the first eight")
-    _save(fig, out)
+    save_figure(fig, out)
 
 
 def roughness_table(objects: int, pieces: int, json_path: str | None) -> None:
@@ -136,7 +136,8 @@ def roughness_table(objects: int, pieces: int, json_path: str | None) -> None:
         Path(json_path).write_text(json.dumps(rows, indent=2) + "\n")
 
 
-def _save(fig, out: Path) -> None:
+def save_figure(fig, out: Path) -> None:
+    """Lay out, write (making the folder) and name the file written."""
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
