@@ -225,17 +225,41 @@ def model_surfaces(sample: Sample) -> list[SurfacePoints]:
 
 
 def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, outcome: Outcome, seed: int, index: int) -> Registration:
-    """Run the registrar on one object with the labels ``pipeline.labels`` asks for."""
+    """Run the registrar on one object with the labels ``pipeline.labels`` asks for, and with the
+    facet prior as ``pipeline.facet_prior.use`` says (the fallback: :class:`sare.settings.FacetPrior`)."""
     assert pipeline.registrar is not None
     rng = object_rng(seed, REGISTRATION_STREAM, index)
     surfaces = input_frame_surfaces(fs, sample, pipeline.points, rng) if fs is not None else model_surfaces(sample)
     partner, field_, contact = _labels(pipeline.labels, sample, surfaces, outcome)
-    if fs is not None and pipeline.labels in SURFACE_LABELS and (pipeline.surface_head is not None or pipeline.facet_prior is not None):
-        if pipeline.surface_head is not None:
-            field_ = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
-        if pipeline.facet_prior is not None:
-            field_ = facet_field(fs, sample, pipeline.facet_prior, field_)
-        partner = None if partner is None else with_fracture(pooled_query(sample, outcome.partner_prob, POOL), field_)
+    surface_labels = fs is not None and pipeline.labels in SURFACE_LABELS
+    if surface_labels and pipeline.surface_head is not None:
+        field_ = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
+    pool = outcome.partner_prob if surface_labels and (pipeline.surface_head is not None or pipeline.facet_prior is not None) else None
+
+    def run(field: ProbabilityField, mask: str) -> Registration:
+        return replace(_register_with(pipeline, sample, fs, surfaces, field, partner, pool, contact, rng, index), fracture_mask=mask)
+
+    prior = pipeline.facet_prior if surface_labels else None
+    if prior is None or not any(f.is_mesh for f in fs.fragments):  # type: ignore[union-attr]  # fs is set with surface labels
+        return run(field_, "heads")
+    facets = facet_field(fs, sample, prior, field_)  # type: ignore[arg-type]
+    if prior.use == "always":
+        return run(facets, "facet_prior")
+    first = run(field_, "heads")
+    free = [i for i in range(len(surfaces)) if i != sample.anchor and not sample.hard[i]]
+    if not free or first.confidence[free].min() >= prior.confident:
+        return first
+    second = run(facets, "facet_prior")
+    return second if second.confidence[free].mean() > first.confidence[free].mean() else first
+
+
+def _register_with(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, surfaces: list[SurfacePoints], field_: ProbabilityField,
+                   partner: PartnerField | None, pool: np.ndarray | None, contact: np.ndarray, rng: np.random.Generator, index: int) -> Registration:
+    """One registration of ``surfaces`` with fracture field ``field_`` (the partner field, when
+    there is one and ``pool`` holds the partner head's queries, keeps only its fracture samples)."""
+    assert pipeline.registrar is not None
+    if partner is not None and pool is not None:
+        partner = with_fracture(pooled_query(sample, pool, POOL), field_)
     if fs is not None:
         surfaces, probs = densify(fs, sample, surfaces, field_, pipeline.extra, rng)
     else:

@@ -259,14 +259,18 @@ class Registration:
     confidence: np.ndarray  # (K,) in [0, 1]: registration evidence for the fragment's pose
     edges: list[PairEvidence]
     subassemblies: list[list[int]]  # connected groups of placed fragments (local indices)
+    fracture_mask: str | None = None  # which fracture probability it read, as the pipeline records it ("heads", "facet_prior")
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "placed": [int(i) for i in np.flatnonzero(self.placed)],
             "confidence": [round(float(c), 4) for c in self.confidence],
             "edges": [e.to_dict() for e in self.edges],
             "subassemblies": self.subassemblies,
         }
+        if self.fracture_mask is not None:
+            out["fracture_mask"] = self.fracture_mask
+        return out
 
 
 class Registrar(abc.ABC):

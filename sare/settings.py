@@ -90,6 +90,9 @@ class InferenceSettings:
 
 #: how a facet prior meets the heads' fracture probability: it replaces it on mesh pieces, or the larger of the two counts
 FACET_COMBINE = ("replace", "max")
+#: when the registrar reads a facet prior: always, or as a fallback where the heads' assembly is
+#: not confident, keeping whichever of the two assemblies the registrar is more confident of
+FACET_USE = ("always", "fallback")
 
 
 @dataclass(frozen=True)
@@ -97,17 +100,27 @@ class FacetPrior:
     """``eval.facet_prior``: a mesh sample is fracture surface with probability
     sigmoid((roughness - threshold_deg) / width_deg), roughness being
     :func:`sare.geometry.facets.facet_roughness` of its face over ``rings`` rings; point-cloud
-    pieces keep the heads' probability."""
+    pieces keep the heads' probability.
+
+    ``use: fallback`` registers with the heads' probability first and again with the prior only
+    when a free fragment's confidence stays below ``confident``; the assembly whose free fragments
+    the registrar is the more confident of, on average, is kept. Breaking Bad's pieces need the
+    prior, the generator's smooth cuts lose by it: the registrar's evidence picks per object.
+    (Free fragments below 0.5 were placed right about half the time or less: docs/results/confidence.)"""
 
     threshold_deg: float = bounded(22.0, gt=0, le=180)
     width_deg: float = bounded(3.0, gt=0)
     rings: int = bounded(2, ge=0, le=10)
     combine: str = "replace"
+    use: str = "always"
+    confident: float = bounded(0.5, ge=0, le=1)
 
     def __post_init__(self) -> None:
         check_bounds(vars(self), FacetPrior, "FacetPrior", "eval.facet_prior.")
         if self.combine not in FACET_COMBINE:
             raise ConfigError(f"eval.facet_prior.combine: '{self.combine}' is not one of {', '.join(FACET_COMBINE)}")
+        if self.use not in FACET_USE:
+            raise ConfigError(f"eval.facet_prior.use: '{self.use}' is not one of {', '.join(FACET_USE)}")
 
     @classmethod
     def from_node(cls, node: Any) -> FacetPrior | None:
