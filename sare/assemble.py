@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -213,7 +214,8 @@ def lay_over(settings: InferenceSettings, *, refine: bool | None = None, samples
     """``settings`` with the command line's flags over them (None: not given), and the flags that
     were: ``--steps`` sets the sampler's steps, ``--registrar`` names a registrar by the recipe's
     rule (another name replaces the node, the same name keeps its parameters), ``--facet-prior``
-    switches ``eval.facet_prior`` on at its defaults (or at the settings' own values, when they have some)."""
+    makes the registrar always read ``eval.facet_prior`` (``use: always``; its other values the
+    settings', when they have some, else the defaults)."""
     changes: dict[str, Any] = {}
     flags: list[str] = []
     given = {"--refine": refine, "--samples": samples, "--steps": steps, "--registrar": registrar, "--no-registrar": no_registrar or None,
@@ -227,7 +229,8 @@ def lay_over(settings: InferenceSettings, *, refine: bool | None = None, samples
         elif flag == "--no-registrar":
             changes["registrar"] = None
         elif flag == "--facet-prior":
-            changes["facet_prior"] = (settings.facet_prior or True) if value else None
+            own = settings.facet_prior if isinstance(settings.facet_prior, Mapping) else {}
+            changes["facet_prior"] = {**own, "use": "always"} if value else None
         elif flag == "--registrar":
             changes["registrar"] = {"name": registrar} if replaces(settings.registrar, {"name": registrar}) else settings.registrar
         else:

@@ -62,10 +62,3 @@ def test_fallback_keeps_the_more_confident_assembly(registry, script, calls, mas
         for i, surf in enumerate(registrar.surfaces):
             np.testing.assert_allclose(registrar.seen[1][i], field(i, surf.points), atol=1e-12)
         assert np.concatenate(registrar.seen[1]).std() > 0.1
-
-
-def test_bad_use_is_one_line():
-    from sare.errors import ConfigError
-
-    with pytest.raises(ConfigError, match="eval.facet_prior.use: 'sometimes' is not one of always, fallback"):
-        FacetPrior.from_node({"use": "sometimes"})

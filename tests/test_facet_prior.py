@@ -96,6 +96,8 @@ def test_the_registrar_receives_the_facet_prior(registry):
 @pytest.mark.parametrize("node, message", [
     ({"threshold": 20}, "unknown key 'eval.facet_prior.threshold'"),
     ({"combine": "mean"}, "eval.facet_prior.combine: 'mean' is not one of replace, max"),
+    ({"use": "sometimes"}, "eval.facet_prior.use: 'sometimes' is not one of always, fallback"),
+    ({"confident": 1.5}, "'eval.facet_prior.confident' must be <= 1"),
     ({"width_deg": 0}, "'eval.facet_prior.width_deg' must be > 0"),
     ("yes", "eval.facet_prior must be null, true or a mapping"),
 ])
@@ -119,8 +121,8 @@ def test_assemble_flag_switches_the_prior_and_keeps_a_runs_own_values():
 
     on, flags = lay_over(InferenceSettings(), facet_prior=True)
     assert FacetPrior.from_node(on.facet_prior) == FacetPrior() and flags == ["--facet-prior"]
-    own = InferenceSettings(facet_prior={"threshold_deg": 30.0})
-    assert FacetPrior.from_node(lay_over(own, facet_prior=True)[0].facet_prior) == FacetPrior(threshold_deg=30.0)
+    own = InferenceSettings(facet_prior={"threshold_deg": 30.0, "use": "fallback"})
+    assert FacetPrior.from_node(lay_over(own, facet_prior=True)[0].facet_prior) == FacetPrior(threshold_deg=30.0, use="always")
     off, flags = lay_over(own, facet_prior=False)
     assert off.facet_prior is None and flags == ["--no-facet-prior"]
-    assert lay_over(own)[0].facet_prior == {"threshold_deg": 30.0}
+    assert lay_over(own)[0].facet_prior == {"threshold_deg": 30.0, "use": "fallback"}

@@ -50,7 +50,8 @@ def add_parser(subparsers: Any) -> None:
     which.add_argument("--no-registrar", action="store_true", help="poses from the flow alone")
     p.add_argument("--facet-prior", action=argparse.BooleanOptionalAction, default=None,
                    help="fracture surfaces from how sharply the meshes' faces turn, for pieces broken along a tetrahedral mesh "
-                        "(Breaking Bad): eval.facet_prior at its defaults (default: the settings')")
+                        "(Breaking Bad), always (use: always); --no-facet-prior: never (default: the settings' eval.facet_prior, "
+                        "the quickstart's a fallback where the heads' assembly is not confident)")
     p.add_argument("--flow-check", action=argparse.BooleanOptionalAction, default=None,
                    help="the flow checks the registrar's assembly, scaling each fragment's confidence (default: the settings' eval.flow_check)")
     p.set_defaults(func=run)
