@@ -118,15 +118,23 @@ def train_key(recipe: DictConfig, registry: Registry) -> str:
     return _digest(parts)
 
 
+#: core modules of the inference path: an evaluation's numbers depend on their code as much as on
+#: the components' (a finished evaluation is not reused after they change)
+INFERENCE_MODULES = ("sare.inference", "sare.registrar_inputs", "sare.geometry.facets", "sare.eval.evaluator", "sare.eval.metrics")
+
+
 def fingerprint(recipe: DictConfig, registry: Registry) -> str:
     """Hash of what an evaluation's numbers depend on (data, model, training, eval, seed, the code
-    of every component), with the same completed nodes as :func:`train_key`."""
+    of every component and of the inference path), with the same completed nodes as :func:`train_key`."""
+    from sare.provenance import source_digest
+
     doc = completed(recipe, registry)
     parts = {k: doc[k] for k in (*TRAIN_KEYS, "eval")}
     for key in EVAL_NOT_HASHED:
         parts["eval"].pop(key, None)
     parts["seed"] = int(recipe.run.seed)
     parts["code"] = component_code(recipe, registry, (*TRAIN_KEYS, "eval"))
+    parts["inference"] = [source_digest(f"{m}:_") for m in INFERENCE_MODULES]
     return _digest(parts)
 
 

@@ -252,6 +252,19 @@ def test_registrar_worker_count_is_not_part_of_the_evaluation_fingerprint():
     assert stages.fingerprint(other, registry) != stages.fingerprint(two, registry)
 
 
+def test_a_change_to_the_inference_code_is_a_new_evaluation(monkeypatch):
+    """A finished evaluation is not reused once the core inference path's code changes (its
+    digest), while the checkpoint's key stays."""
+    import sare.provenance as provenance
+
+    registry = load_plugins().registry
+    recipe = load_recipe("recipes/quickstart.yaml", [])
+    before, key = stages.fingerprint(recipe, registry), stages.train_key(recipe, registry)
+    digest = provenance.source_digest
+    monkeypatch.setattr(provenance, "source_digest", lambda impl: "edited" if impl == "sare.inference:_" else digest(impl))
+    assert stages.fingerprint(recipe, registry) != before and stages.train_key(recipe, registry) == key
+
+
 def test_an_unset_late_option_is_left_out_of_the_train_key(monkeypatch):
     """model.head_time came after checkpoints were trained: unset, it is not hashed (so their keys
     stand); set, it is, and the key changes."""
