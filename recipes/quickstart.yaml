@@ -60,6 +60,11 @@ eval:
   # off: this flow places no rotated fragment (flow alone 31.4 % = left in place), so its check
   # sinks right poses: confidence AUROC 0.725 with it, 0.880 without, same poses (36 held-out, 2026-12-22)
   flow_check: false
+  # fracture surfaces from how sharply the meshes' faces turn (Breaking Bad's tet-mesh breaks), read
+  # where the heads' assembly leaves a free fragment below confidence 0.5; the more confident of the
+  # two assemblies is kept: real dev 70.0 % against 43.7 % without, the 36 74.12 % against 76.44 %
+  # (docs/results/real, 2026-12-22); `sare assemble --no-facet-prior` or eval.facet_prior=null: off
+  facet_prior: {use: fallback}
   structure_time: 1.0      # read the heads on the noise (shape only): the sampled assembly's rotations are wrong at this scale
   batch_size: 8
   workers: 2               # the registrar registers a batch's objects in two processes, one core each (same results)

@@ -11,3 +11,5 @@ run:
   name: quickstart_2400
 train:
   max_steps: 2400
+eval:
+  facet_prior: null        # its tables were measured without the quickstart's facet-prior fallback
