@@ -8,7 +8,7 @@ Each of the first ``--objects`` held-out fractures is scrambled once (``sare dat
 seed 0), then given to ``sare assemble`` as:
 
 - ``mesh``: the scrambled meshes (the reference);
-- ``cloud + normals`` / ``cloud, no normals``: ``--points`` area-uniform samples per piece, with
+- ``cloud + normals`` / ``cloud without normals``: ``--points`` area-uniform samples per piece, with
   the faces' normals or without (sare estimates them);
 - ``noise 0.2 %``: Gaussian noise of 0.2 % of the object's extent on every vertex;
 - ``eroded fracture``: the fracture faces' vertices (within 0.5 % of the extent of another piece in
@@ -99,13 +99,13 @@ def variant(name: str, points: int, rng: np.random.Generator) -> Callable[[list[
             out.append(Fragment(f.name, v, f.faces))
         return out
 
-    table = {"mesh": lambda fr, gt: fr, "cloud + normals": lambda fr, gt: cloud(fr, gt, True), "cloud, no normals": lambda fr, gt: cloud(fr, gt, False),
+    table = {"mesh": lambda fr, gt: fr, "cloud + normals": lambda fr, gt: cloud(fr, gt, True), "cloud without normals": lambda fr, gt: cloud(fr, gt, False),
              "noise 0.2 %": noise, "eroded fracture": lambda fr, gt: fracture_faces(fr, gt, True),
              "jittered fracture": lambda fr, gt: fracture_faces(fr, gt, False)}
     return table[name]
 
 
-VARIANTS = ("mesh", "cloud + normals", "cloud, no normals", "noise 0.2 %", "eroded fracture", "jittered fracture")
+VARIANTS = ("mesh", "cloud + normals", "cloud without normals", "noise 0.2 %", "eroded fracture", "jittered fracture")
 
 
 def run_variant(instance: Path, name: str, out: Path, checkpoint: Path, points: int, seed: int) -> dict[str, Any]:
