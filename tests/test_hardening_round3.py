@@ -548,7 +548,9 @@ def test_a_submitit_sweep_prints_progress_at_the_recipes_pace(tmp_path, capsys):
     launcher = _launcher(recipe, load_plugins().registry, 2)
     assert launcher.launch([functools.partial(time.sleep, 2), functools.partial(sum, [1, 2])]) == [None, 3]
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("submitit jobs: ")]
-    assert re.fullmatch(r"submitit jobs: 0/2 done, 0 failed, [12] running, [01] waiting  elapsed 0:00:0\d", lines[0]), lines
+    # the short job may end before the first line: while the 2 s job runs, lines say so at the pace
+    running = [line for line in lines if re.fullmatch(r"submitit jobs: [01]/2 done, 0 failed, [12] running, [01] waiting  elapsed 0:00:0\d", line)]
+    assert len(running) >= 2, lines
     assert lines[-1].startswith("submitit jobs: 2/2 done, 0 failed, 0 running, 0 waiting  elapsed") and len(lines) >= 3, lines
 
 
