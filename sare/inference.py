@@ -242,14 +242,13 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     prior = pipeline.facet_prior if surface_labels else None
     if prior is None or not any(f.is_mesh for f in fs.fragments):  # type: ignore[union-attr]  # fs is set with surface labels
         return run(field_, "heads")
-    facets = facet_field(fs, sample, prior, field_)  # type: ignore[arg-type]
     if prior.use == "always":
-        return run(facets, "facet_prior")
+        return run(facet_field(fs, sample, prior, field_), "facet_prior")  # type: ignore[arg-type]
     first = run(field_, "heads")
     free = [i for i in range(len(surfaces)) if i != sample.anchor and not sample.hard[i]]
     if not free or first.confidence[free].min() >= prior.confident:
-        return first
-    second = run(facets, "facet_prior")
+        return first  # the prior's roughness is not even computed
+    second = run(facet_field(fs, sample, prior, field_), "facet_prior")  # type: ignore[arg-type]
     return second if second.confidence[free].mean() > first.confidence[free].mean() else first
 
 
