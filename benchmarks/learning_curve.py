@@ -1,7 +1,9 @@
 """Held-out PA along training: train a recipe's checkpoint while keeping a snapshot at every
-``train.checkpoint_every`` steps, evaluate each snapshot on the eval split, plot PA / CD vs step.
+``train.checkpoint_every`` steps, evaluate each snapshot on the eval split, plot PA (with its
+bootstrap 95 % interval over objects) and CD against the step. The snapshots of one run share its
+learning-rate schedule, so an early snapshot is a point on this run, not a shorter training.
 
-    python benchmarks/learning_curve.py recipes/quickstart.yaml --out docs/learning_curve_pa.png [overrides...]
+    python benchmarks/learning_curve.py recipes/sare_gen_cpu.yaml --out docs/results/sare_gen_cpu/curve.png [--keep DIR] [overrides...]
 """
 
 from __future__ import annotations
@@ -27,11 +29,13 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("recipe")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--keep", type=Path, default=None, help="keep the snapshots and their evaluations here")
     parser.add_argument("overrides", nargs="*")
     args = parser.parse_intermixed_args()
     recipe = load_recipe(args.recipe, args.overrides)
     stages.data_stage(recipe, load_plugins().registry)
-    work = Path(tempfile.mkdtemp(prefix="sare_curve_"))
+    work = args.keep or Path(tempfile.mkdtemp(prefix="sare_curve_"))
+    work.mkdir(parents=True, exist_ok=True)
     snapshots: list[tuple[int, Path]] = []
     save = Trainer.save
 
@@ -45,11 +49,15 @@ def main() -> None:
     rows = []
     for step, path in snapshots:
         summary = stages.eval_stage(recipe, work / f"eval_{step}", path, load_plugins(), progress=False)
-        rows.append({"step": step, "PA": summary["overall"]["PA"], "CD": summary["overall"]["CD"], "baseline_PA": summary["baseline_PA"]})
+        overall = summary["overall"]
+        rows.append({"step": step, "n": overall["n"], "PA": overall["PA"], "PA_lo": overall["PA_lo"], "PA_hi": overall["PA_hi"],
+                     "CD": overall["CD"], "baseline_PA": summary["baseline_PA"]})
         print(json.dumps(rows[-1]))
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
     steps = [r["step"] for r in rows]
-    ax[0].plot(steps, [100 * r["PA"] for r in rows], marker="o", label="SARe-Gen")
+    pa = [100 * r["PA"] for r in rows]
+    err = [[p - 100 * r["PA_lo"] for p, r in zip(pa, rows)], [100 * r["PA_hi"] - p for p, r in zip(pa, rows)]]
+    ax[0].errorbar(steps, pa, yerr=err, marker="o", capsize=3, label="SARe-Gen (95 % interval)")
     ax[0].plot(steps, [100 * r["baseline_PA"] for r in rows], ls="--", color="gray", label="fragments left in place")
     ax[0].set_xlabel("training step")
     ax[0].set_ylabel("held-out PA (%)")
@@ -62,7 +70,8 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=110)
     (args.out.with_suffix(".json")).write_text(json.dumps(rows, indent=1))
-    shutil.rmtree(work, ignore_errors=True)
+    if args.keep is None:
+        shutil.rmtree(work, ignore_errors=True)
     print(f"wrote {args.out}")
 
 

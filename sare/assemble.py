@@ -81,6 +81,7 @@ def assemble(
     no_registrar: bool = False,
     flow_check: bool | None = None,
     facet_prior: bool | None = None,
+    flow_seeds: bool | None = None,
     run: Path | None = None,
     force: bool = False,
     progress_seconds: float = PROGRESS_SECONDS,
@@ -98,7 +99,7 @@ def assemble(
     is refused unless ``force`` replaces it. A line every ``progress_seconds`` says what runs."""
     settings, source = run_settings(run)
     settings, flags = lay_over(settings, refine=refine, samples=samples, steps=steps, registrar=registrar, no_registrar=no_registrar,
-                               flow_check=flow_check, facet_prior=facet_prior)
+                               flow_check=flow_check, facet_prior=facet_prior, flow_seeds=flow_seeds)
     checkpoint = checkpoint if checkpoint is not None else run_checkpoint(run)
     if run is None and (checkpoint.parent / "resolved.yaml").is_file():
         warnings.warn(f"{checkpoint}: assembling with the recipe defaults; --run {checkpoint.parent} uses the settings it was evaluated with",
@@ -209,8 +210,8 @@ def run_checkpoint(run: Path | None) -> Path:
 
 
 def lay_over(settings: InferenceSettings, *, refine: bool | None = None, samples: int | None = None, steps: int | None = None,
-             registrar: str | None = None, no_registrar: bool = False, flow_check: bool | None = None, facet_prior: bool | None = None
-             ) -> tuple[InferenceSettings, list[str]]:
+             registrar: str | None = None, no_registrar: bool = False, flow_check: bool | None = None, facet_prior: bool | None = None,
+             flow_seeds: bool | None = None) -> tuple[InferenceSettings, list[str]]:
     """``settings`` with the command line's flags over them (None: not given), and the flags that
     were: ``--steps`` sets the sampler's steps, ``--registrar`` names a registrar by the recipe's
     rule (another name replaces the node, the same name keeps its parameters), ``--facet-prior``
@@ -219,7 +220,7 @@ def lay_over(settings: InferenceSettings, *, refine: bool | None = None, samples
     changes: dict[str, Any] = {}
     flags: list[str] = []
     given = {"--refine": refine, "--samples": samples, "--steps": steps, "--registrar": registrar, "--no-registrar": no_registrar or None,
-             "--flow-check": flow_check, "--facet-prior": facet_prior}
+             "--flow-check": flow_check, "--facet-prior": facet_prior, "--flow-seeds": flow_seeds}
     for flag, value in given.items():
         if value is None:
             continue

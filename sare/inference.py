@@ -9,6 +9,7 @@ fills in what geometry could not place. Without one, SARe-Refine verifies the fi
 
 from __future__ import annotations
 
+import inspect
 import pickle
 from concurrent.futures import Executor
 from dataclasses import dataclass, replace
@@ -117,12 +118,16 @@ class Pipeline:
     surface_head: SurfaceHead | None = None  # fracture probabilities on the dense samples (the model's, eval.surface_head)
     flow_check: bool = False  # the flow checks the registrar's assembly and scales each fragment's confidence (eval.flow_check)
     facet_prior: FacetPrior | None = None  # fracture probability from the meshes' facet roughness (eval.facet_prior)
+    flow_seeds: bool = False  # every draw's poses seed the registrar's hypotheses (eval.flow_seeds)
 
     def __post_init__(self) -> None:
         if self.labels not in LABELS:
             raise SareError(f"eval.registrar_labels: '{self.labels}' is not one of {', '.join(LABELS)}")
         if not 0.0 <= self.structure_time <= 1.0:
             raise SareError(f"eval.structure_time: {self.structure_time} must lie in [0, 1]")
+        if self.flow_seeds and self.registrar is not None and "initial" not in inspect.signature(self.registrar.register).parameters:
+            raise SareError(f"eval.flow_seeds: the registrar {type(self.registrar).__name__} takes no initial poses "
+                            "(Registrar.register's `initial`); set eval.flow_seeds=false")
         if self.surface_head is not None:  # its descriptors depend on the density it was fitted at
             self.points = self.surface_head.points
         if self.executor is not None and self.registrar is not None:
@@ -145,7 +150,8 @@ class Pipeline:
         registrar = registry.build("registrar", settings.registrar, key="eval.registrar") if settings.registrar is not None else None
         return cls(sampler, settings.samples, refiner, registrar, settings.registrar_labels, precision=settings.precision,
                    structure_time=settings.structure_time, surface_head=model.surface_head if settings.surface_head else None,
-                   flow_check=settings.flow_check, workers=settings.workers, facet_prior=FacetPrior.from_node(settings.facet_prior))
+                   flow_check=settings.flow_check, workers=settings.workers, facet_prior=FacetPrior.from_node(settings.facet_prior),
+                   flow_seeds=settings.flow_seeds)
 
 
 @dataclass
@@ -162,6 +168,7 @@ class Outcome:
     registration: Registration | None = None
     verification: ObjectVerification | None = None
     flow_error: np.ndarray | None = None  # (K,) how far the flow moves each fragment of the assembly (Pipeline.flow_check)
+    flow_poses: np.ndarray | None = None  # (D, K, 4, 4) every draw's poses (Pipeline.flow_seeds)
 
     def record(self) -> dict[str, Any]:
         """JSON-able summary for results rows and ``report.json``."""
@@ -236,8 +243,10 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
         field_ = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
     pool = outcome.partner_prob if surface_labels and (pipeline.surface_head is not None or pipeline.facet_prior is not None) else None
 
+    initial = outcome.flow_poses if pipeline.flow_seeds else None
+
     def run(field: ProbabilityField, mask: str) -> Registration:
-        return replace(_register_with(pipeline, sample, fs, surfaces, field, partner, pool, contact, rng, index), fracture_mask=mask)
+        return replace(_register_with(pipeline, sample, fs, surfaces, field, partner, pool, contact, rng, index, initial), fracture_mask=mask)
 
     prior = pipeline.facet_prior if surface_labels else None
     if prior is None or not any(f.is_mesh for f in fs.fragments):  # type: ignore[union-attr]  # fs is set with surface labels
@@ -253,9 +262,11 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
 
 
 def _register_with(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, surfaces: list[SurfacePoints], field_: ProbabilityField,
-                   partner: PartnerField | None, pool: np.ndarray | None, contact: np.ndarray, rng: np.random.Generator, index: int) -> Registration:
+                   partner: PartnerField | None, pool: np.ndarray | None, contact: np.ndarray, rng: np.random.Generator, index: int,
+                   initial: np.ndarray | None) -> Registration:
     """One registration of ``surfaces`` with fracture field ``field_`` (the partner field, when
-    there is one and ``pool`` holds the partner head's queries, keeps only its fracture samples)."""
+    there is one and ``pool`` holds the partner head's queries, keeps only its fracture samples),
+    seeded by the flow's poses ``initial`` when given."""
     assert pipeline.registrar is not None
     if partner is not None and pool is not None:
         partner = with_fracture(pooled_query(sample, pool, POOL), field_)
@@ -265,7 +276,9 @@ def _register_with(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, s
         probs = [field_(i, s.points) for i, s in enumerate(surfaces)]
     partners = None if partner is None else [partner(i, s.points) for i, s in enumerate(surfaces)]
     fixed = [i for i in range(len(surfaces)) if sample.hard[i] and i != sample.anchor]
-    return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index, partner_prob=partners)
+    if initial is None:
+        return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index, partner_prob=partners)
+    return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index, partner_prob=partners, initial=initial)
 
 
 def _register_all(pipeline: Pipeline, samples: list[Sample], sets: list[FragmentSet | None], outcomes: list[Outcome],
@@ -323,6 +336,7 @@ def infer(
     structure-head metrics)."""
     device = batch.device
     best: list[Outcome | None] = [None] * len(samples)
+    drawn: list[list[np.ndarray]] = [[] for _ in samples]  # every draw's (K, 4, 4) poses per object
     with autocast(pipeline.precision, device):
         for draw in range(pipeline.samples):
             pred = model.predict(batch, pipeline.sampler, object_noise(samples, indices, seed, draw, device), structure_time=pipeline.structure_time)
@@ -332,11 +346,14 @@ def infer(
                 verification = list(reports)
             scores = rigidity_residual(pred, batch).tolist()
             for b, (obj, sc) in enumerate(zip(_split(batch, pred), scores)):
+                drawn[b].append(_homogeneous(obj.rotations, obj.translations))
                 current = best[b]
                 if current is None or sc < current.selection_score:
                     best[b] = Outcome(obj.rotations, obj.translations, sc, draw, obj.frac_prob, obj.contact_prob, obj.partner_prob,
                                       verification=verification[b])
         outcomes = [o for o in best if o is not None]
+        for outcome, poses in zip(outcomes, drawn):
+            outcome.flow_poses = np.stack(poses)
         if pipeline.registrar is not None:
             sets = fragment_sets or [None] * len(samples)
             for outcome, reg in zip(outcomes, _register_all(pipeline, samples, sets, outcomes, seed, indices)):
@@ -348,6 +365,13 @@ def infer(
             if pipeline.refiner is not None:
                 _second_pass(model, batch, samples, outcomes, pipeline.refiner, seed, indices)
     return outcomes, pred
+
+
+def _homogeneous(rotations: np.ndarray, translations: np.ndarray) -> np.ndarray:
+    """(K, 4, 4) from (K, 3, 3) and (K, 3)."""
+    out = np.tile(np.eye(4), (len(rotations), 1, 1))
+    out[:, :3, :3], out[:, :3, 3] = rotations, translations
+    return out
 
 
 def flow_factor(error: np.ndarray) -> np.ndarray:

@@ -242,11 +242,12 @@ class PairEvidence:
     score: float = 0.0
     margin: float = 0.0  # score lead over the best clearly different pose: near 0 means ambiguous
     transform: np.ndarray | None = None
+    seeded: bool = False  # the pose grew from the flow's (Registrar.register's ``initial``), not from the search
 
     def to_dict(self) -> dict[str, Any]:
         keys = ("fit", "rmse", "penetration", "coverage", "contact_prob", "score", "margin")
         finite = {k: (round(float(getattr(self, k)), 5) if np.isfinite(getattr(self, k)) else None) for k in keys}
-        return {"edge": [self.first, self.second], "kept": self.kept, "reason": self.reason, **finite}
+        return {"edge": [self.first, self.second], "kept": self.kept, "reason": self.reason, **finite, "seeded": self.seeded}
 
 
 @dataclass
@@ -260,6 +261,7 @@ class Registration:
     edges: list[PairEvidence]
     subassemblies: list[list[int]]  # connected groups of placed fragments (local indices)
     fracture_mask: str | None = None  # which fracture probability it read, as the pipeline records it ("heads", "facet_prior")
+    from_flow: tuple[int, ...] | None = None  # placed fragments whose pose grew from the flow's (None: no flow poses given)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -270,6 +272,8 @@ class Registration:
         }
         if self.fracture_mask is not None:
             out["fracture_mask"] = self.fracture_mask
+        if self.from_flow is not None:
+            out["from_flow"] = [int(i) for i in self.from_flow]
         return out
 
 
@@ -280,7 +284,9 @@ class Registrar(abc.ABC):
     fracture probability per sample; ``contact_prob``: (K, K); the anchor (and every ``fixed``
     fragment) keeps its input pose. Fragments it cannot place keep ``placed = False``.
     ``partner_prob[i]`` (optional): (n_i, K) probability that a sample touches fragment j, which
-    says which part of the fracture region mates with which neighbour.
+    says which part of the fracture region mates with which neighbour. ``initial`` (optional):
+    (D, K, 4, 4) poses, input frame -> assembled frame, from D draws of the flow: starting
+    hypotheses the registrar weighs against its own search by the same geometric evidence.
     """
 
     @abc.abstractmethod
@@ -293,6 +299,7 @@ class Registrar(abc.ABC):
         fixed: Sequence[int] = (),
         seed: int = 0,
         partner_prob: Sequence[np.ndarray] | None = None,
+        initial: np.ndarray | None = None,
     ) -> Registration: ...
 
 

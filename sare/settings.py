@@ -56,6 +56,9 @@ class InferenceSettings:
     # the flow model checks the registrar's assembly: each placed fragment's confidence is scaled by
     # how little the denoiser moves it (false: the registrar's confidence alone)
     flow_check: bool = False
+    # the flow's sampled poses (every draw's) seed the registrar's hypotheses; the registrar's own
+    # geometric evidence chooses between them and its search's, fragment by fragment
+    flow_seeds: bool = False
     registrar_labels: str = "predicted"  # one of LABELS (checked by the Pipeline): the heads' predictions, ground truth (upper bounds), or none (all points, all pairs)
     batch_size: int = bounded(8, ge=1)
     gallery: int = 0  # >0: views (GLB, preview, contacts) of the N worst objects and gallery.md in the eval folder

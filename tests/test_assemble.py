@@ -119,11 +119,13 @@ def test_assemble_flow_check_follows_the_run_unless_told(registry, scrambled, tm
     ev = {"sampler": {"name": "euler", "steps": 2}, "flow_check": True, "registrar": registrar}
     (point / "resolved.yaml").write_text(yaml.safe_dump({"recipe": {"eval": ev}}))
     reports = {}
-    for flag in ([], ["--no-flow-check"]):
+    for flag in ([], ["--no-flow-check"], ["--no-flow-check", "--flow-seeds"]):
         out = tmp_path / f"result{len(flag)}"
         assert main(["assemble", str(inst), "--run", str(point), "--out", str(out), *flag]) == 0
         reports[len(flag)] = json.loads((out / "report.json").read_text())
-    checked, plain = reports[0], reports[1]
+    checked, plain, seeded = reports[0], reports[1], reports[2]
+    assert "from_flow" not in plain["registration"] and isinstance(seeded["registration"]["from_flow"], list)
+    assert seeded["settings"]["flow_seeds"] is True and seeded["settings_from"]["flags"] == ["--no-flow-check", "--flow-seeds"]
     assert checked["flow_check"] is True and len(checked["flow_error"]) == 3 and checked["flow_error"][checked["fragment_order"].index(checked["anchor"])] == 0.0
     assert plain["flow_check"] is False and "flow_error" not in plain
     assert checked["settings_from"] == {"source": str(point / "resolved.yaml"), "flags": []}

@@ -19,14 +19,22 @@ REFINE_ITERATIONS = 30
 class Context:
     """What an assembly takes from its registrar: the pairwise registration settings, the contact
     probability below which a pair is not expected to touch, the largest admissible
-    interpenetration, the contact tolerance (absolute), and per fragment (n, K) bool samples that
-    touch each other fragment (from the partner head; None without it)."""
+    interpenetration, the contact tolerance (absolute), per fragment (n, K) bool samples that
+    touch each other fragment (from the partner head; None without it), and (D, K, 4, 4) poses of
+    every fragment from D flow draws (None: no seeds)."""
 
     pair: PairSettings
     contact_threshold: float
     max_penetration: float
     tol: float
     touching: list[np.ndarray] | None = None
+    initial: np.ndarray | None = None
+
+    def seeds(self, fragment: int, frame: int) -> list[np.ndarray]:
+        """The flow's poses of ``fragment`` in ``frame``'s input frame, one per draw."""
+        if self.initial is None:
+            return []
+        return [np.linalg.solve(draw[frame], draw[fragment]) for draw in self.initial]
 
 
 

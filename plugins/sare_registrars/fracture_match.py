@@ -108,6 +108,7 @@ class FractureMatch(Registrar):
         fixed: Sequence[int] = (),
         seed: int = 0,
         partner_prob: Sequence[np.ndarray] | None = None,
+        initial: np.ndarray | None = None,
     ) -> Registration:
         k = len(surfaces)
         touching = None if partner_prob is None else [self._pair_masks(np.asarray(p)[:, :k]) for p in partner_prob]
@@ -122,13 +123,13 @@ class FractureMatch(Registrar):
         tol = self.tolerance * max(f.spacing for f in frags)
         # search 0 draws from the object's seed itself, so `searches: 1` is the single search
         streams = [np.random.default_rng(seed)] + [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(self.searches - 1)]
-        context = Context(self.pair, self.contact_threshold, self.max_penetration, tol, touching)
+        context = Context(self.pair, self.contact_threshold, self.max_penetration, tol, touching, None if initial is None else np.asarray(initial, float))
         found = [self._search(frags, contact_sym, roots, context, rng) for rng in streams]
         best = found[0]
         if len(found) > 1:  # the areas only matter to choose between searches
             areas = [sample_area(f) for f in frags]
             best = max(found, key=lambda s: mated_share(frags, areas, s[0], tol))
-        poses, mated, edges = best
+        poses, mated, edges, seeded = best
         components = _components(k, poses, edges)
         confidence = np.zeros(k)
         for group in components:
@@ -139,12 +140,14 @@ class FractureMatch(Registrar):
         placed = np.zeros(k, bool)
         for f, pose in poses.items():
             rotations[f], translations[f], placed[f] = pose[:3, :3], pose[:3, 3], True
-        return Registration(rotations, translations, placed, confidence, edges, components)
+        return Registration(rotations, translations, placed, confidence, edges, components,
+                            from_flow=None if initial is None else tuple(sorted(f for f in seeded if f in poses)))
 
     def _search(self, frags: list[PreparedFragment], contact_sym: np.ndarray, roots: list[int], context: Context,
-                rng: np.random.Generator) -> tuple[dict[int, np.ndarray], dict[int, float], list[PairEvidence]]:
+                rng: np.random.Generator) -> tuple[dict[int, np.ndarray], dict[int, float], list[PairEvidence], set[int]]:
         """One search of the whole assembly: (final poses, each placed free fragment's mated share
-        (the smaller of its final contact share and the share that placed it), pair evidence)."""
+        (the smaller of its final contact share and the share that placed it), pair evidence, the
+        fragments placed from a flow seed)."""
         tol = context.tol
         poses, via, edges = self.assembly.assemble(frags, contact_sym, roots, context, rng)
         poses = joint_refine(frags, poses, roots, tol, self.sweeps)
@@ -158,7 +161,7 @@ class FractureMatch(Registrar):
                 del poses[f]
                 continue
             mated[f] = min(share, via[f].coverage)
-        return poses, mated, edges
+        return poses, mated, edges, {f for f, e in via.items() if e.seeded}
 
     def _pair_masks(self, partner: np.ndarray) -> np.ndarray:
         """(n, K) bool: per-pair patches, each sample given to its most likely partner when it is

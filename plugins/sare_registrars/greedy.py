@@ -11,7 +11,7 @@ little of its fracture surface is grown again from other fragments (:func:`resta
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from functools import partial
 from typing import Annotated
@@ -63,16 +63,16 @@ class Greedy(Assembly):
         frags, roots = list(fragments), list(roots)
         settings = (context.pair, rng, context.contact_threshold, self.min_mated_share, context.max_penetration, self.clear_margin, self.beam)
         if len(roots) == 1 and self.starts > 1:
-            poses, placements, _ = restarted_assembly(frags, contact_prob, roots[0], *settings, self.starts, self.enough)
+            poses, placements, _ = restarted_assembly(frags, contact_prob, roots[0], *settings, self.starts, self.enough, seeds=context.seeds)
         else:
-            poses, placements, _ = greedy_assembly(frags, contact_prob, roots, *settings)
+            poses, placements, _ = greedy_assembly(frags, contact_prob, roots, *settings, seeds=context.seeds)
         via, edges = {}, []
         for p in placements:
             h, kept = p.hypothesis, p.fragment in poses
             reason = "registered" if kept else "penetrates" if h.penetration > context.max_penetration else "low coverage"
             relative = np.linalg.inv(poses[p.parent]) @ p.pose if kept else None
             edge = PairEvidence(p.parent, p.fragment, kept, reason, h.fit, h.rmse, h.penetration, h.coverage,
-                                float(contact_prob[p.parent, p.fragment]), h.score, h.margin, relative)
+                                float(contact_prob[p.parent, p.fragment]), h.score, h.margin, relative, h.seeded)
             edges.append(edge)
             if kept:
                 via[p.fragment] = edge
@@ -82,6 +82,14 @@ class Greedy(Assembly):
                 partner = max(poses, key=lambda o: contact_prob[f, o])
                 edges.append(PairEvidence(partner, f, False, "no predicted contact", contact_prob=float(contact_prob[f, partner])))
         return poses, via, edges
+
+
+#: ``seeds(fragment, frame)``: starting poses of a fragment in another's frame (:meth:`Context.seeds`)
+Seeds = Callable[..., list[np.ndarray]]
+
+
+def no_seeds(fragment: int, frame: int) -> list[np.ndarray]:
+    return []
 
 
 @dataclass
@@ -199,7 +207,7 @@ _Candidate = tuple[float, Placement, np.ndarray, np.ndarray, float]
 
 def greedy_assembly(
     frags: list[PreparedFragment], contact_prob: np.ndarray, roots: list[int], cfg: PairSettings, rng: np.random.Generator,
-    contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, beam: int = 1,
+    contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, beam: int = 1, seeds: Seeds = no_seeds,
 ) -> tuple[dict[int, np.ndarray], list[Placement], float]:
     """World poses of the fragments the greedy assembly could place (the roots at identity), the
     placement evidence of every free fragment it tried (the last attempt for unplaced ones), and
@@ -211,7 +219,8 @@ def greedy_assembly(
     kept partial assembly are each tried, the ``beam`` partial assemblies that mate the largest
     share of all fracture area are kept, and the finished one that mates most wins: the fracture
     surfaces of a right assembly all mate, while an early wrong placement leaves the later
-    fragments less to mate with."""
+    fragments less to mate with. ``seeds(f, root)``: starting poses of fragment f in the frame
+    of ``roots[0]`` (the flow's), registered beside the search's own."""
     areas = [sample_area(f) for f in frags]
     fracture_area = sum(float(a[f.fracture].sum()) for a, f in zip(areas, frags))
     tol = cfg.tolerance * max(f.spacing for f in frags)
@@ -220,7 +229,8 @@ def greedy_assembly(
     while live:
         children = []
         for state in live:
-            found = _candidates(state, frags, areas, contact_prob, cfg, rng, tol, contact_threshold, min_share, max_penetration, clear_margin)
+            found = _candidates(state, frags, areas, contact_prob, cfg, rng, tol, contact_threshold, min_share, max_penetration, clear_margin,
+                                partial(seeds, frame=roots[0]))
             if found is None:
                 done.append(state)
                 continue
@@ -235,6 +245,7 @@ def greedy_assembly(
 def restarted_assembly(
     frags: list[PreparedFragment], contact_prob: np.ndarray, anchor: int, cfg: PairSettings, rng: np.random.Generator,
     contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, beam: int, starts: int, enough: float,
+    seeds: Seeds = no_seeds,
 ) -> tuple[dict[int, np.ndarray], list[Placement], float]:
     """:func:`greedy_assembly` grown from the anchor and, while the best assembly so far mates less
     than ``enough`` of all fracture area, from up to ``starts`` - 1 other fragments (largest
@@ -242,14 +253,14 @@ def restarted_assembly(
     wins. A right assembly mates nearly all its fracture surface, while a wrong early placement
     strands the rest; another start grows in another order and avoids that placement."""
     settings = (contact_threshold, min_share, max_penetration, clear_margin, beam)
-    best = greedy_assembly(frags, contact_prob, [anchor], cfg, rng, *settings)
+    best = greedy_assembly(frags, contact_prob, [anchor], cfg, rng, *settings, seeds=seeds)
     area = [float(sample_area(f)[f.fracture].sum()) for f in frags]
     others = sorted((f for f in range(len(frags)) if f != anchor), key=lambda f: -area[f])[: starts - 1]
-    seeds = rng.integers(0, 2**63 - 1, size=len(others))  # each start its own stream: the same run however many came before
-    for start, seed in zip(others, seeds):
+    streams = rng.integers(0, 2**63 - 1, size=len(others))  # each start its own stream: the same run however many came before
+    for start, stream in zip(others, streams):
         if best[2] >= enough:
             break
-        poses, placements, value = greedy_assembly(frags, contact_prob, [start], cfg, np.random.default_rng(seed), *settings)
+        poses, placements, value = greedy_assembly(frags, contact_prob, [start], cfg, np.random.default_rng(stream), *settings, seeds=seeds)
         if anchor not in poses or value <= best[2]:
             continue
         frame = np.linalg.inv(poses[anchor])
@@ -265,6 +276,7 @@ def restarted_assembly(
 def _candidates(
     state: _State, frags: list[PreparedFragment], areas: list[np.ndarray], contact_prob: np.ndarray, cfg: PairSettings, rng: np.random.Generator,
     tol: float, contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float,
+    seeds: Callable[[int], list[np.ndarray]],
 ) -> tuple[list[_Candidate], np.ndarray, np.ndarray] | None:
     """The placeable candidates of one round, best rank first, with the composite's sample owners
     and their indices in the owners (None when nothing can be placed). Records every attempt."""
@@ -285,7 +297,7 @@ def _candidates(
             hyp = score(np.zeros(0, int), np.zeros(0, int), previous.pose)
             hyp.margin = previous.hypothesis.margin
         else:
-            hyp = register_pair(target, frags[f], cfg, rng, judge=score)
+            hyp = register_pair(target, frags[f], cfg, rng, judge=score, seeds=seeds(f))
         if hyp is None:
             continue
         mated_t, mated_f, _ = mated(target, frags[f], hyp.transform, tol)

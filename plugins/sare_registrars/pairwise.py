@@ -15,8 +15,8 @@ register overlapping views, not mating surfaces; Open3D is not pip-only here).
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -119,6 +119,7 @@ class Hypothesis:
     coverage: float
     score: float
     margin: float = 0.0  # score lead over the best clearly different pose (small: ambiguous)
+    seeded: bool = False  # refined from a given start (the flow's pose), not from the coarse search
 
 
 def _matrix(rot: np.ndarray, trans: np.ndarray) -> np.ndarray:
@@ -348,11 +349,13 @@ Judge = Callable[[np.ndarray, np.ndarray, np.ndarray], Hypothesis]
 
 def register_pair(
     fi: PreparedFragment, fj: PreparedFragment, cfg: PairSettings, rng: np.random.Generator, pair: tuple[np.ndarray, np.ndarray] | None = None,
-    judge: Judge | None = None,
+    judge: Judge | None = None, seeds: Sequence[np.ndarray] = (),
 ) -> Hypothesis | None:
     """Best mating pose of fragment j against fragment i: over their fracture patch pairs, or,
     given ``pair`` (the samples of i that touch j, those of j that touch i), of that patch pair.
-    ``judge`` ranks the refined poses (default: :func:`evaluate`)."""
+    ``judge`` ranks the refined poses (default: :func:`evaluate`). ``seeds``: poses of j in i's
+    frame (the flow's) refined and judged beside the search's own starts, so a pose the coarse
+    search misses still wins when it mates best."""
     if pair is None:
         target, source = np.flatnonzero(fi.fracture), np.flatnonzero(fj.fracture)
         candidates = [(p, q) for p in [target, *fi.patches] for q in [source, *fj.patches]]  # the whole regions first
@@ -394,9 +397,13 @@ def register_pair(
         for start in starts:
             refined = mating_icp(fj.points[q], fj.normals[q], fi.points[target], fi.normals[target], start, cap, 3 * spacing, cfg.icp_iterations)
             rough.append((judge(p, q, refined), p, q))
+    for seed in seeds:
+        refined = mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], seed, cap, 3 * spacing,
+                             cfg.icp_iterations)
+        rough.append((replace(judge(target, source, refined), seeded=True), target, source))
     rough.sort(key=lambda r: -r[0].score)
     tried = [h for h, _, _ in rough[FINE_STARTS:]]
-    tried += [judge(p, q, polish(h.transform)) for h, p, q in rough[:FINE_STARTS]]
+    tried += [replace(judge(p, q, polish(h.transform)), seeded=h.seeded) for h, p, q in rough[:FINE_STARTS]]
     best = max(tried, key=lambda h: h.score)
     turned = _twisted_rivals(fi, fj, best, target, source, cap, spacing, cfg, judge)
     tried += turned

@@ -52,14 +52,14 @@ class Tree(Assembly):
                 pair = None if touching is None else (np.flatnonzero(touching[i][:, j]), np.flatnonzero(touching[j][:, i]))
                 if pair is not None and min(len(pair[0]), len(pair[1])) < MIN_PAIR_SAMPLES:
                     pair = None  # too little assigned to this pair: search the whole fracture regions
-                hyp = register_pair(frags[i], frags[j], context.pair, rng, pair)
+                hyp = register_pair(frags[i], frags[j], context.pair, rng, pair, seeds=context.seeds(j, i))
                 if hyp is None:
                     edges.append(PairEvidence(i, j, False, "no fracture patch", contact_prob=prob))
                     continue
                 reason = ("penetrates" if hyp.penetration > context.max_penetration
                           else "low coverage" if hyp.coverage < self.min_coverage else "registered")
                 edges.append(PairEvidence(i, j, reason == "registered", reason, hyp.fit, hyp.rmse, hyp.penetration, hyp.coverage,
-                                          prob, hyp.score, hyp.margin, hyp.transform))
+                                          prob, hyp.score, hyp.margin, hyp.transform, hyp.seeded))
         return edges
 
 

@@ -20,7 +20,7 @@ def run(args: argparse.Namespace) -> int:
     result = assemble(args.pieces, Path(args.checkpoint) if args.checkpoint else None, Path(args.out), args.plugins.registry,
                       refine=args.refine, samples=args.samples, fixed=fixed, seed=args.seed, steps=args.steps,
                       gt=Path(args.gt) if args.gt else None, registrar=args.registrar, no_registrar=args.no_registrar,
-                      flow_check=args.flow_check, facet_prior=args.facet_prior, run=Path(args.run) if args.run else None, force=args.force,
+                      flow_check=args.flow_check, facet_prior=args.facet_prior, flow_seeds=args.flow_seeds, run=Path(args.run) if args.run else None, force=args.force,
                       progress_seconds=args.progress_seconds)
     print(f"anchor: {result.anchor}; wrote {args.out}/: {', '.join(p.name for p in result.files)}")
     return 0
@@ -54,4 +54,6 @@ def add_parser(subparsers: Any) -> None:
                         "the quickstart's a fallback where the heads' assembly is not confident)")
     p.add_argument("--flow-check", action=argparse.BooleanOptionalAction, default=None,
                    help="the flow checks the registrar's assembly, scaling each fragment's confidence (default: the settings' eval.flow_check)")
+    p.add_argument("--flow-seeds", action=argparse.BooleanOptionalAction, default=None,
+                   help="the flow's sampled poses seed the registrar's hypotheses, kept where they mate best (default: the settings' eval.flow_seeds)")
     p.set_defaults(func=run)
