@@ -67,8 +67,9 @@ class SeedRecorder:
 
 
 def test_every_draw_of_the_flow_reaches_the_registrar(registry, batch_and_samples):
-    from sare.inference import Pipeline, infer, object_noise
     from conftest import tiny_model
+
+    from sare.inference import Pipeline, infer, object_noise
 
     samples, batch = batch_and_samples
     model = tiny_model(registry, ["fracture", "contact"])
@@ -91,8 +92,9 @@ def test_every_draw_of_the_flow_reaches_the_registrar(registry, batch_and_sample
 
 
 def test_a_registrar_without_initial_poses_is_refused_with_the_fix(registry):
-    from sare.inference import Pipeline
     from conftest import RecordingRegistrar
+
+    from sare.inference import Pipeline
 
     sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
     with pytest.raises(SareError, match=r"^eval.flow_seeds: the registrar RecordingRegistrar takes no initial poses .*set eval.flow_seeds=false$"):
