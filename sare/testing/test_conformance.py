@@ -199,8 +199,8 @@ def test_logger_contract(name, tmp_path):
 
 @pytest.mark.parametrize("name", names("registrar"))
 def test_registrar_contract(name, batch_and_samples):
-    """Shapes, the anchor kept at its input pose, proper rotations, confidences in [0, 1], edge
-    indices in range, and the same result for the same seed."""
+    """Shapes, the anchor kept at its input pose (with the flow's poses as seeds too), proper
+    rotations, confidences in [0, 1], edge indices in range, and the same result for the same seed."""
     from sare.inference import model_surfaces
 
     samples, _ = batch_and_samples
@@ -226,6 +226,11 @@ def test_registrar_contract(name, batch_and_samples):
     np.testing.assert_array_equal(again.translations, reg.translations)
     copied = pickle.loads(pickle.dumps(registrar))  # what eval.workers sends to its processes
     np.testing.assert_array_equal(copied.register(surfaces, probs, contact, sample.anchor, seed=3).rotations, reg.rotations)
+    # the flow's poses as starting hypotheses (eval.flow_seeds): the anchor still stays put
+    seeded = registrar.register(surfaces, probs, contact, sample.anchor, seed=3, initial=np.tile(np.eye(4), (2, k, 1, 1)))
+    assert seeded.rotations.shape == (k, 3, 3) and seeded.placed[sample.anchor]
+    np.testing.assert_allclose(seeded.rotations[sample.anchor], np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(seeded.translations[sample.anchor], 0.0, atol=1e-9)
 
 
 @pytest.mark.parametrize("name", names("surface_head"))
