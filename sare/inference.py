@@ -42,6 +42,7 @@ from sare.registrar_inputs import (
     REGISTRATION_STREAM,
     PartnerField,
     ProbabilityField,
+    blend,
     constant_probability,
     densify,
     facet_field,
@@ -119,12 +120,15 @@ class Pipeline:
     flow_check: bool = False  # the flow checks the registrar's assembly and scales each fragment's confidence (eval.flow_check)
     facet_prior: FacetPrior | None = None  # fracture probability from the meshes' facet roughness (eval.facet_prior)
     flow_seeds: bool = False  # every draw's poses seed the registrar's hypotheses (eval.flow_seeds)
+    fracture_fusion: float = 0.0  # weight of the query fracture head beside the surface head (eval.fracture_fusion)
 
     def __post_init__(self) -> None:
         if self.labels not in LABELS:
             raise SareError(f"eval.registrar_labels: '{self.labels}' is not one of {', '.join(LABELS)}")
         if not 0.0 <= self.structure_time <= 1.0:
             raise SareError(f"eval.structure_time: {self.structure_time} must lie in [0, 1]")
+        if not 0.0 <= self.fracture_fusion <= 1.0:
+            raise SareError(f"eval.fracture_fusion: {self.fracture_fusion} must lie in [0, 1]")
         if self.flow_seeds and self.registrar is not None and "initial" not in inspect.signature(self.registrar.register).parameters:
             raise SareError(f"eval.flow_seeds: the registrar {type(self.registrar).__name__} takes no initial poses "
                             "(Registrar.register's `initial`); set eval.flow_seeds=false")
@@ -151,7 +155,7 @@ class Pipeline:
         return cls(sampler, settings.samples, refiner, registrar, settings.registrar_labels, precision=settings.precision,
                    structure_time=settings.structure_time, surface_head=model.surface_head if settings.surface_head else None,
                    flow_check=settings.flow_check, workers=settings.workers, facet_prior=FacetPrior.from_node(settings.facet_prior),
-                   flow_seeds=settings.flow_seeds)
+                   flow_seeds=settings.flow_seeds, fracture_fusion=settings.fracture_fusion)
 
 
 @dataclass
@@ -240,7 +244,8 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     partner, field_, contact = _labels(pipeline.labels, sample, surfaces, outcome)
     surface_labels = fs is not None and pipeline.labels in SURFACE_LABELS
     if surface_labels and pipeline.surface_head is not None:
-        field_ = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
+        surface = nearest_field([s.points for s in surfaces], [pipeline.surface_head.probability(s) for s in surfaces])
+        field_ = blend(surface, field_, pipeline.fracture_fusion)
     pool = outcome.partner_prob if surface_labels and (pipeline.surface_head is not None or pipeline.facet_prior is not None) else None
 
     initial = outcome.flow_poses if pipeline.flow_seeds else None

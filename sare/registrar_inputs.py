@@ -140,6 +140,18 @@ def pooled_query(sample: Sample, per_query: np.ndarray, k: int) -> Callable[[int
     return nearest_field(split_queries(sample, sample.coord_in), split_queries(sample, np.asarray(per_query)), k)
 
 
+def blend(first: ProbabilityField, second: ProbabilityField, weight: float) -> ProbabilityField:
+    """``(1 - weight) * first + weight * second``: two opinions of where the fracture surfaces are
+    (``first`` alone at weight 0, without evaluating ``second``)."""
+    if weight == 0.0:
+        return first
+
+    def field(i: int, points: np.ndarray) -> np.ndarray:
+        return (1.0 - weight) * first(i, points) + weight * second(i, points)
+
+    return field
+
+
 def with_fracture(partner: PartnerField, fracture: ProbabilityField) -> PartnerField:
     """``partner``'s rows rescaled to sum to ``fracture``: which neighbour a point touches from one
     field, whether it is fracture surface at all from another."""

@@ -66,6 +66,9 @@ class InferenceSettings:
     points: int = bounded(5000, ge=1)  # fixed area-weighted surface samples per object that PA / CD are measured on (GARF: 5000)
     workers: int = bounded(1, ge=1)  # processes the registrar runs a batch's objects in; the results do not depend on it
     surface_head: bool = True  # the registrar reads the model's surface head (when it has one) for fracture probabilities; false: the query head's field
+    # where the registrar reads the surface head, the transformer's query fracture head joins it:
+    # fracture probability (1 - w) * surface head + w * query head (0: the surface head alone)
+    fracture_fusion: float = bounded(0.0, ge=0.0, le=1.0)
     # fracture probability from the meshes' facet roughness (FacetPrior's keys), for pieces broken
     # like Breaking Bad's, along a tetrahedral mesh; None: the heads alone
     facet_prior: Any = None

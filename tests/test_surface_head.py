@@ -103,6 +103,44 @@ def test_the_registrar_reads_the_surface_head_on_its_uniform_samples(registry, o
     assert Pipeline(sampler, registrar=recording, surface_head=head).points == 400  # the density it was fitted at
 
 
+def test_fracture_fusion_hands_the_registrar_both_heads_opinions(registry):
+    """eval.fracture_fusion = 0.5: each registration sample's fracture probability is the mean of
+    the surface head's and the transformer's query head's (nearest query, partner rows summed); the
+    query head's output reaches the registrar only then."""
+    from sare.data.sample import collate
+    from sare.inference import Pipeline, infer
+    from sare.registrar_inputs import fracture_of, nearest_query
+
+    fs, sample, surfaces, labels = _labelled(registry, "vase", 3, 0)
+    head = registry.build("surface_head", {"name": "descriptor_mlp", "steps": 50, "points": 400}, key="test")
+    head.fit(surfaces, labels, seed=0)
+    model = tiny_model(registry, ["contact", "partner"])
+    sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
+
+    def handed(fusion: float) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        recording = RecordingRegistrar()
+        pipeline = Pipeline(sampler, registrar=recording, structure_time=1.0, points=400, extra=100, surface_head=head, fracture_fusion=fusion)
+        outcome = infer(model, collate([sample]), [sample], pipeline, seed=0, indices=[0], fragment_sets=[fs])[0][0]
+        (got, frac, _), = recording.seen
+        query = fracture_of(nearest_query(sample, outcome.partner_prob))
+        return [query(i, s.points[:400]) for i, s in enumerate(got)], [f[:400] for f in frac]
+
+    query, fused = handed(0.5)
+    _, alone = handed(0.0)
+    for i in range(len(fused)):
+        np.testing.assert_allclose(fused[i], 0.5 * alone[i] + 0.5 * query[i], atol=1e-9)
+    assert max(np.abs(f - a).max() for f, a in zip(fused, alone)) > 0.01  # the query head moved the registrar's input
+    with torch.no_grad():  # another query head: the fused input follows it, the surface head's alone does not
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    query2, fused2 = handed(0.5)
+    _, alone2 = handed(0.0)
+    assert max(np.abs(a - b).max() for a, b in zip(query, query2)) > 0.01
+    for i in range(len(fused)):
+        np.testing.assert_allclose(alone2[i], alone[i], atol=1e-12)
+        np.testing.assert_allclose(fused2[i], 0.5 * alone[i] + 0.5 * query2[i], atol=1e-9)
+
+
 def test_training_fits_the_surface_head_once_and_leaves_the_flow_unchanged(tmp_path):
     """A recipe with a surface head trains the same flow weights as one without (the head is
     fitted on its own, before the first step), and its checkpoint carries the fitted head."""
