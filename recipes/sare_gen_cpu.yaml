@@ -7,7 +7,8 @@
 # steps. Measured levers (5000 steps, 800 training objects, the quickstart's 36 held-out fractures):
 # principal-axes frames 36.8 % [30.6, 43.6] against 32.8 % [28.4, 37.7] with arbitrary frames (flow
 # loss 0.063 against 0.083), and the model reaches 55 % on its training objects against 37 % held
-# out, so data, not capacity, limited it there.
+# out, so data, not capacity, limited it there. This recipe: 41.34 % [35.1, 47.2] at 12000 steps (left in
+# place 31.39 %), the median free rotation error still 89° (docs/results/sare_gen_cpu/).
 base: quickstart.yaml
 run:
   name: sare_gen_cpu
@@ -22,7 +23,7 @@ data:
 model:
   surface_head: null       # no registrar reads it here
 train:
-  max_steps: 12000         # about 55 min on one thread of the 2-core machine (~3.7 step/s with another job beside it)
+  max_steps: 12000         # about 70 min on one thread of the 2-core machine (~2.9 step/s with another job beside it)
   checkpoint_every: 2000
 eval:
   registrar: null          # the flow alone; eval.registrar={name: fracture_match} adds the registrar on the query heads
