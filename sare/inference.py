@@ -281,9 +281,8 @@ def _register_with(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, s
         probs = [field_(i, s.points) for i, s in enumerate(surfaces)]
     partners = None if partner is None else [partner(i, s.points) for i, s in enumerate(surfaces)]
     fixed = [i for i in range(len(surfaces)) if sample.hard[i] and i != sample.anchor]
-    if initial is None:
-        return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index, partner_prob=partners)
-    return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index, partner_prob=partners, initial=initial)
+    seeds = {} if initial is None else {"initial": initial}  # a registrar without `initial` runs unseeded (Pipeline checks)
+    return pipeline.registrar.register(surfaces, probs, contact, sample.anchor, fixed, seed=index, partner_prob=partners, **seeds)
 
 
 def _register_all(pipeline: Pipeline, samples: list[Sample], sets: list[FragmentSet | None], outcomes: list[Outcome],
