@@ -1,12 +1,22 @@
 """The registrar's geometric kernels against their definitions: the winding-number inside test,
-contact within a tolerance, the mating ICP's bounded correspondences, and the fracture band
-kept where the crease split loses it."""
+contact within a tolerance, the mating ICP's bounded correspondences, the compiled coarse search
+against its numpy statement, the coarse rotations, and the fracture band kept where the crease
+split loses it."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from sare_registrars.pairwise import PreparedFragment, contact, inside, mating_icp
+from sare_registrars.nearest import NearestGrid
+from sare_registrars.pairwise import (
+    OPPOSED,
+    PreparedFragment,
+    coarse_costs,
+    coarse_rotations,
+    contact,
+    inside,
+    mating_icp,
+)
 from scipy.spatial.transform import Rotation
 
 from sare.errors import ConfigError
@@ -79,6 +89,68 @@ def test_mating_icp_pulls_a_displaced_mate_back_onto_its_surface():
     assert np.degrees(Rotation.from_matrix(found[:3, :3]).magnitude()) < 0.5
     assert np.linalg.norm(found[:3, 3]) < 5e-3
     assert np.degrees(Rotation.from_matrix(offset[:3, :3]).magnitude()) > 3.0
+
+
+def _coarse_reference(rots, trans, src, src_n, lookup, target_n, cap, shifts=3):
+    """The coarse search written out in numpy, as its docstring states it: ties in the trimmed
+    set broken by sample order (a stable sort)."""
+    turned, turned_n = np.einsum("hij,mj->hmi", rots, src), np.einsum("hij,mj->hmi", rots, src_n)
+    trans, keep = trans.copy(), max(1, int(0.7 * len(src)))
+    for step in range(shifts + 1):
+        moved = turned + trans[:, None]
+        d, idx = lookup.query(moved.reshape(-1, 3))
+        d, idx = d.reshape(len(rots), -1), idx.reshape(len(rots), -1)
+        opp = np.einsum("hmi,hmi->hm", turned_n, target_n[idx])
+        d = np.where(opp < OPPOSED, np.minimum(d, cap), cap)
+        if step == shifts:
+            break
+        order = np.argsort(d, axis=1, kind="stable")[:, :keep]
+        trans += np.take_along_axis(lookup.points[idx] - moved, order[..., None], axis=1).mean(1)
+    return np.sort(d, axis=1)[:, :keep].mean(1), trans
+
+
+def test_compiled_coarse_search_equals_its_numpy_statement_and_recovers_a_known_offset():
+    """On a sphere cap and a turned, shifted copy of part of it (normals reversed: a mate), the
+    compiled search gives the numpy statement's costs and translations for 300 rotations, cap
+    ties included; from the true rotation its translation steps pull a 0.02 offset back to the
+    true position, at a cost near zero, while random rotations cost more."""
+    points, normals = _sphere(4000, seed=2)
+    cap_side = points[:, 2] > 0.3
+    target, target_n = points[cap_side], normals[cap_side]
+    spacing, cap = 0.03, 0.2
+    lookup = NearestGrid(target, spacing, cap)
+    true = Rotation.from_rotvec([0.3, -0.2, 0.5])
+    part = np.flatnonzero(target[:, 2] > 0.6)[::7]
+    src, src_n = true.inv().apply(target[part]) + [0.1, 0.2, -0.3], -true.inv().apply(target_n[part])
+    rots = np.concatenate([true.as_matrix()[None], Rotation.random(299, random_state=4).as_matrix()])
+    trans = np.asarray(target[part].mean(0)) - rots @ src.mean(0) + [0.02, 0.0, 0.0]
+    costs, moved = coarse_costs(rots, trans, src, src_n, lookup, target_n, cap)
+    ref_costs, ref_moved = _coarse_reference(rots, trans, src, src_n, lookup, target_n, cap)
+    np.testing.assert_allclose(costs, ref_costs, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(moved, ref_moved, rtol=0, atol=1e-12)
+    assert np.isclose(costs, cap).sum() > 10  # hypotheses whose kept samples are all at the cap: ties exercised
+    true_t = true.apply(-np.array([0.1, 0.2, -0.3]))
+    assert np.linalg.norm(moved[0] - true_t) < 1e-9 and costs[0] < 1e-9
+    assert np.median(costs[1:]) > spacing
+
+
+def test_coarse_rotations_turn_the_source_normal_onto_the_target_at_every_twist():
+    """The first uniform draws come first; each of the 7 cone directions (the target and six
+    tilted by tilt_deg about it) takes every twist, and every twisted rotation maps the source
+    normal onto its direction, opposite normals included."""
+    rng = np.random.default_rng(5)
+    for source, target in [(rng.normal(size=3), rng.normal(size=3)), (np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0]))]:
+        rots = coarse_rotations(source, target, twists=8, tilt_deg=12.0, random=5, rng=np.random.default_rng(1))
+        assert rots.shape == (5 + 7 * 8, 3, 3)
+        np.testing.assert_allclose(rots[:5], Rotation.random(5, random_state=np.random.default_rng(1)).as_matrix())
+        a, b = source / np.linalg.norm(source), target / np.linalg.norm(target)
+        mapped = rots[5:] @ a
+        angles = np.degrees(np.arccos(np.clip(mapped @ b, -1, 1))).reshape(7, 8)
+        np.testing.assert_allclose(angles[0], 0.0, atol=1e-4)
+        np.testing.assert_allclose(angles[1:], 12.0, atol=1e-4)
+        np.testing.assert_allclose(np.linalg.det(rots), 1.0)
+        twist = rots[5:13] @ rots[5].T  # the twists about the target: distinct turns about b
+        assert np.allclose(twist @ b, b[None]) and len({round(float(Rotation.from_matrix(t).magnitude()), 6) for t in twist}) == 5
 
 
 def _cube(per_face: int = 900) -> tuple[np.ndarray, np.ndarray]:

@@ -44,7 +44,10 @@ class Greedy(Assembly):
     than this waits (its rank is scaled down); ``beam``: partial assemblies kept per round (1: plain
     greedy); ``starts`` (lone anchor only): while the assembly mates less than ``enough`` of all
     fracture area, it is grown again from up to ``starts`` - 1 other fragments and the one that
-    mates most is kept (1: the anchor only)."""
+    mates most is kept (1: the anchor only); ``incremental``: from the second round on, a candidate
+    is searched against the fragment placed last only (its exposed fracture samples) and judged
+    on the whole assembly beside its previous pose, so a round costs one small registration per
+    candidate instead of one against the growing assembly (false: against the whole assembly)."""
 
     def __init__(
         self,
@@ -53,8 +56,10 @@ class Greedy(Assembly):
         beam: Annotated[int, Bounds(ge=1)] = 1,
         starts: Annotated[int, Bounds(ge=1)] = 5,
         enough: Annotated[float, Bounds(ge=0, le=1)] = 0.8,
+        incremental: bool = False,
     ):
         self.min_mated_share, self.clear_margin, self.beam, self.starts, self.enough = min_mated_share, clear_margin, beam, starts, enough
+        self.incremental = incremental
 
     def assemble(self, fragments: Sequence[PreparedFragment], contact_prob: np.ndarray, roots: Sequence[int], context: Context,
                  rng: np.random.Generator) -> tuple[dict[int, np.ndarray], dict[int, PairEvidence], list[PairEvidence]]:
@@ -63,9 +68,10 @@ class Greedy(Assembly):
         frags, roots = list(fragments), list(roots)
         settings = (context.pair, rng, context.contact_threshold, self.min_mated_share, context.max_penetration, self.clear_margin, self.beam)
         if len(roots) == 1 and self.starts > 1:
-            poses, placements, _ = restarted_assembly(frags, contact_prob, roots[0], *settings, self.starts, self.enough, seeds=context.seeds)
+            poses, placements, _ = restarted_assembly(frags, contact_prob, roots[0], *settings, self.starts, self.enough, seeds=context.seeds,
+                                                      incremental=self.incremental)
         else:
-            poses, placements, _ = greedy_assembly(frags, contact_prob, roots, *settings, seeds=context.seeds)
+            poses, placements, _ = greedy_assembly(frags, contact_prob, roots, *settings, seeds=context.seeds, incremental=self.incremental)
         via, edges = {}, []
         for p in placements:
             h, kept = p.hypothesis, p.fragment in poses
@@ -208,6 +214,7 @@ _Candidate = tuple[float, Placement, np.ndarray, np.ndarray, float]
 def greedy_assembly(
     frags: list[PreparedFragment], contact_prob: np.ndarray, roots: list[int], cfg: PairSettings, rng: np.random.Generator,
     contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, beam: int = 1, seeds: Seeds = no_seeds,
+    incremental: bool = False,
 ) -> tuple[dict[int, np.ndarray], list[Placement], float]:
     """World poses of the fragments the greedy assembly could place (the roots at identity), the
     placement evidence of every free fragment it tried (the last attempt for unplaced ones), and
@@ -220,7 +227,8 @@ def greedy_assembly(
     share of all fracture area are kept, and the finished one that mates most wins: the fracture
     surfaces of a right assembly all mate, while an early wrong placement leaves the later
     fragments less to mate with. ``seeds(f, root)``: starting poses of fragment f in the frame
-    of ``roots[0]`` (the flow's), registered beside the search's own."""
+    of ``roots[0]`` (the flow's), registered beside the search's own. ``incremental``: see
+    :class:`Greedy`."""
     areas = [sample_area(f) for f in frags]
     fracture_area = sum(float(a[f.fracture].sum()) for a, f in zip(areas, frags))
     tol = cfg.tolerance * max(f.spacing for f in frags)
@@ -230,7 +238,7 @@ def greedy_assembly(
         children = []
         for state in live:
             found = _candidates(state, frags, areas, contact_prob, cfg, rng, tol, contact_threshold, min_share, max_penetration, clear_margin,
-                                partial(seeds, frame=roots[0]))
+                                partial(seeds, frame=roots[0]), incremental)
             if found is None:
                 done.append(state)
                 continue
@@ -245,7 +253,7 @@ def greedy_assembly(
 def restarted_assembly(
     frags: list[PreparedFragment], contact_prob: np.ndarray, anchor: int, cfg: PairSettings, rng: np.random.Generator,
     contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float, beam: int, starts: int, enough: float,
-    seeds: Seeds = no_seeds,
+    seeds: Seeds = no_seeds, incremental: bool = False,
 ) -> tuple[dict[int, np.ndarray], list[Placement], float]:
     """:func:`greedy_assembly` grown from the anchor and, while the best assembly so far mates less
     than ``enough`` of all fracture area, from up to ``starts`` - 1 other fragments (largest
@@ -253,14 +261,15 @@ def restarted_assembly(
     wins. A right assembly mates nearly all its fracture surface, while a wrong early placement
     strands the rest; another start grows in another order and avoids that placement."""
     settings = (contact_threshold, min_share, max_penetration, clear_margin, beam)
-    best = greedy_assembly(frags, contact_prob, [anchor], cfg, rng, *settings, seeds=seeds)
+    best = greedy_assembly(frags, contact_prob, [anchor], cfg, rng, *settings, seeds=seeds, incremental=incremental)
     area = [float(sample_area(f)[f.fracture].sum()) for f in frags]
     others = sorted((f for f in range(len(frags)) if f != anchor), key=lambda f: -area[f])[: starts - 1]
     streams = rng.integers(0, 2**63 - 1, size=len(others))  # each start its own stream: the same run however many came before
     for start, stream in zip(others, streams):
         if best[2] >= enough:
             break
-        poses, placements, value = greedy_assembly(frags, contact_prob, [start], cfg, np.random.default_rng(stream), *settings, seeds=seeds)
+        poses, placements, value = greedy_assembly(frags, contact_prob, [start], cfg, np.random.default_rng(stream), *settings, seeds=seeds,
+                                                   incremental=incremental)
         if anchor not in poses or value <= best[2]:
             continue
         frame = np.linalg.inv(poses[anchor])
@@ -276,7 +285,7 @@ def restarted_assembly(
 def _candidates(
     state: _State, frags: list[PreparedFragment], areas: list[np.ndarray], contact_prob: np.ndarray, cfg: PairSettings, rng: np.random.Generator,
     tol: float, contact_threshold: float, min_share: float, max_penetration: float, clear_margin: float,
-    seeds: Callable[[int], list[np.ndarray]],
+    seeds: Callable[[int], list[np.ndarray]], incremental: bool = False,
 ) -> tuple[list[_Candidate], np.ndarray, np.ndarray] | None:
     """The placeable candidates of one round, best rank first, with the composite's sample owners
     and their indices in the owners (None when nothing can be placed). Records every attempt."""
@@ -288,6 +297,9 @@ def _candidates(
     if not target.fracture.any():
         return None
     target_area = np.concatenate([areas[o] for o in sorted(poses)])
+    newcomer = None  # the fragment placed last, alone, for the incremental search
+    if incremental and state.last is not None and state.exposed[state.last].any():
+        newcomer, _, _ = composite(frags, {state.last: poses[state.last]}, state.exposed)
     out: list[_Candidate] = []
     for f in free:  # a free fragment has nothing consumed: its whole fracture region is exposed
         score: Judge = partial(judge, target, frags[f], target_area, areas[f], tol, cfg.penetration_weight)
@@ -296,6 +308,14 @@ def _candidates(
             # not expected to touch the newcomer: its previous pose, judged again on what is exposed now
             hyp = score(np.zeros(0, int), np.zeros(0, int), previous.pose)
             hyp.margin = previous.hypothesis.margin
+        elif newcomer is not None and previous is not None:
+            # a placement only changes the assembly near the newcomer: the previous pose judged on
+            # what is exposed now, or a pose found against the newcomer, whichever scores higher
+            hyp = score(np.zeros(0, int), np.zeros(0, int), previous.pose)
+            hyp.margin = previous.hypothesis.margin
+            fresh = register_pair(newcomer, frags[f], cfg, rng, judge=score, seeds=seeds(f))
+            if fresh is not None and fresh.score > hyp.score:
+                hyp = fresh
         else:
             hyp = register_pair(target, frags[f], cfg, rng, judge=score, seeds=seeds(f))
         if hyp is None:

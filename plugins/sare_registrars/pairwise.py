@@ -62,6 +62,15 @@ class PreparedFragment:
     probe: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # evenly spread samples for volume tests
     dipoles: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # samples of the winding-number test
     dipole_area: np.ndarray = field(default_factory=lambda: np.zeros(0))  # their area shares
+    grids: dict[tuple[float, float], NearestGrid] = field(default_factory=dict, repr=False)  # :meth:`fracture_grid`'s
+
+    def fracture_grid(self, voxel: float, margin: float) -> NearestGrid:
+        """The nearest-sample grid over the fracture samples, built once per (voxel, margin): a
+        round of the greedy assembly registers every candidate against one composite."""
+        key = (voxel, margin)
+        if key not in self.grids:
+            self.grids[key] = NearestGrid(self.points[self.fracture], voxel, margin)
+        return self.grids[key]
 
     @cached_property
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -146,13 +155,23 @@ def coarse_rotations(source_normal: np.ndarray, target_normal: np.ndarray, twist
     if np.linalg.norm(source_normal) > 0.3 and np.linalg.norm(target_normal) > 0.3 and twists:
         perp = np.cross(b, [1.0, 0.0, 0.0] if abs(b[0]) < 0.9 else [0.0, 1.0, 0.0])
         perp /= np.linalg.norm(perp)
-        targets = [b] + [Rotation.from_rotvec(Rotation.from_rotvec(b * phi).apply(perp) * np.radians(tilt_deg)).apply(b)
-                         for phi in np.linspace(0, 2 * np.pi, 6, endpoint=False)]
+        axes = Rotation.from_rotvec(np.outer(np.linspace(0, 2 * np.pi, 6, endpoint=False), b)).apply(perp)
+        targets = np.concatenate([b[None], Rotation.from_rotvec(axes * np.radians(tilt_deg)).apply(b)])  # b and 6 tilted about it
         angles = np.linspace(0, 2 * np.pi, twists, endpoint=False)
-        for tgt in targets:
-            align, _ = Rotation.align_vectors(tgt[None], a[None])
-            out.append((Rotation.from_rotvec(np.outer(angles, tgt)) * align).as_matrix())
+        twist = Rotation.from_rotvec((targets[:, None, :] * angles[None, :, None]).reshape(-1, 3))
+        align = _aligning(a, targets).as_quat()
+        out.append((twist * Rotation.from_quat(np.repeat(align, twists, axis=0))).as_matrix())
     return np.concatenate(out) if out else np.eye(3)[None]
+
+
+def _aligning(a: np.ndarray, targets: np.ndarray) -> Rotation:
+    """The smallest rotations taking unit vector ``a`` onto each unit row of ``targets`` (a half
+    turn about an axis perpendicular to ``a`` where a target is opposite)."""
+    axis = np.cross(a, targets)
+    sine, cosine = np.linalg.norm(axis, axis=1), targets @ a
+    perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    axis = np.where(sine[:, None] > 1e-9, axis / np.maximum(sine, 1e-12)[:, None], perp / np.linalg.norm(perp))
+    return Rotation.from_rotvec(axis * np.arctan2(sine, cosine)[:, None])
 
 
 def coarse_costs(
@@ -162,23 +181,14 @@ def coarse_costs(
     """Per hypothesis: translation-only ICP steps from the given translations (patches that are
     only part of their mate are not centred on it), then the trimmed mean distance of ``src`` to
     the target samples (``lookup`` over them; ``target_n`` their normals), non-opposed normals
-    counting as ``cap``. Returns (costs (H,), translations (H, 3))."""
-    target = lookup.points
-    turned, turned_n = np.einsum("hij,mj->hmi", rots, src), np.einsum("hij,mj->hmi", rots, src_n)
-    trans = trans.copy()
+    counting as ``cap``. Returns (costs (H,), translations (H, 3)). The loop is compiled
+    (:mod:`sare_registrars.kernels`), imported here so that loading the plugin compiles nothing."""
+    from sare_registrars.kernels import coarse_search
+
     keep = max(1, int(0.7 * len(src)))
-    for step in range(shifts + 1):
-        moved = turned + trans[:, None]
-        d, idx = lookup.query(moved.reshape(-1, 3))
-        d, idx = d.reshape(len(rots), -1), idx.reshape(len(rots), -1)
-        opp = np.einsum("hmi,hmi->hm", turned_n, target_n[idx])
-        d = np.where(opp < OPPOSED, np.minimum(d, cap), cap)
-        if step == shifts:
-            break
-        order = np.argsort(d, axis=1)[:, :keep]
-        delta = np.take_along_axis(target[idx] - moved, order[..., None], axis=1)
-        trans += delta.mean(1)
-    return np.sort(d, axis=1)[:, :keep].mean(1), trans
+    return coarse_search(np.ascontiguousarray(rots, float), np.ascontiguousarray(trans, float), np.ascontiguousarray(src, float),
+                         np.ascontiguousarray(src_n, float), lookup.points, np.ascontiguousarray(target_n, float), lookup.nearest,
+                         lookup.low, float(lookup.voxel), lookup.shape, float(cap), OPPOSED, shifts, keep)
 
 
 def diverse(order: np.ndarray, rots: np.ndarray, count: int, degrees: float) -> list[int]:
@@ -378,7 +388,7 @@ def register_pair(
         return mating_icp(fj.points[source], fj.normals[source], fi.points[target], fi.normals[target], transform, 3 * spacing,
                           1.5 * spacing, cfg.icp_iterations, FINE_POINTS)
 
-    lookup = NearestGrid(fi.points[target], spacing, cap)
+    lookup = fi.fracture_grid(spacing, cap) if pair is None else NearestGrid(fi.points[target], spacing, cap)
     coarse = []
     for index, (p, q) in enumerate(candidates):
         uniform = (cfg.region_rotations or cfg.random_rotations) if index == 0 else cfg.random_rotations

@@ -1,0 +1,68 @@
+"""Compiled inner loop of the coarse pose search (numba).
+
+The coarse search scores ~10³ rotations per patch pair, each by a few translation-only ICP steps
+over ~10² subsampled points against a :class:`~sare_registrars.nearest.NearestGrid`. In numpy
+every step materialises (H, m, 3) temporaries and a per-row argsort; here one pass per
+hypothesis keeps them in registers and cache (measured in ``benchmarks/bench_registrar.py``).
+numba rather than a C extension: a pip wheel, no compiler on the user's machine, and the loop
+stays readable Python. Imported on first use, so ``import sare_registrars`` stays cheap.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def coarse_search(
+    rots: np.ndarray, trans: np.ndarray, src: np.ndarray, src_n: np.ndarray, points: np.ndarray, normals: np.ndarray,
+    nearest: np.ndarray, low: np.ndarray, voxel: float, shape: np.ndarray, cap: float, opposed: float, shifts: int, keep: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per hypothesis h (rotation ``rots[h]``, start ``trans[h]``): ``shifts`` translation steps,
+    each by the mean offset of the ``keep`` closest of ``src`` to their nearest grid sample, then
+    the mean of the ``keep`` smallest distances, where a sample whose normal does not oppose its
+    nearest sample's (cosine ≥ ``opposed``) counts as ``cap``. Returns (costs (H,), translations
+    (H, 3)); the same quantities as :func:`sare_registrars.pairwise.coarse_costs` documents."""
+    count, m = rots.shape[0], src.shape[0]
+    costs = np.empty(count)
+    out = trans.copy()
+    moved = np.empty((m, 3))
+    turned = np.empty((m, 3))
+    turned_n = np.empty((m, 3))
+    dist = np.empty(m)
+    found = np.empty(m, np.int64)
+    s0, s1 = shape[1] * shape[2], shape[2]
+    for h in range(count):
+        r = rots[h]
+        for i in range(m):
+            for a in range(3):
+                turned[i, a] = r[a, 0] * src[i, 0] + r[a, 1] * src[i, 1] + r[a, 2] * src[i, 2]
+                turned_n[i, a] = r[a, 0] * src_n[i, 0] + r[a, 1] * src_n[i, 1] + r[a, 2] * src_n[i, 2]
+        for step in range(shifts + 1):
+            for i in range(m):
+                flat = 0
+                for a in range(3):
+                    x = turned[i, a] + out[h, a]
+                    moved[i, a] = x
+                    cell = int(np.floor((x - low[a]) / voxel))
+                    cell = min(max(cell, 0), shape[a] - 1)
+                    flat += cell * (s0 if a == 0 else s1 if a == 1 else 1)
+                j = nearest[flat]
+                found[i] = j
+                d2, opp = 0.0, 0.0
+                for a in range(3):
+                    diff = moved[i, a] - points[j, a]
+                    d2 += diff * diff
+                    opp += turned_n[i, a] * normals[j, a]
+                dist[i] = min(np.sqrt(d2), cap) if opp < opposed else cap
+            if step == shifts:
+                break
+            order = np.argsort(dist, kind="mergesort")[:keep]
+            for a in range(3):
+                shift = 0.0
+                for i in order:
+                    shift += points[found[i], a] - moved[i, a]
+                out[h, a] += shift / keep
+        costs[h] = np.sort(dist)[:keep].mean()
+    return costs, out
