@@ -120,7 +120,8 @@ def test_the_assembly_is_a_nested_node_resolved_with_its_defaults(registry):
     from sare_registrars.tree import Tree
 
     resolved = registry.resolve("registrar", {"name": "fracture_match"}, key="test")
-    assert resolved.params["assembly"] == {"name": "greedy", "min_mated_share": 0.05, "clear_margin": 0.1, "beam": 1, "starts": 5, "enough": 0.8}
+    assert resolved.params["assembly"] == {"name": "greedy", "min_mated_share": 0.05, "clear_margin": 0.1, "beam": 1, "starts": 5, "enough": 0.8,
+                                          "incremental": False}
     node = {"name": "fracture_match", "assembly": {"name": "greedy", "starts": 2}}
     assert registry.resolve("registrar", node, key="test").params["assembly"]["starts"] == 2
     built = registry.build("registrar", node, key="test")

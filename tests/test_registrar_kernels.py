@@ -50,6 +50,27 @@ def test_inside_is_the_solid_away_from_its_surface_and_false_outside_the_boundin
     assert not inside(np.zeros((0, 3)), frag, margin).any()
 
 
+def test_a_composite_is_inside_where_one_of_its_placed_fragments_is():
+    """Two unit spheres placed 3 apart as one composite (the greedy assembly's target): points
+    inside either sphere are inside, the gap between them and the space around are not, exactly
+    as each sphere alone says."""
+    from sare_registrars.greedy import composite
+
+    points, normals = _sphere(2000)
+    frags = [_fragment(points, normals, np.zeros(len(points), bool)) for _ in range(2)]
+    shifted = np.eye(4)
+    shifted[0, 3] = 3.0
+    joined, _, _ = composite(frags, {0: np.eye(4), 1: shifted}, {0: frags[0].fracture, 1: frags[1].fracture})
+    assert len(joined.solids) == 2
+    rng = np.random.default_rng(2)
+    query = rng.uniform([-1.5, -1.5, -1.5], [4.5, 1.5, 1.5], (6000, 3))
+    alone = inside(query, frags[0], 0.05) | inside(query - [3.0, 0.0, 0.0], frags[1], 0.05)
+    got = inside(query, joined, 0.05)
+    np.testing.assert_array_equal(got, alone)
+    deep = (np.linalg.norm(query, axis=1) < 0.9) | (np.linalg.norm(query - [3.0, 0.0, 0.0], axis=1) < 0.9)
+    assert got[deep].all() and not got[np.abs(query[:, 0] - 1.5) < 0.4].any()
+
+
 def test_contact_is_a_fracture_sample_within_tolerance_with_opposed_normals():
     points, normals = _sphere(2000)
     fracture = points[:, 2] > 0.3

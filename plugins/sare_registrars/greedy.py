@@ -153,9 +153,11 @@ def composite(frags: list[PreparedFragment], poses: dict[int, np.ndarray], expos
     probe = np.concatenate([frags[o].probe + start for o, start in zip(order, starts)])
     dipoles = np.concatenate([frags[o].dipoles + start for o, start in zip(order, starts)])
     area = np.concatenate([frags[o].dipole_area for o in order])
+    ends = np.cumsum([0] + [len(frags[o].dipoles) for o in order])
+    members = [(slice(int(a), int(b)), (m[0].min(0), m[0].max(0))) for a, b, m in zip(ends[:-1], ends[1:], placed)]
     joined = PreparedFragment(points, normals, fracture, tree, cKDTree(points[region] if len(region) else np.full((1, 3), FAR)),
                               cKDTree(points[rest] if len(rest) else np.full((1, 3), FAR)), max(frags[o].spacing for o in order),
-                              patches, probe, dipoles, area)
+                              patches, probe, dipoles, area, members=members)
     return joined, owner, local
 
 

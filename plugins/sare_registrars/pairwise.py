@@ -63,6 +63,13 @@ class PreparedFragment:
     dipoles: np.ndarray = field(default_factory=lambda: np.zeros(0, int))  # samples of the winding-number test
     dipole_area: np.ndarray = field(default_factory=lambda: np.zeros(0))  # their area shares
     grids: dict[tuple[float, float], NearestGrid] = field(default_factory=dict, repr=False)  # :meth:`fracture_grid`'s
+    members: list[tuple[slice, tuple[np.ndarray, np.ndarray]]] | None = None  # a composite's placed fragments: see :attr:`solids`
+
+    @property
+    def solids(self) -> list[tuple[slice, tuple[np.ndarray, np.ndarray]]]:
+        """(its dipoles as a slice of :attr:`dipoles`, bounding box) per closed surface: the
+        fragment itself, or each placed fragment of a composite."""
+        return self.members if self.members is not None else [(slice(0, len(self.dipoles)), self.bounds)]
 
     def fracture_grid(self, voxel: float, margin: float) -> NearestGrid:
         """The nearest-sample grid over the fracture samples, built once per (voxel, margin): a
@@ -273,22 +280,23 @@ def inside(points: np.ndarray, frag: PreparedFragment, margin: float) -> np.ndar
     The generalised winding number of the oriented samples (each a dipole weighted by its share
     of the area) is ~1 inside and ~0 outside, for solids and thin shells alike, where the sign of
     the nearest sample's normal is only right close to the surface. Points outside the samples'
-    bounding box are outside without the test."""
+    bounding box are outside without the test. A composite of placed fragments is inside where
+    it is inside one of them, each tested only for the points in its own bounding box, so the
+    test costs what the nearby fragments cost, not the whole assembly."""
+    # compiled: imported where used, so loading the plugin compiles nothing
+    from sare_registrars.kernels import winding_numbers
+
     out = np.zeros(len(points), bool)
     low, high = frag.bounds
     boxed = np.flatnonzero(((points > low) & (points < high)).all(1))
     d, _ = frag.tree.query(points[boxed], distance_upper_bound=margin)
     clear = boxed[~np.isfinite(d)]  # no sample within the margin
-    if len(clear) == 0:
-        return out
-    src = frag.points[frag.dipoles]
-    moment = frag.normals[frag.dipoles] * frag.dipole_area[:, None]
-    query = points[clear]
-    # (src - query) . moment and |src - query|^2 for every pair, as matrix products
-    numerator = np.einsum("mj,mj->m", src, moment)[None] - query @ moment.T
-    dist2 = np.maximum((src**2).sum(1)[None] + (query**2).sum(1)[:, None] - 2 * query @ src.T, 1e-12)
-    winding = (numerator / (dist2 * np.sqrt(dist2))).sum(1)
-    out[clear] = winding / (4 * np.pi) > 0.5
+    for dipoles, (solid_low, solid_high) in frag.solids:
+        near = clear[((points[clear] > solid_low) & (points[clear] < solid_high)).all(1)]
+        if len(near):
+            src = frag.dipoles[dipoles]
+            moment = frag.normals[src] * frag.dipole_area[dipoles, None]
+            out[near] |= winding_numbers(np.ascontiguousarray(points[near]), frag.points[src], moment) > 0.5
     return out
 
 
