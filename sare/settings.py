@@ -42,6 +42,7 @@ class InferenceSettings:
 
     split: str = "val"
     root: str | None = None  # evaluate on this Breaking Bad root (e.g. a real-object set); None = data.root
+    max_parts: int | None = bounded(None, ge=2)  # evaluate objects of up to this many fragments (None: data.max_parts); at most the checkpoint's model.max_parts
     sampler: Any = field(default_factory=lambda: {"name": "euler", "steps": 50})
     samples: int = bounded(1, ge=1, le=64)  # each sample is a full sampling run; `sare assemble --samples` has the same bound
     refine: bool = False

@@ -206,7 +206,9 @@ def data_stage(recipe: DictConfig, registry: Registry) -> Path:
 
 
 def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool, queries: int | None = None, allocator: Any = None,
-                 limit: int | None = None, root: str | None = None) -> FragmentDataset:
+                 limit: int | None = None, root: str | None = None, max_parts: int | None = None) -> FragmentDataset:
+    """``root``, ``max_parts``: the evaluation's own data root and largest fragment count, in
+    place of ``data.root`` and ``data.max_parts`` (and the reader's ``max_parts``)."""
     d = recipe.data
     if str(d.canonical) not in CANONICAL:
         raise ConfigError(f"data.canonical: '{d.canonical}' is not one of {', '.join(CANONICAL)}")
@@ -214,10 +216,15 @@ def make_dataset(recipe: DictConfig, registry: Registry, split: str, train: bool
         raise ConfigError(f"data.random_rotation_axis: '{d.random_rotation_axis}' is not one of {', '.join(AXES)} (or null for any rotation)")
     if root is not None and not registry.resolve("reader", d.reader, "data.reader", ("root", "split")).accepts("root"):
         raise ConfigError(f"eval.root is set but reader '{container(d.reader)['name']}' reads no root; set eval.root: null and point data.reader at the data")
-    reader = registry.build("reader", d.reader, key="data.reader", root=str(root or d.root), split=split)
+    reader_node = d.reader
+    if max_parts is not None:
+        if not registry.resolve("reader", d.reader, "data.reader", ("root", "split")).accepts("max_parts"):
+            raise ConfigError(f"eval.max_parts is set but reader '{container(d.reader)['name']}' has no max_parts; set eval.max_parts: null")
+        reader_node = {**container(d.reader), "max_parts": int(max_parts)}
+    reader = registry.build("reader", reader_node, key="data.reader", root=str(root or d.root), split=split)
     alloc = registry.build("allocator", allocator if allocator is not None else d.allocator, key="data.allocator")
-    prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries), int(d.max_parts),
-                      eval_points=0 if train else int(recipe.eval.points))
+    prep = PrepConfig(int(queries or d.queries), int(d.dense_per_query), int(d.min_dense), d.frac_tau, int(d.contact_min_queries),
+                      int(max_parts or d.max_parts), eval_points=0 if train else int(recipe.eval.points))
     limit = limit or (d.max_train_objects if train else d.max_eval_objects)
     dataset = FragmentDataset(reader, alloc, prep, seed=int(recipe.run.seed), train=train, global_rotation=bool(d.random_rotation), limit=limit, canonical=str(d.canonical),
                                part_rotation=bool(d.part_rotation), rotation_axis=d.random_rotation_axis, known_prob=float(d.known_prob) if train else 0.0)
@@ -329,7 +336,12 @@ def _evaluate(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plug
     device = pick_device(str(recipe.run.device))
     model, _ = load_checkpoint(checkpoint, registry, device)
     settings = inference_settings(recipe)
-    dataset = make_dataset(recipe, registry, settings.split, train=False, queries=settings.queries, allocator=settings.allocator, root=settings.root)
+    supported = int(model.max_parts)
+    if settings.max_parts is not None and settings.max_parts > supported:
+        raise ConfigError(f"eval.max_parts: {settings.max_parts}, but {checkpoint} supports at most {supported} fragments (model.max_parts); "
+                          f"set eval.max_parts <= {supported}, or train with model.max_parts >= {settings.max_parts}")
+    dataset = make_dataset(recipe, registry, settings.split, train=False, queries=settings.queries, allocator=settings.allocator, root=settings.root,
+                           max_parts=settings.max_parts)
     pipeline = Pipeline.from_settings(settings, registry, model)
     subset = container(recipe.data.reader).get("subset")
     summary = evaluate(model, dataset, pipeline, out_dir, protocol=settings.protocol, buckets=[tuple(b) for b in settings.buckets],
