@@ -336,10 +336,9 @@ def _evaluate(recipe: DictConfig, out_dir: Path, checkpoint: Path, plugins: Plug
     device = pick_device(str(recipe.run.device))
     model, _ = load_checkpoint(checkpoint, registry, device)
     settings = inference_settings(recipe)
-    supported = int(model.max_parts)
-    if settings.max_parts is not None and settings.max_parts > supported:
-        raise ConfigError(f"eval.max_parts: {settings.max_parts}, but {checkpoint} supports at most {supported} fragments (model.max_parts); "
-                          f"set eval.max_parts <= {supported}, or train with model.max_parts >= {settings.max_parts}")
+    if settings.max_parts is not None and settings.max_parts > int(model.max_parts):
+        raise ConfigError(f"eval.max_parts: {settings.max_parts}, but {checkpoint} supports at most {model.max_parts} fragments (model.max_parts); "
+                          f"set eval.max_parts <= {model.max_parts}, or train with model.max_parts >= {settings.max_parts}")
     dataset = make_dataset(recipe, registry, settings.split, train=False, queries=settings.queries, allocator=settings.allocator, root=settings.root,
                            max_parts=settings.max_parts)
     pipeline = Pipeline.from_settings(settings, registry, model)
