@@ -306,18 +306,16 @@ def _candidates(
     for f in free:  # a free fragment has nothing consumed: its whole fracture region is exposed
         score: Judge = partial(judge, target, frags[f], target_area, areas[f], tol, cfg.penetration_weight)
         previous = state.attempts.get(f)
-        if state.last is not None and previous is not None and contact_prob[f, state.last] < contact_threshold:
-            # not expected to touch the newcomer: its previous pose, judged again on what is exposed now
+        if previous is not None and (newcomer is not None or (state.last is not None and contact_prob[f, state.last] < contact_threshold)):
+            # its previous pose, judged again on what is exposed now
             hyp = score(np.zeros(0, int), np.zeros(0, int), previous.pose)
             hyp.margin = previous.hypothesis.margin
-        elif newcomer is not None and previous is not None:
-            # a placement only changes the assembly near the newcomer: the previous pose judged on
-            # what is exposed now, or a pose found against the newcomer, whichever scores higher
-            hyp = score(np.zeros(0, int), np.zeros(0, int), previous.pose)
-            hyp.margin = previous.hypothesis.margin
-            fresh = register_pair(newcomer, frags[f], cfg, rng, judge=score, seeds=seeds(f))
-            if fresh is not None and fresh.score > hyp.score:
-                hyp = fresh
+            if newcomer is not None and contact_prob[f, state.last] >= contact_threshold:
+                # a placement only changes the assembly near the newcomer: a pose found against it
+                # replaces the previous one when it scores higher
+                fresh = register_pair(newcomer, frags[f], cfg, rng, judge=score, seeds=seeds(f))
+                if fresh is not None and fresh.score > hyp.score:
+                    hyp = fresh
         else:
             hyp = register_pair(target, frags[f], cfg, rng, judge=score, seeds=seeds(f))
         if hyp is None:

@@ -19,7 +19,8 @@ from numba import njit
 @njit(cache=True, nogil=True)
 def coarse_search(
     rots: np.ndarray, trans: np.ndarray, src: np.ndarray, src_n: np.ndarray, points: np.ndarray, normals: np.ndarray,
-    nearest: np.ndarray, low: np.ndarray, voxel: float, shape: np.ndarray, cap: float, opposed: float, shifts: int, keep: int,
+    nearest: np.ndarray, low: np.ndarray, voxel: float, shape: np.ndarray, strides: np.ndarray, cap: float, opposed: float, shifts: int,
+    keep: int,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per hypothesis h (rotation ``rots[h]``, start ``trans[h]``): ``shifts`` translation steps,
     each by the mean offset of the ``keep`` closest of ``src`` to their nearest grid sample, then
@@ -34,7 +35,6 @@ def coarse_search(
     turned_n = np.empty((m, 3))
     dist = np.empty(m)
     found = np.empty(m, np.int64)
-    s0, s1 = shape[1] * shape[2], shape[2]
     for h in range(count):
         r = rots[h]
         for i in range(m):
@@ -49,7 +49,7 @@ def coarse_search(
                     moved[i, a] = x
                     cell = int(np.floor((x - low[a]) / voxel))
                     cell = min(max(cell, 0), shape[a] - 1)
-                    flat += cell * (s0 if a == 0 else s1 if a == 1 else 1)
+                    flat += cell * strides[a]
                 j = nearest[flat]
                 found[i] = j
                 d2, opp = 0.0, 0.0

@@ -195,7 +195,7 @@ def coarse_costs(
     keep = max(1, int(0.7 * len(src)))
     return coarse_search(np.ascontiguousarray(rots, float), np.ascontiguousarray(trans, float), np.ascontiguousarray(src, float),
                          np.ascontiguousarray(src_n, float), lookup.points, np.ascontiguousarray(target_n, float), lookup.nearest,
-                         lookup.low, float(lookup.voxel), lookup.shape, float(cap), OPPOSED, shifts, keep)
+                         lookup.low, float(lookup.voxel), lookup.shape, lookup.strides, float(cap), OPPOSED, shifts, keep)
 
 
 def diverse(order: np.ndarray, rots: np.ndarray, count: int, degrees: float) -> list[int]:
