@@ -257,9 +257,11 @@ def truth_report(fragments: list[Any], poses: dict[str, np.ndarray], gt: dict[st
 
 def fragment_confidence(sample: Sample, outcome: Outcome) -> dict[str, float]:
     """Per fragment, how sure the pose is: 1 for the anchor and pinned pieces, the registration
-    evidence for registered ones, 0 for poses from the flow alone."""
+    evidence for registered ones, 0 for poses from the flow alone (SARe-Refine's second pass too)."""
     conf = np.zeros(len(sample.names))
     if outcome.registration is not None:
         conf = np.where(outcome.registration.placed, outcome.registration.confidence, 0.0)
+    if outcome.refined:
+        conf[list(outcome.refined)] = 0.0
     conf[sample.hard] = 1.0
     return {name: round(float(c), 4) for name, c in zip(sample.names, conf)}

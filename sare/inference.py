@@ -2,9 +2,10 @@
 (best of N draws by a model-side score), the registrar on the structure heads, SARe-Refine's
 second pass, and the poses that come out.
 
-With a registrar, the fragments it places take its poses; SARe-Refine (when on) then resamples
-with those fragments known (s_i = 1) and guided towards their registered positions, so the flow
-fills in what geometry could not place. Without one, SARe-Refine verifies the first pass itself.
+With a registrar, the fragments it places take its poses; SARe-Refine (when on) then verifies the
+registered assembly's contacts, keeps the verified subassemblies known (s_i = 1) and guided, and
+resamples the rest, the verifier choosing per fragment between the registrar's pose and the
+resampled one. Without one, SARe-Refine verifies the first pass itself.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from sare.batch import QueryBatch
 from sare.data.dataset import object_rng
@@ -96,9 +99,12 @@ class Refiner:
         return model.predict(second, self.sampler, noise, guide)
 
 
+HEADS_NEEDED = "needs a model trained with both the fracture and the contact heads (model.heads)"
+
+
 def require_heads(pred: Prediction, key: str) -> None:
     if "contact" not in pred.structure or "fracture" not in pred.structure:
-        raise SareError(f"{key} needs a model trained with both the fracture and the contact heads (model.heads)")
+        raise SareError(f"{key} {HEADS_NEEDED}")
 
 
 @dataclass
@@ -173,6 +179,7 @@ class Outcome:
     verification: ObjectVerification | None = None
     flow_error: np.ndarray | None = None  # (K,) how far the flow moves each fragment of the assembly (Pipeline.flow_check)
     flow_poses: np.ndarray | None = None  # (D, K, 4, 4) every draw's poses (Pipeline.flow_seeds)
+    refined: tuple[int, ...] | None = None  # fragments whose pose SARe-Refine's second pass gave (after a registrar)
 
     def record(self) -> dict[str, Any]:
         """JSON-able summary for results rows and ``report.json``."""
@@ -181,6 +188,8 @@ class Outcome:
             out["verification"] = self.verification.to_dict()
         if self.registration is not None:
             out["registration"] = self.registration.to_dict()
+        if self.refined is not None:
+            out["refined"] = list(self.refined)
         if self.flow_error is not None:
             out["flow_error"] = [round(float(e), 6) for e in self.flow_error]
         return out
@@ -407,15 +416,51 @@ def _check_by_flow(model: SAReGen, batch: QueryBatch, samples: list[Sample], out
 
 
 def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outcomes: list[Outcome], refiner: Refiner, seed: int, indices: list[int]) -> None:
-    """SARe-Refine after registration: registered fragments known and guided, the rest resampled."""
+    """SARe-Refine after registration. The verifier checks the predicted contacts on the registered
+    assembly; the anchor, pinned fragments and registered fragments in a verified subassembly keep
+    their poses (known and guided in the second pass) and the rest are resampled. A resampled
+    fragment the registrar had placed takes its new pose only where the verifier, run again on the
+    new assembly, joins it to a kept fragment: geometric evidence, never the registrar's score,
+    decides between the two poses. Sets each outcome's ``verification`` (of the registered
+    assembly) and ``refined`` (the fragments whose pose came from the second pass)."""
     dev = batch.device
-    placed = torch.from_numpy(np.concatenate([o.registration.placed for o in outcomes if o.registration is not None])).to(dev)
-    rot = torch.from_numpy(np.concatenate([o.rotations for o in outcomes])).float().to(dev)
-    trans = torch.from_numpy(np.concatenate([o.translations for o in outcomes])).float().to(dev)
-    reference = apply_segments(rot, trans, batch.coord_in, batch.offset_part)
-    second = refiner.resample(model, batch, placed, reference, object_noise(samples, indices, seed, SECOND_PASS_DRAW, dev))
-    for outcome, obj in zip(outcomes, _split(batch, second)):
-        assert outcome.registration is not None
-        keep = outcome.registration.placed
-        outcome.rotations = np.where(keep[:, None, None], outcome.rotations, obj.rotations)
-        outcome.translations = np.where(keep[:, None], outcome.translations, obj.translations)
+    for outcome in outcomes:
+        if outcome.frac_prob is None or outcome.contact_prob is None:
+            raise SareError(f"eval.refine {HEADS_NEEDED}")
+    frac = torch.from_numpy(np.concatenate([o.frac_prob for o in outcomes])).float().to(dev)  # type: ignore[misc]
+    kmax = max(len(o.rotations) for o in outcomes)
+    contact = torch.zeros(len(outcomes), kmax, kmax, device=dev)
+    for b, o in enumerate(outcomes):
+        contact[b, : len(o.rotations), : len(o.rotations)] = torch.from_numpy(o.contact_prob).float()  # type: ignore[arg-type]
+    reference = _assembly(batch, [(o.rotations, o.translations) for o in outcomes])
+    first = refiner.verifier.verify(reference, frac, contact, batch)
+    placed = [o.registration.placed if o.registration is not None else np.zeros(len(o.rotations), bool) for o in outcomes]
+    pinned = [np.asarray(s.hard, bool) | (np.arange(len(s.counts)) == s.anchor) for s in samples]
+    keep = [pin | (reg & np.isin(np.arange(len(reg)), v.stable)) for pin, reg, v in zip(pinned, placed, first)]
+    second = refiner.resample(model, batch, torch.from_numpy(np.concatenate(keep)).to(dev), reference,
+                              object_noise(samples, indices, seed, SECOND_PASS_DRAW, dev))
+    resampled = [(obj.rotations, obj.translations) for obj in _split(batch, second)]
+    trial = [(np.where(k[:, None, None], o.rotations, r), np.where(k[:, None], o.translations, t))
+             for o, k, (r, t) in zip(outcomes, keep, resampled)]
+    joined = [_joined_to(v, k) for v, k in zip(refiner.verifier.verify(_assembly(batch, trial), frac, contact, batch), keep)]
+    for outcome, k, reg, join, (rot, trans), verification in zip(outcomes, keep, placed, joined, resampled, first):
+        refined = ~k & (~reg | join)
+        outcome.rotations = np.where(refined[:, None, None], rot, outcome.rotations)
+        outcome.translations = np.where(refined[:, None], trans, outcome.translations)
+        outcome.verification, outcome.refined = verification, tuple(int(i) for i in np.flatnonzero(refined))
+
+
+def _assembly(batch: QueryBatch, pairs: list[tuple[np.ndarray, np.ndarray]]) -> torch.Tensor:
+    """(N, 3) queries moved by every object's (rotations (K, 3, 3), translations (K, 3))."""
+    rot = torch.from_numpy(np.concatenate([r for r, _ in pairs])).float().to(batch.device)
+    trans = torch.from_numpy(np.concatenate([t for _, t in pairs])).float().to(batch.device)
+    return apply_segments(rot, trans, batch.coord_in, batch.offset_part)
+
+
+def _joined_to(verification: ObjectVerification, kept: np.ndarray) -> np.ndarray:
+    """(K,) bool: fragments the verifier's kept edges connect to a fragment of ``kept``."""
+    k = len(kept)
+    edges = [(e.first, e.second) for e in verification.edges if e.kept]
+    graph = coo_matrix((np.ones(len(edges)), ([i for i, _ in edges], [j for _, j in edges])), shape=(k, k))
+    _, label = connected_components(graph, directed=False)
+    return np.isin(label, label[kept]) & ~kept
