@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 import trimesh
+import yaml
 
 from sare.data.mesh_io import save_mesh
 from sare.data.sample import collate
@@ -117,3 +118,43 @@ def test_assemble_takes_more_pieces_than_training_saw_and_refuses_beyond_max_par
 def test_collate_leaves_slots_to_the_index(registry):
     samples, _ = make_batch(registry, [fractured(registry, "box", 3, seed=0)])
     assert collate(samples).part_slot is None
+
+
+@pytest.mark.slow
+def test_twenty_pieces_go_through_the_registrar_the_verifier_and_the_views(registry, tmp_path):
+    """K = 20 end to end with the registrar and SARe-Refine's verifier: every piece gets a rigid
+    pose, the anchor stays where it was given, and the report and views cover all twenty."""
+    from sare.cli.main import main
+    from sare.data.poses import read_poses
+    from sare.data.scramble import scramble_fracture
+
+    pieces = 20
+    fs = fractured(registry, "blob", pieces, seed=2, fracturer="voronoi")
+    folder = tmp_path / "assembled"
+    folder.mkdir()
+    for frag in fs.fragments:
+        save_mesh(trimesh.Trimesh(frag.vertices, frag.faces, process=False), folder / f"{frag.name}.obj")
+    scramble_fracture(folder, tmp_path / "pieces", seed=0)
+    _checkpoint(registry, tmp_path / "wide.safetensors", MAX_PARTS)
+    point = tmp_path / "point"  # a point folder whose eval settings make the registrar's search short
+    point.mkdir()
+    search = {"name": "fracture_match", "twists": 2, "random_rotations": 2, "region_rotations": 8, "patch_pairs": 1, "refine_top": 1,
+              "icp_iterations": 4, "sweeps": 1, "regroup": 0}
+    (point / "resolved.yaml").write_text(yaml.safe_dump({"recipe": {"eval": {"registrar": search, "sampler": {"name": "euler", "steps": 4},
+                                                                             "refine": True, "refine_sampler": {"name": "refine", "steps": 4}}}}))
+    code = main(["assemble", str(tmp_path / "pieces"), "--run", str(point), "--checkpoint", str(tmp_path / "wide.safetensors"),
+                 "--gt", str(tmp_path / "pieces" / "gt_poses.json"), "--out", str(tmp_path / "out")])
+    assert code == 0
+    poses = read_poses(tmp_path / "out" / "poses.json")
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert len(poses) == pieces
+    for pose in poses.values():
+        np.testing.assert_allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-6)
+        assert np.linalg.det(pose[:3, :3]) > 0
+    np.testing.assert_allclose(poses[report["anchor"]], np.eye(4), atol=1e-9)
+    assert len(report["registration"]["confidence"]) == pieces and report["confidence"][report["anchor"]] == 1.0
+    assert set(report["confidence"]) == set(poses) and all(0.0 <= c <= 1.0 for c in report["confidence"].values())
+    assert "stable" in report["verification"] and isinstance(report["refined"], list)
+    assert all(0 <= i < pieces for i in report["refined"]) and len(report["gt"]["fragments"]) == pieces
+    for view in ("preview.png", "contacts.png"):
+        assert (tmp_path / "out" / view).stat().st_size > 0

@@ -29,7 +29,7 @@ def test_pooled_directories_make_one_row_over_all_objects(tmp_path):
     b1 = _eval_dir(tmp_path / "b1", [1.0, 1.0], 1.0)
     b2 = _eval_dir(tmp_path / "b2", [0.5, 0.5, 1.0], 1.0)
     rows, out = _table("A", f"{a1}+{a2}", "B", f"{b1}+{b2}")
-    assert "n = 5 objects" in out
+    assert "n = 5 fractures of 3 objects" in out  # vase_000 and vase_001 are in both sets
     a, b = rows["A"].split("|"), rows["B"].split("|")
     assert a[2].strip().startswith("60.00 ")          # (1 + .5 + 0 + .5 + 1) / 5
     assert b[2].strip().startswith("80.00 ")          # (1 + 1 + .5 + .5 + 1) / 5
@@ -41,6 +41,16 @@ def test_hard_keeps_the_objects_the_first_row_misses(tmp_path):
     a = _eval_dir(tmp_path / "a", [1.0, 0.5, 0.25, 0.9], 1.0)
     b = _eval_dir(tmp_path / "b", [0.0, 1.0, 0.25, 0.9], 1.0)
     rows, out = _table("--hard", "0.95", "Gen", str(a), "Refine", str(b))
-    assert "n = 3 objects scored below 0.95 by the first row" in out
+    assert "n = 3 fractures of 3 objects scored below 0.95 by the first row" in out
     assert rows["Gen"].split("|")[2].strip().startswith("55.00 ")      # (.5 + .25 + .9) / 3
     assert rows["Refine"].split("|")[2].strip().startswith("71.67 ")   # (1 + .25 + .9) / 3
+
+
+def test_bottom_keeps_the_share_the_first_row_scores_lowest(tmp_path):
+    a = _eval_dir(tmp_path / "a", [1.0, 0.5, 0.25, 0.9, 1.0, 0.75], 1.0)
+    b = _eval_dir(tmp_path / "b", [0.0, 1.0, 0.5, 0.9, 1.0, 1.0], 1.0)
+    rows, out = _table("--bottom", "0.333", "Gen", str(a), "Refine", str(b))
+    assert "n = 2 fractures of 2 objects, the 0.333 the first row scores lowest" in out  # 0.25 and 0.5
+    assert rows["Gen"].split("|")[2].strip().startswith("37.50 ")      # (.5 + .25) / 2
+    assert rows["Refine"].split("|")[2].strip().startswith("75.00 ")   # (1 + .5) / 2
+    assert rows["Refine"].split("|")[-2].strip().startswith("+37.50 ")
