@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from sare.data.preprocess import estimate_normals
 from sare.data.sample import Sample
 from sare.fragments import Fragment, FragmentSet
-from sare.geometry.facets import facet_roughness
+from sare.geometry.facets import facet_defect, facet_roughness
 from sare.interfaces import SurfacePoints
 from sare.settings import FacetPrior
 
@@ -85,6 +85,20 @@ def densify(
     return out, probs
 
 
+def facet_probability(vertices: np.ndarray, faces: np.ndarray, prior: FacetPrior) -> np.ndarray:
+    """(F,) probability that each face is fracture surface, by ``prior.cue``."""
+    out = np.ones(len(faces))
+    if prior.cue in ("roughness", "both"):
+        out = np.minimum(out, _sigmoid((facet_roughness(vertices, faces, prior.rings) - prior.threshold_deg) / prior.width_deg))
+    if prior.cue in ("defect", "both"):
+        out = np.minimum(out, _sigmoid((facet_defect(vertices, faces, prior.rings) - prior.defect_deg) / prior.defect_width_deg))
+    return out
+
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-x))
+
+
 def facet_field(fs: FragmentSet, sample: Sample, prior: FacetPrior, heads: ProbabilityField) -> ProbabilityField:
     """``heads`` with ``prior`` laid over it on mesh pieces: a point takes the facet-roughness
     probability of its nearest face (its centre in the input frame), alone (``replace``) or the
@@ -95,8 +109,7 @@ def facet_field(fs: FragmentSet, sample: Sample, prior: FacetPrior, heads: Proba
         frag = by_name[name]
         if frag.is_mesh:
             centres = (frag.vertices[frag.faces].mean(1) - sample.input_center[i]) @ sample.input_rot[i].T / sample.scale
-            rough = facet_roughness(frag.vertices, frag.faces, prior.rings)
-            faces[i] = (cKDTree(centres), 1.0 / (1.0 + np.exp(-(rough - prior.threshold_deg) / prior.width_deg)))
+            faces[i] = (cKDTree(centres), facet_probability(frag.vertices, frag.faces, prior))
 
     def field(i: int, points: np.ndarray) -> np.ndarray:
         if i not in faces:

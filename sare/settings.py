@@ -97,6 +97,9 @@ class InferenceSettings:
 
 #: how a facet prior meets the heads' fracture probability: it replaces it on mesh pieces, or the larger of the two counts
 FACET_COMBINE = ("replace", "max")
+#: what the facet prior reads off a mesh: how sharply its faces turn, how much angle its vertices
+#: leave (Gaussian curvature), or both at once (the smaller of the two probabilities)
+FACET_CUES = ("roughness", "defect", "both")
 #: when the registrar reads a facet prior: always, or as a fallback where the heads' assembly is
 #: not confident, keeping whichever of the two assemblies the registrar is more confident of
 FACET_USE = ("always", "fallback")
@@ -107,7 +110,10 @@ class FacetPrior:
     """``eval.facet_prior``: a mesh sample is fracture surface with probability
     sigmoid((roughness - threshold_deg) / width_deg), roughness being
     :func:`sare.geometry.facets.facet_roughness` of its face over ``rings`` rings; point-cloud
-    pieces keep the heads' probability.
+    pieces keep the heads' probability. ``cue: defect`` reads
+    sigmoid((defect - defect_deg) / defect_width_deg) of
+    :func:`sare.geometry.facets.facet_defect` instead, ``cue: both`` the smaller of the two: a
+    fracture face is rough and leaves angle defect, a coarse cylinder only turns.
 
     ``use: fallback`` registers with the heads' probability first and again with the prior only
     when a free fragment's confidence stays below ``confident``; the assembly whose free fragments
@@ -118,6 +124,9 @@ class FacetPrior:
     threshold_deg: float = bounded(22.0, gt=0, le=180)
     width_deg: float = bounded(3.0, gt=0)
     rings: int = bounded(2, ge=0, le=10)
+    cue: str = "roughness"
+    defect_deg: float = bounded(8.0, gt=0, le=360)
+    defect_width_deg: float = bounded(2.0, gt=0)
     combine: str = "replace"
     use: str = "always"
     confident: float = bounded(0.5, ge=0, le=1)
@@ -126,6 +135,8 @@ class FacetPrior:
         check_bounds(vars(self), FacetPrior, "FacetPrior", "eval.facet_prior.")
         if self.combine not in FACET_COMBINE:
             raise ConfigError(f"eval.facet_prior.combine: '{self.combine}' is not one of {', '.join(FACET_COMBINE)}")
+        if self.cue not in FACET_CUES:
+            raise ConfigError(f"eval.facet_prior.cue: '{self.cue}' is not one of {', '.join(FACET_CUES)}")
         if self.use not in FACET_USE:
             raise ConfigError(f"eval.facet_prior.use: '{self.use}' is not one of {', '.join(FACET_USE)}")
 

@@ -10,8 +10,8 @@ from conftest import RecordingRegistrar, fractured, tiny_model
 
 from sare.errors import ConfigError
 from sare.fragments import Fragment, FragmentSet
-from sare.geometry.facets import facet_roughness
-from sare.registrar_inputs import facet_field
+from sare.geometry.facets import facet_defect, facet_roughness
+from sare.registrar_inputs import facet_field, facet_probability
 from sare.settings import FacetPrior, InferenceSettings
 
 
@@ -28,6 +28,38 @@ def test_a_smooth_sphere_is_smooth_and_a_jagged_one_is_rough():
     rng = np.random.default_rng(0)
     jagged = sphere.vertices * (1 + 0.04 * rng.standard_normal((len(sphere.vertices), 1)))
     assert np.median(facet_roughness(jagged, sphere.faces)) > 20.0
+
+
+def _tube(sections: int = 5, rings: int = 5) -> trimesh.Trimesh:
+    """An open, coarsely tessellated cylinder (a bottle's neck): developable, with straight borders once unrolled."""
+    angles = 2 * np.pi * np.arange(sections) / sections
+    verts = np.array([[np.cos(a), np.sin(a), z] for z in np.linspace(0.0, 1.0, rings) for a in angles])
+    faces = []
+    for r in range(rings - 1):
+        for s in range(sections):
+            a, b, c, d = r * sections + s, r * sections + (s + 1) % sections, (r + 1) * sections + s, (r + 1) * sections + (s + 1) % sections
+            faces += [[a, b, d], [a, d, c]]
+    return trimesh.Trimesh(verts, np.array(faces), process=False)
+
+
+def test_the_angle_defect_of_a_cube_and_of_a_coarse_tube():
+    """A cube's corners leave 2 pi - 3 pi / 2 = 90° each; a pentagonal tube turns 72° across its
+    vertical edges (24° or more in a face's mean over its neighbours) but, being
+    developable, leaves no angle at any vertex (its borders unroll straight): the roughness takes
+    it for fracture surface, the defect does not, and ``both`` follows the defect."""
+    cube = trimesh.creation.box()
+    np.testing.assert_allclose(facet_defect(cube.vertices, cube.faces, rings=0), 90.0, atol=1e-9)
+    tube = _tube()
+    np.testing.assert_allclose(facet_defect(tube.vertices, tube.faces, rings=2), 0.0, atol=1e-9)
+    assert facet_roughness(tube.vertices, tube.faces).min() > 22.0
+    rough = facet_probability(tube.vertices, tube.faces, FacetPrior(cue="roughness"))
+    both = facet_probability(tube.vertices, tube.faces, FacetPrior(cue="both"))
+    assert rough.min() > 0.5 and both.max() < 0.05
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    jagged = sphere.vertices * (1 + 0.04 * np.random.default_rng(0).standard_normal((len(sphere.vertices), 1)))
+    assert facet_defect(sphere.vertices, sphere.faces).max() < 2.0 and np.median(facet_defect(jagged, sphere.faces)) > 8.0
+    with pytest.raises(ConfigError, match="eval.facet_prior.cue: 'curvature' is not one of roughness, defect, both"):
+        FacetPrior(cue="curvature")
 
 
 def _half_jagged_object(registry):
