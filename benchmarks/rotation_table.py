@@ -12,7 +12,7 @@ Directories joined by ``+`` are pooled: one row over the objects of all of them 
 one checkpoint on several held-out sets). ``--hard P`` keeps only the objects the first row
 scores below P (SARe-Refine's "hard cases"); ``--bottom F`` the fraction F of them it scores
 lowest (ties in the order of the rows). Intervals resample whole objects (the fractures of one
-object together: :func:`sare.eval.intervals.bootstrap_ci`).
+object together: :func:`sare.eval.intervals.bootstrap_ci`); pooled sets' objects stay apart.
 """
 
 from __future__ import annotations
@@ -43,8 +43,8 @@ def _load(spec: str) -> tuple[list[dict], float]:
     seconds per object."""
     rows: list[dict] = []
     seconds = 0.0
-    for directory in (Path(part) for part in spec.split("+")):
-        part = [json.loads(line) for line in (directory / "results.jsonl").read_text().splitlines()]
+    for index, directory in enumerate(Path(part) for part in spec.split("+")):
+        part = [{**json.loads(line), "set": index} for line in (directory / "results.jsonl").read_text().splitlines()]
         rows += part
         seconds += json.loads((directory / "summary.json").read_text())["time_per_object"] * len(part)
     return rows, seconds / len(rows)
@@ -70,7 +70,7 @@ def main(args: list[str]) -> None:
     klist = sorted(set(ks.tolist()))
     print("| variant | PA (%) [95 % CI] | " + " | ".join(f"K = {k}" for k in klist) + f" | s / object | Δ PA vs {runs[0][0]} (points) [95 % CI] |")
     print("|---|---:|" + "---:|" * len(klist) + "---:|---:|")
-    groups = [object_of(r["name"]) for r in first]
+    groups = [f"{r['set']}:{object_of(r['name'])}" for r in first]  # one name in two held-out sets is two objects
     print(_row("leave in place", np.array([r["baseline_PA"] for r in first]), ks, klist, None, None, groups))
     reference = np.array([r["PA"] for r in first])
     for n, (label, (rows, seconds)) in enumerate(runs):

@@ -29,7 +29,7 @@ def test_pooled_directories_make_one_row_over_all_objects(tmp_path):
     b1 = _eval_dir(tmp_path / "b1", [1.0, 1.0], 1.0)
     b2 = _eval_dir(tmp_path / "b2", [0.5, 0.5, 1.0], 1.0)
     rows, out = _table("A", f"{a1}+{a2}", "B", f"{b1}+{b2}")
-    assert "n = 5 fractures of 3 objects" in out  # vase_000 and vase_001 are in both sets
+    assert "n = 5 fractures of 5 objects" in out  # vase_000 of one set is not vase_000 of the other
     a, b = rows["A"].split("|"), rows["B"].split("|")
     assert a[2].strip().startswith("60.00 ")          # (1 + .5 + 0 + .5 + 1) / 5
     assert b[2].strip().startswith("80.00 ")          # (1 + 1 + .5 + .5 + 1) / 5
