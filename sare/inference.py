@@ -56,6 +56,7 @@ from sare.registrar_inputs import (
     oracle_partner,
     oracle_probability,
     pooled_query,
+    split_queries,
     with_fracture,
 )
 from sare.registry import Registry
@@ -260,7 +261,9 @@ def register_object(pipeline: Pipeline, sample: Sample, fs: FragmentSet | None, 
     initial = outcome.flow_poses if pipeline.flow_seeds else None
 
     def run(field: ProbabilityField, mask: str) -> Registration:
-        return replace(_register_with(pipeline, sample, fs, surfaces, field, partner, pool, contact, rng, index, initial), fracture_mask=mask)
+        at_queries = np.concatenate([field(i, q) for i, q in enumerate(split_queries(sample, sample.coord_in))])
+        return replace(_register_with(pipeline, sample, fs, surfaces, field, partner, pool, contact, rng, index, initial),
+                       fracture_mask=mask, query_fracture=at_queries)
 
     prior = pipeline.facet_prior if surface_labels else None
     if prior is None or not any(f.is_mesh for f in fs.fragments):  # type: ignore[union-attr]  # fs is set with surface labels
@@ -417,8 +420,9 @@ def _check_by_flow(model: SAReGen, batch: QueryBatch, samples: list[Sample], out
 
 def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outcomes: list[Outcome], refiner: Refiner, seed: int, indices: list[int]) -> None:
     """SARe-Refine after registration. The verifier checks the predicted contacts on the registered
-    assembly; the anchor, pinned fragments and registered fragments in a verified subassembly keep
-    their poses (known and guided in the second pass) and the rest are resampled. A resampled
+    assembly, reading the fracture probability the registrar read; the anchor, pinned fragments
+    and registered fragments in a verified subassembly keep their poses (known and guided in the
+    second pass) and the rest are resampled. A resampled
     fragment the registrar had placed takes its new pose only where the verifier, run again on the
     new assembly, joins it to a kept fragment: geometric evidence, never the registrar's score,
     decides between the two poses. Sets each outcome's ``verification`` (of the registered
@@ -427,7 +431,7 @@ def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outco
     for outcome in outcomes:
         if outcome.frac_prob is None or outcome.contact_prob is None:
             raise SareError(f"eval.refine {HEADS_NEEDED}")
-    frac = torch.from_numpy(np.concatenate([o.frac_prob for o in outcomes])).float().to(dev)  # type: ignore[misc]
+    frac = torch.from_numpy(np.concatenate([_read_fracture(o) for o in outcomes])).float().to(dev)
     kmax = max(len(o.rotations) for o in outcomes)
     contact = torch.zeros(len(outcomes), kmax, kmax, device=dev)
     for b, o in enumerate(outcomes):
@@ -448,6 +452,16 @@ def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outco
         outcome.rotations = np.where(refined[:, None, None], rot, outcome.rotations)
         outcome.translations = np.where(refined[:, None], trans, outcome.translations)
         outcome.verification, outcome.refined = verification, tuple(int(i) for i in np.flatnonzero(refined))
+
+
+def _read_fracture(outcome: Outcome) -> np.ndarray:
+    """(M,) the fracture probability the registrar read, at the queries (the surface head's or the
+    facet prior's where it read them); the query head's where it read nothing."""
+    reg = outcome.registration
+    if reg is not None and reg.query_fracture is not None:
+        return reg.query_fracture
+    assert outcome.frac_prob is not None
+    return outcome.frac_prob
 
 
 def _assembly(batch: QueryBatch, pairs: list[tuple[np.ndarray, np.ndarray]]) -> torch.Tensor:

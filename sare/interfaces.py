@@ -261,6 +261,7 @@ class Registration:
     edges: list[PairEvidence]
     subassemblies: list[list[int]]  # connected groups of placed fragments (local indices)
     fracture_mask: str | None = None  # which fracture probability it read, as the pipeline records it ("heads", "facet_prior")
+    query_fracture: np.ndarray | None = None  # (M,) that probability at the model's queries (the pipeline's; SARe-Refine's verifier reads it)
     from_flow: tuple[int, ...] | None = None  # placed fragments whose pose grew from the flow's (None: no flow poses given)
 
     def to_dict(self) -> dict[str, Any]:

@@ -40,10 +40,11 @@ class Scripted:
     the coordinates it is given."""
 
     def __init__(self, anchor: int, free: list[int]):
-        self.anchor, self.free, self.coords = anchor, free, []
+        self.anchor, self.free, self.coords, self.fracture = anchor, free, [], []
 
     def verify(self, coords, frac_prob, contact_prob, batch):
         self.coords.append(coords.clone())
+        self.fracture.append(frac_prob.clone())
         keep = (self.anchor, self.free[len(self.coords) - 1])
         out = []
         for b in range(batch.num_objects):
@@ -115,3 +116,21 @@ def test_an_unplaced_fragment_takes_the_second_pass_pose(registry, batch_and_sam
                         seed=1, indices=list(range(len(samples))))
     for s, o in zip(samples, outcomes):
         assert o.refined == tuple(i for i in range(len(s.counts)) if i != s.anchor)
+
+
+def test_the_verifier_reads_the_fracture_probability_the_registrar_read(registry, batch_and_samples):
+    """Told the true fracture samples (``oracle_fracture``), the registrar reads them, not the query
+    head; so does the verifier after it."""
+    samples, batch = batch_and_samples
+    sample = samples[OBJECT]
+    free = [i for i in range(len(sample.counts)) if i != sample.anchor]
+    verifier = Scripted(sample.anchor, free)
+    refiner = Refiner(verifier, registry.build("sampler", {"name": "refine", "steps": 2, "alpha": 0.5}, key="test"))
+    sampler = registry.build("sampler", {"name": "euler", "steps": 2}, key="test")
+    pipeline = Pipeline(sampler, refiner=refiner, registrar=PlacesAll(), labels="oracle_fracture")
+    outcomes, _ = infer(tiny_model(registry, ["fracture", "contact"]), batch, samples, pipeline, seed=1, indices=list(range(len(samples))))
+    read = np.concatenate([o.registration.query_fracture for o in outcomes])
+    head = np.concatenate([o.frac_prob for o in outcomes])
+    assert read.shape == head.shape and not np.allclose(read, head, atol=0.05)
+    for seen in verifier.fracture:  # both checks
+        np.testing.assert_allclose(seen.numpy(), read, rtol=1e-6)
