@@ -428,17 +428,20 @@ def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outco
     decides between the two poses. Sets each outcome's ``verification`` (of the registered
     assembly) and ``refined`` (the fragments whose pose came from the second pass)."""
     dev = batch.device
+    registrations = []
     for outcome in outcomes:
         if outcome.frac_prob is None or outcome.contact_prob is None:
             raise SareError(f"eval.refine {HEADS_NEEDED}")
-    frac = torch.from_numpy(np.concatenate([_read_fracture(o) for o in outcomes])).float().to(dev)
+        assert outcome.registration is not None and outcome.registration.query_fracture is not None  # set by register_object
+        registrations.append(outcome.registration)
+    frac = torch.from_numpy(np.concatenate([r.query_fracture for r in registrations])).float().to(dev)  # type: ignore[misc]
     kmax = max(len(o.rotations) for o in outcomes)
     contact = torch.zeros(len(outcomes), kmax, kmax, device=dev)
     for b, o in enumerate(outcomes):
         contact[b, : len(o.rotations), : len(o.rotations)] = torch.from_numpy(o.contact_prob).float()  # type: ignore[arg-type]
     reference = _assembly(batch, [(o.rotations, o.translations) for o in outcomes])
     first = refiner.verifier.verify(reference, frac, contact, batch)
-    placed = [o.registration.placed if o.registration is not None else np.zeros(len(o.rotations), bool) for o in outcomes]
+    placed = [r.placed for r in registrations]
     pinned = [np.asarray(s.hard, bool) | (np.arange(len(s.counts)) == s.anchor) for s in samples]
     keep = [pin | (reg & np.isin(np.arange(len(reg)), v.stable)) for pin, reg, v in zip(pinned, placed, first)]
     second = refiner.resample(model, batch, torch.from_numpy(np.concatenate(keep)).to(dev), reference,
@@ -452,16 +455,6 @@ def _second_pass(model: SAReGen, batch: QueryBatch, samples: list[Sample], outco
         outcome.rotations = np.where(refined[:, None, None], rot, outcome.rotations)
         outcome.translations = np.where(refined[:, None], trans, outcome.translations)
         outcome.verification, outcome.refined = verification, tuple(int(i) for i in np.flatnonzero(refined))
-
-
-def _read_fracture(outcome: Outcome) -> np.ndarray:
-    """(M,) the fracture probability the registrar read, at the queries (the surface head's or the
-    facet prior's where it read them); the query head's where it read nothing."""
-    reg = outcome.registration
-    if reg is not None and reg.query_fracture is not None:
-        return reg.query_fracture
-    assert outcome.frac_prob is not None
-    return outcome.frac_prob
 
 
 def _assembly(batch: QueryBatch, pairs: list[tuple[np.ndarray, np.ndarray]]) -> torch.Tensor:
